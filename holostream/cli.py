@@ -1,0 +1,226 @@
+"""The ``holostream`` command line: parses arguments and calls the Python API.
+
+Every user error is a :class:`~holostream.errors.HolostreamError`, printed as one line
+without a traceback; the exit code is non-zero (2 for bad input or parameters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from holostream import __version__
+from holostream.errors import HolostreamError, ParameterError
+
+log = logging.getLogger("holostream")
+
+
+def _floats(text: str, n: tuple[int, ...], what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.replace("x", ",").split(","))
+    except ValueError:
+        raise ParameterError(f"{what}: cannot read {text!r} as numbers") from None
+    if len(vals) not in n:
+        raise ParameterError(f"{what}: expected {' or '.join(map(str, n))} numbers, got {text!r}")
+    return vals
+
+
+def _ints(text: str, n: tuple[int, ...], what: str) -> tuple[int, ...]:
+    vals = _floats(text, n, what)
+    if any(v != int(v) or v <= 0 for v in vals):
+        raise ParameterError(f"{what}: expected positive integers, got {text!r}")
+    return tuple(int(v) for v in vals)
+
+
+def load_config(path: str | None, section: str) -> dict[str, Any]:
+    """The ``[section]`` table of a TOML parameter file (empty without a file)."""
+    if not path:
+        return {}
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise ParameterError(f"cannot read config: {exc.strerror}", path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"malformed TOML: {exc}", path) from None
+    table = doc.get(section, {})
+    if not isinstance(table, dict):
+        raise ParameterError(f"[{section}] must be a table", path)
+    return table
+
+
+# ---------------------------------------------------------------- ingest
+
+_READER_KEYS = ("format", "shape", "dtype", "byte_order", "input_spacing", "header_bytes",
+                "series", "allow_gaps", "dataset")
+
+
+def _add_ingest(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("ingest", help="read a scan into a volume store",
+                       description="Read a scan (DICOM folder, NIfTI, MetaImage, raw, raw "
+                       "slice series, TIFF, HDF5, npy, Zarr), preprocess it plane by plane "
+                       "and write a volume store.")
+    p.add_argument("src", help="scan file or folder (HDF5: file.h5:/dataset)")
+    p.add_argument("-o", "--output", required=True, help="volume store to write (a folder)")
+    p.add_argument("--config", help="TOML parameter file; its [ingest] table")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing store")
+    p.add_argument("--compressor", choices=["lz4", "zstd", "none"], default=None)
+    r = p.add_argument_group("reading")
+    r.add_argument("--format", help="force a format instead of detecting it")
+    r.add_argument("--shape", help="raw: Z,Y,X; raw slice series: Y,X")
+    r.add_argument("--dtype", help="raw: sample type, e.g. uint16, int16, float32")
+    r.add_argument("--byte-order", choices=["little", "big"])
+    r.add_argument("--header-bytes", type=int, help="raw: bytes to skip in each file")
+    r.add_argument("--input-spacing", help="override the source's spacing: SZ,SY,SX mm")
+    r.add_argument("--series", help="DICOM: series UID or its number in the listing")
+    r.add_argument("--allow-gaps", action="store_true", default=None,
+                   help="DICOM: resample across missing slices instead of refusing")
+    r.add_argument("--dataset", help="HDF5/Zarr: dataset path inside the file")
+    q = p.add_argument_group("preprocessing (in this order)")
+    q.add_argument("--nan-to", type=float, help="replace NaN/Inf by this value")
+    q.add_argument("--spacing", help="resample planes to SZ mm (or SZ,SY,SX)")
+    q.add_argument("--isotropic", nargs="?", const="auto", default=None,
+                   help="resample to isotropic voxels (of MM, default: the pixel spacing)")
+    q.add_argument("--size", help="resample each plane to Y,X pixels")
+    q.add_argument("--view", choices=["anterior", "posterior", "left", "right", "superior",
+                                      "inferior"], help="reorient so planes face this viewer")
+    q.add_argument("--axes", help="explicit reorientation, e.g. y,-z,x (new z,y,x from old)")
+    q.add_argument("--crop", help="crop box z0:z1,y0:y1,x0:x1 (parts may be empty)")
+    q.add_argument("--auto-crop", type=float, metavar="THRESHOLD",
+                   help="crop to the voxels above THRESHOLD")
+    q.add_argument("--crop-margin", type=int, help="voxels kept around an automatic crop")
+    q.add_argument("--lowpass", type=float, metavar="SIGMA", help="2-D Gaussian per plane")
+    q.add_argument("--box", type=int, choices=[3, 5], help="3-D box filter of 3 or 5 voxels")
+    q.add_argument("--window", help="clip values to LO:HI")
+    q.add_argument("--out-dtype", help="store dtype (default: the input's)")
+    p.set_defaults(func=_cmd_ingest)
+
+
+def _cmd_ingest(args: argparse.Namespace) -> int:
+    from holostream.store.ingest import ingest
+    from holostream.store.preprocess import PreprocessParams
+    from holostream.store.readers import ReaderOptions
+
+    cfg = load_config(args.config, "ingest")
+    cli: dict[str, Any] = {}
+    if args.shape:
+        cli["shape"] = _ints(args.shape, (2, 3), "--shape")
+    if args.input_spacing:
+        cli["input_spacing"] = _floats(args.input_spacing, (3,), "--input-spacing")
+    for key in ("format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps",
+                "dataset", "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin",
+                "box", "out_dtype", "compressor"):
+        if getattr(args, key) is not None:
+            cli[key] = getattr(args, key)
+    if args.lowpass is not None:
+        cli["lowpass_sigma"] = args.lowpass
+    if args.spacing:
+        cli["spacing"] = _floats(args.spacing, (1, 3), "--spacing")
+    if args.isotropic is not None:
+        cli["isotropic"] = True if args.isotropic == "auto" else _floats(
+            args.isotropic, (1,), "--isotropic")[0]
+    if args.size:
+        cli["size"] = _ints(args.size, (2,), "--size")
+    if args.window:
+        cli["window"] = _floats(args.window.replace(":", ","), (2,), "--window")
+    params = {**cfg, **cli}
+    compressor = params.pop("compressor", None) or "lz4"
+    reader_kw = {k: params.pop(k) for k in _READER_KEYS if k in params}
+    if "input_spacing" in reader_kw:
+        reader_kw["spacing"] = tuple(reader_kw.pop("input_spacing"))
+    if "shape" in reader_kw:
+        reader_kw["shape"] = tuple(reader_kw["shape"])
+    if "dtype" in params:  # [ingest] dtype in TOML means the raw sample type
+        reader_kw["dtype"] = params.pop("dtype")
+    if "out_dtype" in params:
+        params["dtype"] = params.pop("out_dtype")
+    reader = ReaderOptions(**reader_kw)
+    pre = PreprocessParams.from_dict(params)
+    store = ingest(args.src, args.output, reader=reader, preprocess=pre,
+                   overwrite=args.overwrite, compressor=compressor,
+                   progress=not args.quiet)
+    if not args.quiet:
+        from holostream.info import format_info
+
+        print(format_info(store))
+    return 0
+
+
+# ---------------------------------------------------------------- info
+
+def _add_info(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="describe a store")
+    p.add_argument("store")
+    p.add_argument("--plot", metavar="PNG", help="also write the histogram as a PNG")
+    p.add_argument("--json", action="store_true", help="print the facts as JSON")
+    p.set_defaults(func=_cmd_info)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from holostream.info import format_info, info_dict, plot_histogram
+    from holostream.store.volume import open_volume
+
+    store = open_volume(args.store)
+    print(json.dumps(info_dict(store), indent=2) if args.json else format_info(store))
+    if args.plot:
+        print(f"histogram written to {plot_histogram(store, args.plot)}")
+    return 0
+
+
+# ---------------------------------------------------------------- demo
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run the pipeline on a built-in head phantom")
+    p.add_argument("--out", default="holostream-demo", help="output folder")
+    p.add_argument("--size", type=int, default=128, help="phantom voxels a side")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from holostream.demo import run_demo
+
+    run_demo(Path(args.out), size=args.size, progress=not args.quiet)
+    return 0
+
+
+# ---------------------------------------------------------------- main
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_demo, _add_ingest, _add_info]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="holostream", description="Medical scans to holographic stereogram views.")
+    parser.add_argument("--version", action="version", version=f"holostream {__version__}")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet
+                        else logging.INFO, format="%(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except HolostreamError as exc:
+        print(f"holostream: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("holostream: interrupted; nothing incomplete was left behind", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

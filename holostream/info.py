@@ -1,0 +1,147 @@
+"""``holostream info``: what a store holds, in words, and its histogram as a plot."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from holostream.store.volume import VolumeStore
+
+_LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
+_WORDS = {"L": "left", "R": "right", "P": "posterior", "A": "anterior", "S": "superior",
+          "I": "inferior"}
+#: named views as the LPS letters their index axes z, y, x point to
+VIEWS = {"anterior": "PIL", "posterior": "AIR", "left": "RIP", "right": "LIA",
+         "superior": "IPR", "inferior": "SPL"}
+
+
+def orientation_code(axes: Any) -> str | None:
+    """``'PIL'``: the patient direction each index axis (z, y, x) points to most."""
+    if axes is None:
+        return None
+    code = ""
+    for vec in axes:
+        v = np.asarray(vec, float)
+        i = int(np.argmax(np.abs(v)))
+        code += _LETTERS[(i, 1 if v[i] > 0 else -1)]
+    return code
+
+
+def describe_orientation(axes: Any) -> str:
+    code = orientation_code(axes)
+    if code is None:
+        return "unknown (the source has no patient orientation)"
+    words = ", ".join(f"{a} → {_WORDS[c]}" for a, c in zip("zyx", code, strict=True))
+    view = next((name for name, c in VIEWS.items() if c == code), None)
+    return f"{code} ({words})" + (f"; planes face an {view} viewer" if view else "")
+
+
+def info_dict(store: VolumeStore) -> dict[str, Any]:
+    """The facts ``holostream info`` prints, as a dict (also for ``--json``)."""
+    a = store.attrs
+    return {
+        "path": str(store.path),
+        "shape": list(store.shape),
+        "dtype": str(store.dtype),
+        "spacing_mm": list(store.spacing),
+        "origin_mm": a.get("origin"),
+        "orientation": orientation_code(store.geometry.axes),
+        "modality": a.get("modality"),
+        "value_range": a.get("value_range"),
+        "description": a.get("description"),
+        "content_key": store.content_key,
+        "compressor": a.get("compressor"),
+        "provenance_format": a.get("provenance", {}).get("format"),
+        "notes": a.get("provenance", {}).get("notes", []),
+        "arrays": [{"name": s.name, "shape": list(s.shape), "dtype": s.dtype,
+                    "current": s.current, "reason": s.reason} for s in store.status()],
+    }
+
+
+def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
+    """A human-readable summary with a text plot of the histogram."""
+    d = info_dict(store)
+    z, y, x = d["shape"]
+    sz, sy, sx = d["spacing_mm"]
+    lo, hi = d["value_range"]
+    lines = [
+        f"volume store  {d['path']}",
+        f"  shape       {z} planes x {y} rows x {x} columns (z, y, x)",
+        f"  spacing     {sz:g} x {sy:g} x {sx:g} mm"
+        f"  (extent {z * sz:.1f} x {y * sy:.1f} x {x * sx:.1f} mm)",
+        f"  dtype       {d['dtype']}",
+        f"  values      {lo:g} .. {hi:g}",
+        f"  modality    {d['modality'] or 'unknown'}",
+        f"  orientation {describe_orientation(store.geometry.axes)}",
+        f"  origin      {_vec(d['origin_mm'])} mm (LPS)",
+        f"  source      {d['provenance_format']}: {d['description']}",
+        f"  content key {d['content_key']}",
+    ]
+    for note in d["notes"]:
+        lines.append(f"  note        {note}")
+    lines.append("  arrays")
+    for arr in d["arrays"]:
+        state = "current" if arr["current"] else arr["reason"] or "stale"
+        shape = " x ".join(str(n) for n in arr["shape"])
+        lines.append(f"    {arr['name']:<10} {shape:<22} {arr['dtype']:<8} {state}")
+    lines.append("  histogram (log counts)")
+    lines.extend("    " + row for row in text_histogram(store.attrs["histogram"], width, rows))
+    return "\n".join(lines)
+
+
+def _vec(v: Any) -> str:
+    return "(" + ", ".join(f"{c:.2f}" for c in v) + ")" if v else "unknown"
+
+
+def _regroup(hist: dict[str, Any], rows: int) -> tuple[np.ndarray, np.ndarray]:
+    edges = np.asarray(hist["edges"], float)
+    counts = np.asarray(hist["counts"], float)
+    n = len(counts)
+    if n <= rows:
+        return edges, counts
+    groups = np.array_split(np.arange(n), rows)
+    return (np.array([edges[g[0]] for g in groups] + [edges[-1]]),
+            np.array([counts[g].sum() for g in groups]))
+
+
+def text_histogram(hist: dict[str, Any], width: int = 50, rows: int = 16) -> list[str]:
+    """One line per bin group: value range, a bar of log-scaled length, the count."""
+    edges, counts = _regroup(hist, rows)
+    top = math.log10(max(counts.max(), 1) + 1)
+    out = []
+    for i, c in enumerate(counts):
+        bar = "#" * int(round(width * math.log10(c + 1) / top)) if top else ""
+        out.append(f"{edges[i]:>9.6g} .. {edges[i + 1]:<9.6g} {bar:<{width}} {int(c)}")
+    return out
+
+
+def plot_histogram(store: VolumeStore, png: str | Path, size: tuple[int, int] = (640, 320)
+                   ) -> Path:
+    """Write the histogram as a PNG bar chart (log counts) with Pillow."""
+    from PIL import Image, ImageDraw
+
+    hist = store.attrs["histogram"]
+    counts = np.asarray(hist["counts"], float)
+    edges = np.asarray(hist["edges"], float)
+    w, h = size
+    margin = 30
+    img = Image.new("RGB", size, "white")
+    draw = ImageDraw.Draw(img)
+    logc = np.log10(counts + 1)
+    top = logc.max() or 1.0
+    bw = (w - 2 * margin) / len(counts)
+    for i, c in enumerate(logc):
+        x0 = margin + i * bw
+        draw.rectangle([x0, h - margin - (h - 2 * margin) * c / top, x0 + max(bw - 1, 1),
+                        h - margin], fill=(40, 90, 160))
+    draw.line([margin, h - margin, w - margin, h - margin], fill="black")
+    draw.text((margin, h - margin + 5), f"{edges[0]:g}", fill="black")
+    draw.text((w - margin - 40, h - margin + 5), f"{edges[-1]:g}", fill="black")
+    draw.text((margin, 5), f"{Path(store.path).name}: value histogram (log counts)",
+              fill="black")
+    png = Path(png)
+    img.save(png)
+    return png

@@ -1,0 +1,68 @@
+"""A value histogram accumulated plane by plane during ingest."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+#: bins of the stored histogram (integer volumes with a smaller range get one bin per value)
+BINS = 256
+
+
+class Histogram:
+    """Exact counts for 8/16-bit integer planes; for other dtypes, a value range is
+    tracked while writing and :meth:`add_fixed` fills bins in a second pass."""
+
+    def __init__(self, dtype: np.dtype) -> None:
+        self.dtype = np.dtype(dtype)
+        self.exact = self.dtype.kind in "ui" and self.dtype.itemsize <= 2
+        self.offset = -int(np.iinfo(self.dtype).min) if self.exact else 0
+        self.counts = np.zeros(1 << (8 * self.dtype.itemsize), np.int64) if self.exact else None
+        self.lo = np.inf
+        self.hi = -np.inf
+        self.edges: np.ndarray | None = None
+        self.binned: np.ndarray | None = None
+
+    def add(self, plane: np.ndarray) -> None:
+        """Count one plane (exact dtypes) and widen the value range."""
+        if plane.size == 0:
+            return
+        self.lo = min(self.lo, float(plane.min()))
+        self.hi = max(self.hi, float(plane.max()))
+        if self.exact:
+            idx = plane.ravel().astype(np.int64) + self.offset if self.offset else plane.ravel()
+            self.counts += np.bincount(idx, minlength=self.counts.size)
+
+    @property
+    def needs_second_pass(self) -> bool:
+        return not self.exact
+
+    def start_fixed(self) -> None:
+        """Fix the bin edges from the range seen, before :meth:`add_fixed` passes."""
+        lo, hi = (self.lo, self.hi) if np.isfinite(self.lo) else (0.0, 1.0)
+        if hi <= lo:
+            hi = lo + 1.0
+        self.edges = np.linspace(lo, hi, BINS + 1)
+        self.binned = np.zeros(BINS, np.int64)
+
+    def add_fixed(self, plane: np.ndarray) -> None:
+        assert self.edges is not None and self.binned is not None
+        self.binned += np.histogram(plane, bins=self.edges)[0]
+
+    def to_attrs(self) -> dict[str, Any]:
+        """``{"edges": [...], "counts": [...]}`` with at most :data:`BINS` bins."""
+        if self.exact:
+            lo, hi = int(self.lo), int(self.hi)
+            counts = self.counts[lo + self.offset: hi + self.offset + 1]
+            nvals = hi - lo + 1
+            if nvals <= BINS:
+                return {"edges": [lo + i - 0.5 for i in range(nvals + 1)],
+                        "counts": [int(c) for c in counts]}
+            edges = np.linspace(lo, hi + 1, BINS + 1)
+            bin_of = ((np.arange(nvals) * BINS) // nvals).astype(np.int64)
+            binned = np.bincount(bin_of, weights=counts, minlength=BINS).astype(np.int64)
+            return {"edges": [float(e) for e in edges], "counts": [int(c) for c in binned]}
+        if self.binned is None:
+            self.start_fixed()
+        return {"edges": [float(e) for e in self.edges], "counts": [int(c) for c in self.binned]}

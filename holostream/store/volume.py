@@ -1,0 +1,322 @@
+"""The volume store: a Zarr v3 group holding ``data`` (Z, Y, X), one plane per chunk,
+and the arrays derived from it (``gradient``, ``opacity``, ``occupancy``).
+
+A store is written under a hidden temporary name beside its final path and renamed
+into place only when complete, so a path that exists and opens is always whole.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+
+from holostream import __version__
+from holostream.errors import StoreError
+from holostream.store.histogram import Histogram
+from holostream.store.source import Geometry, Provenance
+
+FORMAT = "holostream-volume"
+FORMAT_VERSION = 1
+#: the compressors measured in scripts/bench_compressors.py (docs/perf-notes.md); lz4 wins
+COMPRESSORS = {
+    "lz4": dict(cname="lz4", clevel=5, shuffle="bitshuffle"),
+    "zstd": dict(cname="zstd", clevel=3, shuffle="bitshuffle"),
+    "none": None,
+}
+DEFAULT_COMPRESSOR = "lz4"
+
+
+def blosc(name: str, itemsize: int) -> list[BloscCodec]:
+    """The zarr compressor list for a name of :data:`COMPRESSORS`."""
+    if name not in COMPRESSORS:
+        raise StoreError(f"unknown compressor {name!r} (known: {', '.join(COMPRESSORS)})")
+    cfg = COMPRESSORS[name]
+    return [] if cfg is None else [BloscCodec(typesize=itemsize, **cfg)]
+
+
+def _marker(kind: str, complete: bool) -> dict[str, Any]:
+    return {"format": FORMAT if kind == "volume" else f"holostream-{kind}",
+            "version": FORMAT_VERSION, "complete": complete, "software": __version__}
+
+
+def partial_path(final: Path) -> Path:
+    """A hidden sibling of ``final`` to write into before publishing."""
+    return final.parent / f".{final.name}.partial-{uuid.uuid4().hex[:8]}"
+
+
+def check_output(path: Path, overwrite: bool, kind: str = "volume") -> None:
+    """Refuse an output that exists (unless ``overwrite`` and it is ours) or whose folder
+    cannot be written."""
+    if path.exists():
+        if not overwrite:
+            raise StoreError("output exists (use --overwrite to replace it)", path)
+        if not (path.is_dir() and (_is_ours(path) or not any(path.iterdir()))):
+            raise StoreError("output exists and is not a holostream store; refusing to "
+                             "replace it", path)
+    parent = path.absolute().parent
+    if not parent.is_dir():
+        raise StoreError("output folder does not exist", parent)
+    try:  # a real probe: access() says yes to root even where writes fail
+        fd, probe = tempfile.mkstemp(dir=parent, prefix=".holostream-probe-")
+    except OSError as exc:
+        raise StoreError(f"output folder is not writable ({exc.strerror})", parent) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _is_ours(path: Path) -> bool:
+    try:
+        meta = json.loads((path / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return False
+    fmt = meta.get("attributes", {}).get("holostream", {}).get("format", "")
+    return isinstance(fmt, str) and fmt.startswith("holostream")
+
+
+def publish(tmp: Path, final: Path) -> None:
+    """Move a finished temporary store into place, replacing an older one of ours."""
+    trash = None
+    if final.exists():
+        trash = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
+        final.rename(trash)
+    tmp.rename(final)
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+class VolumeWriter:
+    """Write a new volume store plane by plane; publish on success, delete on failure.
+
+    ``with VolumeWriter(path, shape, dtype, geometry) as w: w.write_plane(k, plane)``.
+    Value range, histogram and content key are computed while writing.
+    """
+
+    def __init__(self, path: str | Path, shape: tuple[int, int, int], dtype: np.dtype | str,
+                 geometry: Geometry, *, modality: str | None = None,
+                 provenance: Provenance | None = None, description: str = "",
+                 overwrite: bool = False, compressor: str = DEFAULT_COMPRESSOR) -> None:
+        self.final = Path(path)
+        check_output(self.final, overwrite)
+        self.shape = tuple(int(n) for n in shape)
+        self.dtype = np.dtype(dtype)
+        self.geometry = geometry
+        self.modality = modality
+        self.provenance = provenance or Provenance(format="unknown")
+        self.description = description
+        self.compressor = compressor
+        self.tmp = partial_path(self.final)
+        self.scratch = self.tmp / "_scratch"
+        self._written = np.zeros(self.shape[0], bool)
+        self._hash = hashlib.sha256()
+        self._hash.update(json.dumps([self.shape, self.dtype.str, geometry.to_attrs()]).encode())
+        self._next_hash = 0
+        self._hist = Histogram(self.dtype)
+        self._group: zarr.Group | None = None
+        self._data: zarr.Array | None = None
+
+    def __enter__(self) -> VolumeWriter:
+        self.tmp.mkdir()
+        try:
+            self._group = zarr.open_group(self.tmp, mode="w", zarr_format=3)
+            self._group.attrs["holostream"] = _marker("volume", complete=False)
+            self._data = self._group.create_array(
+                "data", shape=self.shape, chunks=(1, *self.shape[1:]), dtype=self.dtype,
+                compressors=blosc(self.compressor, self.dtype.itemsize), fill_value=0,
+                dimension_names=("z", "y", "x"))
+        except BaseException:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
+        return self
+
+    def write_plane(self, k: int, plane: np.ndarray) -> None:
+        """Store plane ``k`` (planes must arrive in order for the content key)."""
+        if k != self._next_hash:
+            raise StoreError(f"planes must be written in order (got {k}, expected "
+                             f"{self._next_hash})", self.final)
+        plane = np.ascontiguousarray(plane, dtype=self.dtype)
+        if plane.shape != self.shape[1:]:
+            raise StoreError(f"plane {k} has shape {plane.shape}, expected {self.shape[1:]}",
+                             self.final)
+        assert self._data is not None
+        try:
+            self._data[k] = plane
+        except OSError as exc:
+            raise StoreError(f"cannot write plane {k}: {exc.strerror or exc}", self.final) from exc
+        self._hash.update(plane.tobytes())
+        self._next_hash += 1
+        self._hist.add(plane)
+        self._written[k] = True
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return
+        try:
+            self._finish()
+        except BaseException:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
+
+    def _finish(self) -> None:
+        if not self._written.all():
+            missing = np.flatnonzero(~self._written)
+            raise StoreError(f"{missing.size} planes were not written (first: {missing[0]})",
+                             self.final)
+        assert self._group is not None and self._data is not None
+        if self._hist.needs_second_pass:
+            self._hist.start_fixed()
+            for k in range(self.shape[0]):
+                self._hist.add_fixed(self._data[k])
+        shutil.rmtree(self.scratch, ignore_errors=True)
+        key = self._hash.hexdigest()[:32]
+        self._data.attrs.update({"key": key, "complete": True})
+        attrs = {
+            **self.geometry.to_attrs(),
+            "shape": list(self.shape),
+            "dtype": self.dtype.name,
+            "modality": self.modality,
+            "description": self.description,
+            "value_range": [self._hist.lo, self._hist.hi],
+            "histogram": self._hist.to_attrs(),
+            "provenance": self.provenance.to_attrs(),
+            "content_key": key,
+            "compressor": self.compressor,
+        }
+        self._group.attrs.update(attrs)
+        self._group.attrs["holostream"] = _marker("volume", complete=True)
+        publish(self.tmp, self.final)
+
+
+@dataclass
+class ArrayStatus:
+    """One array of a store: present, and current against its inputs' keys."""
+
+    name: str
+    shape: tuple[int, ...]
+    dtype: str
+    key: str | None
+    current: bool
+    reason: str = ""
+
+
+class VolumeStore:
+    """An open, complete volume store. Read planes or row bands of its arrays."""
+
+    def __init__(self, path: str | Path, mode: str = "r") -> None:
+        self.path = Path(path)
+        self.group = _open_checked(self.path, "volume", mode)
+        self.attrs: dict[str, Any] = dict(self.group.attrs)
+        self.geometry = Geometry.from_attrs(self.attrs)
+        self.data = self.array("data")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.data.shape)  # type: ignore[return-value]
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.data.dtype
+
+    @property
+    def spacing(self) -> tuple[float, float, float]:
+        return self.geometry.spacing
+
+    @property
+    def content_key(self) -> str:
+        return str(self.attrs["content_key"])
+
+    def array(self, name: str) -> zarr.Array:
+        """The named array; :class:`StoreError` if absent."""
+        try:
+            arr = self.group[name]
+        except KeyError:
+            raise StoreError(f"the store has no {name!r} array", self.path) from None
+        if not isinstance(arr, zarr.Array):
+            raise StoreError(f"{name!r} is not an array", self.path)
+        return arr
+
+    def has(self, name: str) -> bool:
+        return name in set(self.group.array_keys())
+
+    def read_plane(self, k: int, name: str = "data") -> np.ndarray:
+        """Plane ``k`` of an array (``(Y, X)`` or ``(Y, X, 3)`` for gradients)."""
+        arr = self.data if name == "data" else self.array(name)
+        if not 0 <= k < arr.shape[0]:
+            raise StoreError(f"plane {k} is outside 0..{arr.shape[0] - 1}", self.path)
+        return np.asarray(arr[k])
+
+    def read_band(self, k: int, y0: int, y1: int, name: str = "data") -> np.ndarray:
+        """Rows ``y0:y1`` of plane ``k``."""
+        arr = self.data if name == "data" else self.array(name)
+        return np.asarray(arr[k, y0:y1])
+
+    def key_of(self, name: str) -> str | None:
+        """The content key of an array (``data``: the content key of the store)."""
+        if name == "data":
+            return self.content_key
+        if not self.has(name):
+            return None
+        return self.array(name).attrs.get("key")
+
+    def status(self) -> list[ArrayStatus]:
+        """Every array with whether it is current: a derived array records its inputs'
+        keys (``inputs``) and is stale when any input's key has changed since."""
+        out = []
+        for name in sorted(self.group.array_keys(), key=_array_order):
+            arr = self.array(name)
+            attrs = dict(arr.attrs)
+            current, reason = True, ""
+            if not attrs.get("complete", False):
+                current, reason = False, "incomplete"
+            for inp, key in attrs.get("inputs", {}).items():
+                if self.key_of(inp) != key:
+                    current, reason = False, f"stale: {inp} changed"
+            out.append(ArrayStatus(name, tuple(arr.shape), str(arr.dtype), attrs.get("key"),
+                                   current, reason))
+        return out
+
+
+def _array_order(name: str) -> tuple[int, str]:
+    order = ["data", "gradient", "opacity", "occupancy"]
+    return (order.index(name) if name in order else len(order), name)
+
+
+def _open_checked(path: Path, kind: str, mode: str) -> zarr.Group:
+    label = "volume store" if kind == "volume" else f"{kind} store"
+    if not path.exists():
+        raise StoreError(f"no such {label}", path)
+    if ".partial-" in path.name:
+        raise StoreError(f"incomplete {label} (an interrupted write); run the stage again",
+                         path)
+    try:
+        group = zarr.open_group(path, mode=mode)
+    except Exception as exc:  # zarr raises several types for foreign folders
+        raise StoreError(f"not a {label} (not a Zarr group: {type(exc).__name__})",
+                         path) from None
+    marker = group.attrs.get("holostream")
+    expected = FORMAT if kind == "volume" else f"holostream-{kind}"
+    if not isinstance(marker, dict) or marker.get("format") != expected:
+        raise StoreError(f"not a {label} (a Zarr group holostream did not write)", path)
+    if not marker.get("complete", False):
+        raise StoreError(f"incomplete {label} (an interrupted write); run the stage again",
+                         path)
+    if int(marker.get("version", 0)) > FORMAT_VERSION:
+        raise StoreError(f"{label} format version {marker.get('version')} is newer than "
+                         f"this holostream ({FORMAT_VERSION})", path)
+    return group
+
+
+def open_volume(path: str | Path, mode: str = "r") -> VolumeStore:
+    """Open a complete volume store (``mode='r+'`` to add derived arrays)."""
+    return VolumeStore(path, mode)
