@@ -30,8 +30,8 @@ FORMAT = "holostream-volume"
 FORMAT_VERSION = 1
 #: the compressors measured in scripts/bench_compressors.py (docs/perf-notes.md); lz4 wins
 COMPRESSORS = {
-    "lz4": dict(cname="lz4", clevel=5, shuffle="bitshuffle"),
-    "zstd": dict(cname="zstd", clevel=3, shuffle="bitshuffle"),
+    "lz4": dict(cname="lz4", clevel=5, shuffle="shuffle"),
+    "zstd": dict(cname="zstd", clevel=3, shuffle="shuffle"),
     "none": None,
 }
 DEFAULT_COMPRESSOR = "lz4"
