@@ -1,0 +1,119 @@
+"""Value stages: the NaN/Inf check, window clipping and the output dtype cast."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from holostream.errors import InputError, ParameterError
+from holostream.store.preprocess.base import Stage, derive_provenance, work_dtype
+from holostream.store.source import PlaneSource
+
+# ---------------------------------------------------------------- kernels
+
+
+def replace_nonfinite(plane: np.ndarray, value: float) -> np.ndarray:
+    """``plane`` with every NaN, +Inf and -Inf set to ``value`` (in place when possible)."""
+    bad = ~np.isfinite(plane)
+    if bad.any():
+        plane = np.array(plane, copy=True) if not plane.flags.writeable else plane
+        plane[bad] = value
+    return plane
+
+
+def cast_plane(plane: np.ndarray, dtype: np.dtype | str) -> np.ndarray:
+    """Convert to ``dtype``: integer output is rounded half to even and clipped to the
+    dtype's range; float output is a plain conversion."""
+    dt = np.dtype(dtype)
+    if plane.dtype == dt:
+        return plane
+    if dt.kind in "iu":
+        info = np.iinfo(dt)
+        if plane.dtype.kind in "iu":  # bounds representable in both dtypes: no overflow
+            src = np.iinfo(plane.dtype)
+            return np.clip(plane, max(info.min, src.min), min(info.max, src.max)).astype(dt)
+        out = np.rint(plane)
+        np.clip(out, info.min, info.max, out=out)
+        return out.astype(dt)
+    return plane.astype(dt)
+
+
+def clip_plane(plane: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``plane`` clipped to ``[lo, hi]``, keeping its dtype when the bounds fit it."""
+    if plane.dtype.kind in "iu":
+        info = np.iinfo(plane.dtype)
+        if float(lo).is_integer() and float(hi).is_integer():
+            ilo = int(min(max(lo, info.min), info.max))
+            ihi = int(min(max(hi, info.min), info.max))
+            return np.clip(plane, ilo, ihi)
+        plane = plane.astype(work_dtype(plane.dtype))
+    return np.clip(plane, plane.dtype.type(lo), plane.dtype.type(hi))
+
+
+# ---------------------------------------------------------------- stages
+
+
+class NanCheck(Stage):
+    """Refuse (default) or replace non-finite values of a float source, plane by plane.
+
+    Without ``nan_to`` the first plane holding NaN or ±Inf raises :class:`InputError`
+    naming it; with ``nan_to`` every NaN/±Inf becomes that value. Integer sources pass
+    through unchanged.
+    """
+
+    def __init__(self, source: PlaneSource, nan_to: float | None = None) -> None:
+        super().__init__(source)
+        if nan_to is not None and not math.isfinite(nan_to):
+            raise ParameterError(f"nan_to must be a finite number, not {nan_to!r}")
+        self.nan_to = None if nan_to is None else float(nan_to)
+        self.active = self.dtype.kind in "fc"
+        action = ("rejected" if self.nan_to is None
+                  else f"replaced by {self.nan_to:g}")
+        self.provenance = derive_provenance(
+            source, "nan_check", {"nan_to": self.nan_to},
+            f"non-finite values {action}" if self.active else "integer data: no NaN check")
+
+    def _read(self, k: int) -> np.ndarray:
+        plane = self.source.read_plane(k)
+        if not self.active:
+            return plane
+        if self.nan_to is None:
+            if not np.isfinite(plane).all():
+                raise InputError(f"plane {k} holds NaN/Inf values; use --nan-to VALUE")
+            return plane
+        return replace_nonfinite(plane, self.nan_to)
+
+
+class Window(Stage):
+    """Clip values to the window ``[lo, hi]`` (contrast window/level)."""
+
+    def __init__(self, source: PlaneSource, lo: float, hi: float) -> None:
+        super().__init__(source)
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
+            raise ParameterError(f"window needs finite lo < hi, not ({lo}, {hi})")
+        self.lo, self.hi = float(lo), float(hi)
+        probe = clip_plane(np.zeros((1, 1), self.dtype), self.lo, self.hi)
+        self.dtype = probe.dtype
+        self.provenance = derive_provenance(
+            source, "window", {"lo": self.lo, "hi": self.hi},
+            f"values clipped to the window [{self.lo:g}, {self.hi:g}]")
+
+    def _read(self, k: int) -> np.ndarray:
+        return clip_plane(self.source.read_plane(k), self.lo, self.hi)
+
+
+class Cast(Stage):
+    """Convert to the output dtype (integers: round half to even, clip to range)."""
+
+    def __init__(self, source: PlaneSource, dtype: np.dtype | str) -> None:
+        super().__init__(source)
+        self.dtype = np.dtype(dtype)
+        rule = ("rounded half to even and clipped to its range" if self.dtype.kind in "iu"
+                else "converted")
+        self.provenance = derive_provenance(
+            source, "cast", {"from": np.dtype(source.dtype).name, "to": self.dtype.name},
+            f"values {rule}: {np.dtype(source.dtype).name} -> {self.dtype.name}")
+
+    def _read(self, k: int) -> np.ndarray:
+        return cast_plane(self.source.read_plane(k), self.dtype)
