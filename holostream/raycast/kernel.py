@@ -1,0 +1,603 @@
+"""The sweep kernel: advance the rays of a group of views through a slab of planes.
+
+This is the numerical core of the renderer (SPEC §5, DESIGN "The sweep"): plain
+functions over arrays, no storage and no scheduling.
+
+Sampling. A volume of ``Z`` planes has the global samples ``j = 0 … (Z − 1)·S``
+(``S`` = samples per voxel) at depths ``t_j = j / S`` plane units, ``z = t_j·sz``. Sample
+``j`` lies in the plane pair ``k = j // S`` with fraction ``w = (j − k·S) / S``; the last
+sample (``k = Z − 1``) uses plane ``Z − 1`` alone. A call of :func:`sweep_slab` with the
+planes ``[k0, k0 + P)`` processes the samples of the pairs ``k0 … k0 + P − 2`` (plus the
+last sample if the slab holds the last plane) that also lie in ``sample_range``; a
+whole render therefore visits slabs that overlap by one plane, front to back. Every
+position is computed from global indices, and state is rounded to float32 after every
+sample, so results are bit-identical however the work is split (views, rows, slabs,
+sample ranges).
+
+Per sample: the ray's ``x = x0 + col·dx + (z − z_c)·dxdz`` gives column ``i = floor(x/sx)``
+and fraction ``f``; opacity and colour are bilinear in ``(x, z)`` over the voxels
+``a1, a2`` (plane ``k``, columns ``i, i + 1``) and ``b1, b2`` (plane ``k + 1``); columns
+outside ``[0, X − 1]`` have opacity 0 and colour 0. With opacity correction
+``α_s = 1 − (1 − α)^(path/S)`` (``path`` = ray length per unit depth, so the exponent is
+``ℓ/sz`` for the segment ``ℓ = (sz/S)·path`` of one sample step); without it ``α_s = α``.
+Compositing is front to back, ``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 − A)·α_s``, and a ray
+is left alone once ``A ≥ a_max``.
+
+Work skipped without changing any result: rows and plane pairs that occupancy shows
+empty, columns whose rays cannot reach an occupied voxel, terminated rays, and samples
+whose four voxels have zero opacity. Voxel colours (:mod:`holostream.raycast.shading`)
+are computed on demand per view and kept only while the view's rays are between the
+two planes; the view-independent part (normal, diffuse terms, reflection vectors) is
+kept per row and plane for all views of an item.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from holostream.errors import ParameterError
+from holostream.raycast.camera import Camera
+from holostream.raycast.shading import GRADIENT_EPSILON, Shading
+
+DEFAULT_SLAB = 16
+"""Planes per :func:`sweep_slab` call in :func:`render_in_memory` (slabs overlap by one)."""
+
+
+def sample_count(planes: int, samples_per_voxel: int) -> int:
+    """Number of global sample depths of a volume: ``(planes − 1)·S + 1``."""
+    return (planes - 1) * samples_per_voxel + 1
+
+
+def occupancy_of(opacity: np.ndarray) -> np.ndarray:
+    """Per plane and row, the first and last column with opacity > 0, or (−1, −1): int32."""
+    nonzero = np.asarray(opacity) > 0
+    found = nonzero.any(axis=2)
+    first = np.where(found, nonzero.argmax(axis=2), -1)
+    last = np.where(found, nonzero.shape[2] - 1 - nonzero[:, :, ::-1].argmax(axis=2), -1)
+    return np.stack([first, last], axis=-1).astype(np.int32)
+
+
+# --------------------------------------------------------------------------- kernel
+
+
+@njit(cache=True, inline="always")
+def _power(x: float, n: float, n_int: int) -> float:
+    """``x ** n`` for ``x ≥ 0``; by repeated squaring when ``n`` is a whole number."""
+    if n_int < 0:
+        return x**n
+    result = 1.0
+    base = x
+    e = n_int
+    while e > 0:
+        if e & 1:
+            result *= base
+        base *= base
+        e >>= 1
+    return result
+
+
+@njit(cache=True)
+def _basis(
+    grad, kl, r, i, kg, y, sx, sz, lkind, lvec, lrgb, kd, slot, b_n, b_flag, b_dp, b_dm, b_r
+):
+    """View-independent shading of voxel (plane ``kl`` of the slab, row ``r``, column ``i``)."""
+    gx = np.float64(grad[kl, r, i, 0])
+    gy = np.float64(grad[kl, r, i, 1])
+    gz = np.float64(grad[kl, r, i, 2])
+    m = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if m < GRADIENT_EPSILON:
+        b_flag[slot, i] = 0
+        return
+    b_flag[slot, i] = 1
+    nx = gx / m
+    ny = gy / m
+    nz = gz / m
+    b_n[slot, i, 0] = nx
+    b_n[slot, i, 1] = ny
+    b_n[slot, i, 2] = nz
+    dp0 = 0.0
+    dp1 = 0.0
+    dp2 = 0.0
+    dm0 = 0.0
+    dm1 = 0.0
+    dm2 = 0.0
+    px = i * sx
+    pz = kg * sz
+    for li in range(lkind.shape[0]):
+        if lkind[li] == 0:
+            lx = lvec[li, 0]
+            ly = lvec[li, 1]
+            lz = lvec[li, 2]
+        else:
+            lx = lvec[li, 0] - px
+            ly = lvec[li, 1] - y
+            lz = lvec[li, 2] - pz
+            ll = math.sqrt(lx * lx + ly * ly + lz * lz)
+            if ll > 0.0:
+                lx /= ll
+                ly /= ll
+                lz /= ll
+        nl = nx * lx + ny * ly + nz * lz
+        b_r[slot, i, li, 0] = 2.0 * nl * nx - lx
+        b_r[slot, i, li, 1] = 2.0 * nl * ny - ly
+        b_r[slot, i, li, 2] = 2.0 * nl * nz - lz
+        if nl > 0.0:
+            dp0 += lrgb[li, 0] * kd * nl
+            dp1 += lrgb[li, 1] * kd * nl
+            dp2 += lrgb[li, 2] * kd * nl
+        elif nl < 0.0:
+            dm0 -= lrgb[li, 0] * kd * nl
+            dm1 -= lrgb[li, 1] * kd * nl
+            dm2 -= lrgb[li, 2] * kd * nl
+    b_dp[slot, i, 0] = dp0
+    b_dp[slot, i, 1] = dp1
+    b_dp[slot, i, 2] = dp2
+    b_dm[slot, i, 0] = dm0
+    b_dm[slot, i, 1] = dm1
+    b_dm[slot, i, 2] = dm2
+
+
+@njit(cache=True)
+def _colour(
+    slot, i, kg, vx, vy, vz, b_n, b_flag, b_dp, b_dm, b_r, lrgb, amb, kd, ks, nspec, n_int,
+    head, has_head, dc_on, dc_scale, dc_k, ep0, epx, epz, sx, sz, x_c, z_c,
+    use_tissue, t_idx, t_rgb, kl, r, cc,
+):
+    """Colour of a voxel for one view (eye direction ``V``) into ``cc[slot, i]``."""
+    c0 = amb[0]
+    c1 = amb[1]
+    c2 = amb[2]
+    if b_flag[slot, i] != 0:
+        nx = b_n[slot, i, 0]
+        ny = b_n[slot, i, 1]
+        nz = b_n[slot, i, 2]
+        nv = nx * vx + ny * vy + nz * vz
+        if nv < 0.0:
+            a0 = b_dm[slot, i, 0]
+            a1 = b_dm[slot, i, 1]
+            a2 = b_dm[slot, i, 2]
+        else:
+            a0 = b_dp[slot, i, 0]
+            a1 = b_dp[slot, i, 1]
+            a2 = b_dp[slot, i, 2]
+        for li in range(lrgb.shape[0]):
+            rv = b_r[slot, i, li, 0] * vx + b_r[slot, i, li, 1] * vy + b_r[slot, i, li, 2] * vz
+            if rv > 0.0 or n_int == 0 or nspec == 0.0:
+                s = ks * _power(max(rv, 0.0), nspec, n_int)
+                a0 += lrgb[li, 0] * s
+                a1 += lrgb[li, 1] * s
+                a2 += lrgb[li, 2] * s
+        if has_head:
+            anv = abs(nv)
+            rv = 2.0 * nv * nv - 1.0
+            s = kd * anv
+            if rv > 0.0 or n_int == 0 or nspec == 0.0:
+                s += ks * _power(max(rv, 0.0), nspec, n_int)
+            a0 += head[0] * s
+            a1 += head[1] * s
+            a2 += head[2] * s
+        if dc_on:
+            d_eye = ep0 + epx * (i * sx - x_c) + epz * (kg * sz - z_c)
+            f = dc_scale / (d_eye + dc_k)
+            a0 *= f
+            a1 *= f
+            a2 *= f
+        c0 += a0
+        c1 += a1
+        c2 += a2
+    if use_tissue:
+        t = t_idx[kl, r, i]
+        c0 *= t_rgb[t, 0]
+        c1 *= t_rgb[t, 1]
+        c2 *= t_rgb[t, 2]
+    cc[slot, i, 0] = c0
+    cc[slot, i, 1] = c1
+    cc[slot, i, 2] = c2
+
+
+@njit(cache=True)
+def _fill(
+    sl, col, kl, kg, epoch, r, y, vx, vy, vz, ep0, epx, epz, grad, sx, sz, x_c, z_c,
+    lkind, lvec, lrgb, amb, kd, ks, nspec, n_int, head, has_head, dc_on, dc_scale, dc_k,
+    use_tissue, t_idx, t_rgb, b_n, b_flag, b_dp, b_dm, b_r, b_stamp, cc, c_stamp,
+):
+    """Make ``cc[sl, col]`` the current view's colour of voxel (plane ``kg``, column ``col``)."""
+    if b_stamp[sl, col] != kg:
+        _basis(grad, kl, r, col, kg, y, sx, sz, lkind, lvec, lrgb, kd, sl, b_n, b_flag, b_dp,
+               b_dm, b_r)
+        b_stamp[sl, col] = kg
+    _colour(sl, col, kg, vx, vy, vz, b_n, b_flag, b_dp, b_dm, b_r, lrgb, amb, kd, ks, nspec,
+            n_int, head, has_head, dc_on, dc_scale, dc_k, ep0, epx, epz, sx, sz, x_c, z_c,
+            use_tissue, t_idx, t_rgb, kl, r, cc)
+    c_stamp[sl, col] = epoch
+
+
+@njit(cache=True, parallel=True)
+def _sweep(
+    color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
+    k0, r0, nz, sz, sy, sx,
+    x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
+    amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale, dc_k,
+    s_per, correct, a_max, j_lo, j_hi, vchunk, n_blocks,
+):
+    """Advance ``color``/``coverage`` through the slab; returns the samples composited."""
+    n_views = color.shape[0]
+    n_rows = color.shape[1]
+    width = color.shape[2]
+    n_planes = opac.shape[0]
+    nx_vox = opac.shape[2]
+    n_lights = lkind.shape[0]
+    last_plane = k0 + n_planes - 1
+    js = max(j_lo, k0 * s_per)
+    je = last_plane * s_per
+    if last_plane == nz - 1:
+        je += 1
+    je = min(je, j_hi)
+    counts = np.zeros(n_blocks, dtype=np.int64)
+    if je <= js:
+        return 0
+    n_groups = (n_views + vchunk - 1) // vchunk
+    n_items = n_rows * n_groups
+    k_first = js // s_per
+    k_last = (je - 1) // s_per
+    for b in prange(n_blocks):
+        b_n = np.zeros((2, nx_vox, 3))
+        b_flag = np.zeros((2, nx_vox), dtype=np.int8)
+        b_dp = np.zeros((2, nx_vox, 3))
+        b_dm = np.zeros((2, nx_vox, 3))
+        b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))
+        b_stamp = np.empty((2, nx_vox), dtype=np.int64)
+        cc = np.zeros((2, nx_vox, 3))
+        c_stamp = np.empty((2, nx_vox), dtype=np.int64)
+        live = np.empty((vchunk, 2), dtype=np.int64)
+        count = 0
+        epoch = 0
+        for item in range(b, n_items, n_blocks):
+            r = item // n_groups
+            va = (item % n_groups) * vchunk
+            vb = min(n_views, va + vchunk)
+            y = (r0 + r) * sy
+            b_stamp[:, :] = -1
+            c_stamp[:, :] = -1
+            for v in range(va, vb):
+                lo = 0
+                while lo < width and coverage[v, r, lo] >= a_max:
+                    lo += 1
+                hi = width - 1
+                while hi >= lo and coverage[v, r, hi] >= a_max:
+                    hi -= 1
+                live[v - va, 0] = lo
+                live[v - va, 1] = hi
+            for k in range(k_first, k_last + 1):
+                ka = k - k0
+                single = k == nz - 1
+                kb = ka if single else ka + 1
+                lo_col = occ[ka, r, 0]
+                hi_col = occ[ka, r, 1]
+                if not single:
+                    f2 = occ[kb, r, 0]
+                    l2 = occ[kb, r, 1]
+                    if f2 >= 0:
+                        if lo_col < 0:
+                            lo_col = f2
+                            hi_col = l2
+                        else:
+                            lo_col = min(lo_col, f2)
+                            hi_col = max(hi_col, l2)
+                if lo_col < 0:
+                    continue
+                j_start = max(js, k * s_per)
+                j_stop = min(je, (k + 1) * s_per)
+                slot_a = k & 1
+                slot_b = slot_a if single else (k + 1) & 1
+                kg_b = k if single else k + 1
+                x_lo = (lo_col - 1) * sx
+                x_hi = (hi_col + 1) * sx
+                for v in range(va, vb):
+                    live_lo = live[v - va, 0]
+                    live_hi = live[v - va, 1]
+                    if live_lo > live_hi:
+                        continue
+                    epoch += 1
+                    vx = veye[v, 0]
+                    vy = veye[v, 1]
+                    vz = veye[v, 2]
+                    expo = path[v] / s_per
+                    step = dxc[v]
+                    ep0 = eplane[v, 0]
+                    epx = eplane[v, 1]
+                    epz = eplane[v, 2]
+                    shade = (r, y, vx, vy, vz, ep0, epx, epz, grad, sx, sz, x_c, z_c, lkind,
+                             lvec, lrgb, amb, kd, ks, nspec, n_int, head, has_head, dc_on,
+                             dc_scale, dc_k, use_tissue, t_idx, t_rgb, b_n, b_flag, b_dp, b_dm,
+                             b_r, b_stamp, cc, c_stamp)
+                    for j in range(j_start, j_stop):
+                        w = (j - k * s_per) / s_per
+                        one = single or w == 0.0
+                        z = (j / s_per) * sz
+                        base = x0[v] + (z - z_c) * dxdz[v]
+                        c_lo = max(live_lo, math.floor((x_lo - base) / step) - 1)
+                        c_hi = min(live_hi, math.ceil((x_hi - base) / step) + 1)
+                        for c in range(c_lo, c_hi + 1):
+                            acc_a = np.float64(coverage[v, r, c])
+                            if acc_a >= a_max:
+                                continue
+                            fx = (base + c * step) / sx
+                            i = math.floor(fx)
+                            f = fx - i
+                            in1 = 0 <= i < nx_vox
+                            in2 = 0 <= i + 1 < nx_vox
+                            a1 = np.float64(opac[ka, r, i]) if in1 else 0.0
+                            a2 = np.float64(opac[ka, r, i + 1]) if in2 else 0.0
+                            b1 = 0.0
+                            b2 = 0.0
+                            if not one:
+                                b1 = np.float64(opac[kb, r, i]) if in1 else 0.0
+                                b2 = np.float64(opac[kb, r, i + 1]) if in2 else 0.0
+                            if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
+                                continue
+                            g = 1.0 - f
+                            if one:
+                                alpha = g * a1 + f * a2
+                            else:
+                                alpha = (1.0 - w) * (g * a1 + f * a2) + w * (g * b1 + f * b2)
+                            if alpha <= 0.0:
+                                continue
+                            if not correct:
+                                alpha_s = alpha
+                            elif alpha >= 1.0:
+                                alpha_s = 1.0
+                            else:
+                                alpha_s = -math.expm1(expo * math.log1p(-alpha))
+                            # the colours of the (up to) four voxels, computed on demand
+                            if in1 and c_stamp[slot_a, i] != epoch:
+                                _fill(slot_a, i, ka, k, epoch, *shade)
+                            if in2 and c_stamp[slot_a, i + 1] != epoch:
+                                _fill(slot_a, i + 1, ka, k, epoch, *shade)
+                            if not one:
+                                if in1 and c_stamp[slot_b, i] != epoch:
+                                    _fill(slot_b, i, kb, kg_b, epoch, *shade)
+                                if in2 and c_stamp[slot_b, i + 1] != epoch:
+                                    _fill(slot_b, i + 1, kb, kg_b, epoch, *shade)
+                            t = (1.0 - acc_a) * alpha_s
+                            for ch in range(3):
+                                ca1 = cc[slot_a, i, ch] if in1 else 0.0
+                                ca2 = cc[slot_a, i + 1, ch] if in2 else 0.0
+                                if one:
+                                    cs = g * ca1 + f * ca2
+                                else:
+                                    cb1 = cc[slot_b, i, ch] if in1 else 0.0
+                                    cb2 = cc[slot_b, i + 1, ch] if in2 else 0.0
+                                    cs = (1.0 - w) * (g * ca1 + f * ca2) + w * (g * cb1 + f * cb2)
+                                color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
+                            coverage[v, r, c] = np.float32(acc_a + t)
+                            count += 1
+                    while live_lo <= live_hi and coverage[v, r, live_lo] >= a_max:
+                        live_lo += 1
+                    while live_hi >= live_lo and coverage[v, r, live_hi] >= a_max:
+                        live_hi -= 1
+                    live[v - va, 0] = live_lo
+                    live[v - va, 1] = live_hi
+        counts[b] = count
+    return counts.sum()
+
+
+# --------------------------------------------------------------------------- wrappers
+
+
+def _f32(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    out = np.ascontiguousarray(array, dtype=np.float32)
+    if out.shape != shape:
+        raise ParameterError(f"{name} must have shape {shape}, not {out.shape}")
+    return out
+
+
+def _state(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    if not isinstance(array, np.ndarray) or array.dtype != np.float32:
+        raise ParameterError(f"{name} state must be a float32 array")
+    if array.shape != shape or not array.flags.c_contiguous or not array.flags.writeable:
+        raise ParameterError(f"{name} state must be a writeable C-contiguous array of {shape}")
+    return array
+
+
+def _shading_arrays(shading: Shading, centre: np.ndarray) -> dict[str, object]:
+    """Pack a :class:`Shading` into the kernel's flat parameters."""
+    mat = shading.material
+    head = np.zeros(3)
+    kinds, rgbs, vecs = [], [], []
+    for light in shading.lights:
+        if light.kind == "headlight":
+            head += light.colour
+            continue
+        vec = np.asarray(light.vector, dtype=np.float64)
+        if light.kind == "directional":
+            kinds.append(0)
+            vecs.append(vec / np.linalg.norm(vec))
+        else:
+            kinds.append(1)
+            vecs.append(centre + vec)
+        rgbs.append(light.colour)
+    n = float(mat.n)
+    return {
+        "amb": np.asarray(shading.ambient, dtype=np.float64) * mat.k_a,
+        "kd": float(mat.k_d),
+        "ks": float(mat.k_s),
+        "nspec": n,
+        "n_int": int(n) if n.is_integer() and n <= 1024 else -1,
+        "head": head,
+        "has_head": any(light.kind == "headlight" for light in shading.lights),
+        "lkind": np.asarray(kinds, dtype=np.int64),
+        "lrgb": np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
+        "lvec": np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
+    }
+
+
+def sweep_slab(
+    color: np.ndarray,
+    coverage: np.ndarray,
+    opacity: np.ndarray,
+    gradient: np.ndarray,
+    occupancy: np.ndarray,
+    *,
+    first_plane: int,
+    first_row: int,
+    volume_shape: Sequence[int],
+    spacing: Sequence[float],
+    camera: Camera,
+    shading: Shading,
+    samples_per_voxel: int = 2,
+    opacity_correction: bool = True,
+    a_max: float = 0.98,
+    sample_range: tuple[int, int] | None = None,
+    data: np.ndarray | None = None,
+) -> int:
+    """Advance the state of ``camera``'s views for a band of rows through a slab of planes.
+
+    ``color`` (V, H, W, 3) and ``coverage`` (V, H, W) are float32 C-contiguous and updated
+    in place; ``opacity`` (P, H, X), ``gradient`` (P, H, X, 3), ``occupancy`` (P, H, 2) and
+    ``data`` (P, H, X, only for tissue colours) hold the planes
+    ``first_plane … first_plane + P − 1`` and rows ``first_row … first_row + H − 1`` of a
+    volume of ``volume_shape`` (Z, Y, X). Processes the samples of ``sample_range``
+    (global indices, default all) whose plane pairs lie in the slab, and returns how
+    many samples it composited. The hot loop is the numba kernel ``_sweep``.
+    """
+    nz, ny, nx = (int(v) for v in volume_shape)
+    sz, sy, sx = (float(v) for v in spacing)
+    opacity = np.ascontiguousarray(opacity, dtype=np.float32)
+    if opacity.ndim != 3 or opacity.shape[2] != nx:
+        raise ParameterError(f"opacity slab must be (P, H, {nx}), not {opacity.shape}")
+    n_planes, n_rows, _ = opacity.shape
+    if not (first_plane >= 0 and first_plane + n_planes <= nz and n_planes >= 1):
+        raise ParameterError(f"slab planes [{first_plane}, {first_plane + n_planes}) ∉ [0, {nz})")
+    if not (first_row >= 0 and first_row + n_rows <= ny):
+        raise ParameterError(f"slab rows [{first_row}, {first_row + n_rows}) ∉ [0, {ny})")
+    gradient = _f32("gradient slab", gradient, (n_planes, n_rows, nx, 3))
+    occupancy = np.ascontiguousarray(occupancy, dtype=np.int32)
+    if occupancy.shape != (n_planes, n_rows, 2):
+        raise ParameterError(f"occupancy slab must be {(n_planes, n_rows, 2)}")
+    n_views, width = camera.views, camera.width
+    _state("color", color, (n_views, n_rows, width, 3))
+    _state("coverage", coverage, (n_views, n_rows, width))
+    s_per = int(samples_per_voxel)
+    if s_per < 1 or s_per != samples_per_voxel:
+        raise ParameterError(
+            f"samples_per_voxel must be a whole number ≥ 1, not {samples_per_voxel!r}"
+        )
+    if not (0.0 < a_max <= 1.0):
+        raise ParameterError(f"a_max must lie in (0, 1], not {a_max!r}")
+    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    packed = _shading_arrays(shading, centre)
+    if shading.tissue_colours:
+        if data is None:
+            raise ParameterError("tissue colours need the data values of the slab")
+        if np.shape(data) != opacity.shape:
+            raise ParameterError(f"data slab must have shape {opacity.shape}")
+        t_idx = shading.tissue_index(data)
+        t_rgb = shading.tissue_table()[1]
+    else:
+        t_idx = np.zeros((1, 1, 1), dtype=np.int32)
+        t_rgb = np.ones((1, 3))
+    dc_k = -1.0 if shading.depth_cue_k is None else float(shading.depth_cue_k)
+    if dc_k >= 0.0:
+        _check_depth_cue(camera, nz, sz, nx, sx, dc_k)
+    threads = numba.get_num_threads()
+    per_row = max(1, (n_views * n_rows) // (8 * threads))
+    vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
+    n_items = n_rows * -(-n_views // vchunk)
+    n_blocks = max(1, min(n_items, 8 * threads))
+    count = _sweep(
+        color, coverage, opacity, gradient, occupancy, t_idx, t_rgb, bool(shading.tissue_colours),
+        int(first_plane), int(first_row), nz, sz, sy, sx,
+        camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane, camera.path,
+        float(camera.z_c), float(camera.x_c),
+        packed["amb"], packed["kd"], packed["ks"], packed["nspec"], packed["n_int"],
+        packed["head"], packed["has_head"], packed["lkind"], packed["lrgb"], packed["lvec"],
+        dc_k >= 0.0, camera.viewing_distance + max(dc_k, 0.0), max(dc_k, 0.0),
+        s_per, bool(opacity_correction), float(a_max), int(j_lo), int(j_hi), vchunk, n_blocks,
+    )
+    return int(count)
+
+
+def _check_depth_cue(camera: Camera, nz: int, sz: float, nx: int, sx: float, k: float) -> None:
+    xs = np.array([0.0, (nx - 1) * sx]) - camera.x_c
+    zs = np.array([0.0, (nz - 1) * sz]) - camera.z_c
+    ep = camera.eye_plane
+    near = ep[:, 0] + np.minimum(ep[:, 1] * xs[0], ep[:, 1] * xs[1])
+    near = near + np.minimum(ep[:, 2] * zs[0], ep[:, 2] * zs[1])
+    if np.any(near + k <= 0):
+        raise ParameterError("depth cueing: the volume reaches the eye; increase viewing_distance")
+
+
+def render_in_memory(
+    opacity: np.ndarray,
+    gradient: np.ndarray,
+    occupancy: np.ndarray | None,
+    spacing: Sequence[float],
+    camera: Camera,
+    shading: Shading,
+    samples_per_voxel: int = 2,
+    opacity_correction: bool = True,
+    a_max: float = 0.98,
+    init: tuple[np.ndarray, np.ndarray] | None = None,
+    rows: tuple[int, int] | None = None,
+    views: Sequence[int] | None = None,
+    slab: int | None = DEFAULT_SLAB,
+    data: np.ndarray | None = None,
+    sample_range: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Render volumes held in memory by sweeping slabs of ``slab`` planes front to back.
+
+    Returns ``(color (V, H, W, 3), coverage (V, H, W))`` float32 for the chosen ``views``
+    (indices into ``camera``, default all) and the row band ``rows = (start, stop)``
+    (default all rows), starting from ``init`` (copied) or zeros. ``slab=None`` sweeps
+    the whole volume in one call; ``occupancy=None`` computes it.
+    """
+    opacity = np.asarray(opacity)
+    if opacity.ndim != 3:
+        raise ParameterError(f"opacity must be a (Z, Y, X) volume, not {opacity.shape}")
+    nz, ny, nx = opacity.shape
+    if camera.height != ny:
+        raise ParameterError(f"camera has {camera.height} rows but the volume {ny}")
+    if occupancy is None:
+        occupancy = occupancy_of(opacity)
+    r0, r1 = (0, ny) if rows is None else (int(rows[0]), int(rows[1]))
+    if not 0 <= r0 < r1 <= ny:
+        raise ParameterError(f"row band {rows!r} must lie within [0, {ny})")
+    cam = camera if views is None else camera.select(views)
+    shape = (cam.views, r1 - r0, cam.width)
+    if init is None:
+        color = np.zeros((*shape, 3), dtype=np.float32)
+        coverage = np.zeros(shape, dtype=np.float32)
+    else:
+        color = np.array(init[0], dtype=np.float32, order="C", copy=True)
+        coverage = np.array(init[1], dtype=np.float32, order="C", copy=True)
+        if color.shape != (*shape, 3) or coverage.shape != shape:
+            raise ParameterError(f"init must be colour {(*shape, 3)} and coverage {shape}")
+    step = nz if slab is None else int(slab)
+    if step < 2 and nz > 1:
+        raise ParameterError(f"slab must hold at least 2 planes, not {slab!r}")
+    s_per = int(samples_per_voxel)
+    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
+    k0 = 0
+    while True:
+        k1 = min(nz, k0 + step)
+        last = (k1 - 1) * s_per + (1 if k1 == nz else 0)
+        if k0 * s_per < j_hi and last > j_lo:
+            sweep_slab(
+                color, coverage, opacity[k0:k1, r0:r1], gradient[k0:k1, r0:r1],
+                occupancy[k0:k1, r0:r1], first_plane=k0, first_row=r0,
+                volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
+                samples_per_voxel=samples_per_voxel, opacity_correction=opacity_correction,
+                a_max=a_max, sample_range=(j_lo, j_hi),
+                data=None if data is None else data[k0:k1, r0:r1],
+            )
+        if k1 == nz:
+            break
+        k0 = k1 - 1
+    return color, coverage
