@@ -174,6 +174,77 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- gradient, classify
+
+def _add_gradient(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("gradient", help="compute the gradient volume of a store",
+                       description="Compute (or confirm current) the gradient volume: "
+                       "grey-level gradients in value per mm, one plane per chunk.")
+    p.add_argument("store")
+    p.add_argument("--config", help="TOML parameter file; its [gradient] table")
+    p.add_argument("--method", choices=["central", "forward"])
+    p.add_argument("--smooth", type=int, choices=[3, 5], help="3-D box smoothing")
+    p.add_argument("--gradient-dtype", dest="dtype", choices=["float32", "float16"])
+    p.add_argument("--force", action="store_true", help="recompute even if current")
+    p.set_defaults(func=_cmd_gradient)
+
+
+def _gradient_params(args: argparse.Namespace) -> Any:
+    from holostream.raycast.derive import GradientParams
+
+    cfg = load_config(args.config, "gradient")
+    for key in ("method", "smooth", "dtype"):
+        if getattr(args, key, None) is not None:
+            cfg[key] = getattr(args, key)
+    return GradientParams.from_dict(cfg)
+
+
+def _cmd_gradient(args: argparse.Namespace) -> int:
+    from holostream.raycast.derive import compute_gradient
+
+    done = compute_gradient(args.store, _gradient_params(args), force=args.force,
+                            progress=not args.quiet)
+    print("gradient computed" if done else "gradient is current; nothing to do")
+    return 0
+
+
+def _add_classify(sub: argparse._SubParsersAction) -> None:
+    from holostream.raycast.transfer import PRESETS
+
+    p = sub.add_parser("classify", help="compute the opacity volume of a store",
+                       description="Map values to opacities (piecewise-linear breakpoints) "
+                       "scaled by gradient magnitude; records per-row occupancy for the "
+                       "renderer. Computes the gradient first if missing or stale.")
+    p.add_argument("store")
+    p.add_argument("--config", help="TOML parameter file; its [classify] table")
+    p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
+    p.add_argument("--preset", choices=sorted(PRESETS), help="a mapping from the thesis")
+    p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
+    p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
+    p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
+    p.add_argument("--force", action="store_true", help="recompute even if current")
+    p.set_defaults(func=_cmd_classify)
+
+
+def _cmd_classify(args: argparse.Namespace) -> int:
+    from holostream.raycast.derive import ClassifyParams, classify
+
+    cfg = load_config(args.config, "classify")
+    if args.preset and args.tf:
+        raise ParameterError("give --tf or --preset, not both")
+    if args.preset or args.tf:
+        cfg["tf"] = args.preset or args.tf
+    for key in ("gradient_scale", "percentile", "smooth_opacity"):
+        if getattr(args, key) is not None:
+            cfg[key] = getattr(args, key)
+    params = ClassifyParams.from_dict(cfg)
+    result = classify(args.store, params, force=args.force, progress=not args.quiet)
+    g = "off" if result.g_ref is None else f"{result.g_ref:.6g} per mm"
+    state = "computed" if result.opacity_computed else "current; nothing to do"
+    print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")
+    return 0
+
+
 # ---------------------------------------------------------------- demo
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
@@ -192,7 +263,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------- main
 
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_demo, _add_ingest, _add_info]
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -247,7 +247,7 @@ class VolumeStore:
         return arr
 
     def has(self, name: str) -> bool:
-        return name in set(self.group.array_keys())
+        return (self.path / name / "zarr.json").is_file()
 
     def read_plane(self, k: int, name: str = "data") -> np.ndarray:
         """Plane ``k`` of an array (``(Y, X)`` or ``(Y, X, 3)`` for gradients)."""
@@ -271,19 +271,33 @@ class VolumeStore:
 
     def status(self) -> list[ArrayStatus]:
         """Every array with whether it is current: a derived array records its inputs'
-        keys (``inputs``) and is stale when any input's key has changed since."""
-        out = []
-        for name in sorted(self.group.array_keys(), key=_array_order):
-            arr = self.array(name)
-            attrs = dict(arr.attrs)
-            current, reason = True, ""
-            if not attrs.get("complete", False):
-                current, reason = False, "incomplete"
-            for inp, key in attrs.get("inputs", {}).items():
+        keys (``inputs``) and is stale when any input's key has changed since, or when an
+        input is itself stale."""
+        names = [n for n in self.group.array_keys() if not n.startswith("_")]
+        attrs = {n: dict(self.array(n).attrs) for n in names}
+        verdict: dict[str, tuple[bool, str]] = {}
+
+        def judge(name: str, seen: tuple[str, ...] = ()) -> tuple[bool, str]:
+            if name in verdict:
+                return verdict[name]
+            if name not in attrs or name in seen:
+                return False, f"{name} missing"
+            a = attrs[name]
+            result = (True, "") if a.get("complete", name == "data") else (False, "incomplete")
+            for inp, key in a.get("inputs", {}).items():
                 if self.key_of(inp) != key:
-                    current, reason = False, f"stale: {inp} changed"
-            out.append(ArrayStatus(name, tuple(arr.shape), str(arr.dtype), attrs.get("key"),
-                                   current, reason))
+                    result = (False, f"stale: {inp} changed")
+                elif not judge(inp, (*seen, name))[0]:
+                    result = (False, f"stale: {inp} is stale")
+            verdict[name] = result
+            return result
+
+        out = []
+        for name in sorted(names, key=_array_order):
+            arr = self.array(name)
+            current, reason = judge(name)
+            out.append(ArrayStatus(name, tuple(arr.shape), str(arr.dtype),
+                                   attrs[name].get("key"), current, reason))
         return out
 
 

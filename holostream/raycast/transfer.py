@@ -1,0 +1,152 @@
+"""Transfer functions (SPEC §3): grey level → opacity, scaled by gradient magnitude."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from holostream.errors import ParameterError
+
+#: the thesis's mappings (SPEC §3 table)
+PRESETS: dict[str, str] = {
+    "ct-bone": "0:0,1200:0,1300:1,3000:1,4000:0",
+    "mri-opaque-heart": "0:0,80:0,90:0.5,100:1,255:1",
+    "mri-transparent-heart": "0:0,80:0,90:0.0015,255:0.0015",
+    "binary-cube": "254:0,255:0.08",
+}
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """Piecewise-linear ``value → opacity`` through increasing breakpoints, 0 outside
+    their range. ``colors`` optionally gives a tissue colour per value range
+    ``(lo, hi, (r, g, b))`` for the shader."""
+
+    points: tuple[tuple[float, float], ...]
+    colors: tuple[tuple[float, float, tuple[float, float, float]], ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if not self.points:
+            raise ParameterError("the transfer function is empty: give value:opacity pairs")
+        values = [p[0] for p in self.points]
+        for a, b in zip(values, values[1:], strict=False):
+            if not b > a:
+                raise ParameterError(f"transfer function breakpoints must increase: {a:g} is "
+                                     f"followed by {b:g}")
+        for v, a in self.points:
+            if not (np.isfinite(v) and 0.0 <= a <= 1.0):
+                raise ParameterError(f"transfer function opacity {a:g} at value {v:g} is "
+                                     "outside [0, 1]")
+        for lo, hi, rgb in self.colors:
+            if not hi > lo or len(rgb) != 3 or not all(0.0 <= c <= 1.0 for c in rgb):
+                raise ParameterError(f"tissue colour range {lo:g}..{hi:g} {rgb} is invalid "
+                                     "(need lo < hi and three components in [0, 1])")
+
+    @classmethod
+    def parse(cls, text: str) -> TransferFunction:
+        """``"0:0,1200:0,1300:1,3000:1,4000:0"``, or a preset name."""
+        text = PRESETS.get(text.strip(), text)
+        pts = []
+        for part in filter(None, (p.strip() for p in text.split(","))):
+            try:
+                v, a = part.split(":")
+                pts.append((float(v), float(a)))
+            except ValueError:
+                raise ParameterError(f"transfer function: cannot read {part!r} as "
+                                     "value:opacity") from None
+        return cls(tuple(pts))
+
+    @classmethod
+    def from_value(cls, value: Any, colors: Any = None) -> TransferFunction:
+        """From a string, a preset name, or a TOML list of ``[value, opacity]`` pairs."""
+        tf = cls.parse(value) if isinstance(value, str) else cls(
+            tuple((float(v), float(a)) for v, a in _pairs(value)))
+        if colors:
+            try:
+                cols = tuple((float(lo), float(hi), tuple(float(c) for c in rgb))
+                             for lo, hi, rgb in colors)
+            except (TypeError, ValueError):
+                raise ParameterError("tissue colours must be [lo, hi, [r, g, b]] triples") from None
+            tf = cls(tf.points, cols)  # type: ignore[arg-type]
+        return tf
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        """``α_tf`` of an array of values, float32."""
+        xs = np.array([p[0] for p in self.points])
+        ys = np.array([p[1] for p in self.points])
+        v = np.asarray(values, np.float64)
+        out = np.interp(v, xs, ys, left=0.0, right=0.0)
+        out[(v < xs[0]) | (v > xs[-1])] = 0.0
+        return out.astype(np.float32)
+
+    def to_attrs(self) -> dict[str, Any]:
+        return {"points": [list(p) for p in self.points],
+                "colors": [[lo, hi, list(rgb)] for lo, hi, rgb in self.colors]}
+
+    def text(self) -> str:
+        return ",".join(f"{v:g}:{a:g}" for v, a in self.points)
+
+
+def _pairs(value: Any) -> Sequence[Sequence[float]]:
+    try:
+        pairs = [tuple(p) for p in value]
+        if not all(len(p) == 2 for p in pairs):
+            raise ValueError
+        return pairs
+    except (TypeError, ValueError):
+        raise ParameterError("transfer function: expected a list of [value, opacity] "
+                             "pairs") from None
+
+
+def gradient_scale(gmag: np.ndarray, g_ref: float | None) -> np.ndarray:
+    """``min(1, |∇d| / g_ref)``, or ones when gradient scaling is off (``None``)."""
+    if g_ref is None:
+        return np.ones(gmag.shape, np.float32)
+    return np.minimum(np.float32(1.0), gmag / np.float32(g_ref))
+
+
+def opacity_plane(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction,
+                  g_ref: float | None) -> np.ndarray:
+    """``α = clamp(min(1, |∇d|/g_ref) · α_tf(d), 0, 1)`` for one plane, float32."""
+    return np.clip(gradient_scale(gmag, g_ref) * tf(values), 0.0, 1.0).astype(np.float32)
+
+
+def occupancy_rows(opacity: np.ndarray) -> np.ndarray:
+    """Per row of an opacity plane, the first and last column with opacity > 0, or
+    ``(-1, -1)``: int32 ``(Y, 2)``."""
+    nz = opacity > 0
+    any_ = nz.any(axis=1)
+    first = np.where(any_, nz.argmax(axis=1), -1)
+    last = np.where(any_, opacity.shape[1] - 1 - nz[:, ::-1].argmax(axis=1), -1)
+    return np.stack([first, last], axis=1).astype(np.int32)
+
+
+#: log-spaced bins of |∇d| for the g_ref percentile: 0.2 % wide, 1e-6 .. 1e9
+GMAG_EDGES = np.concatenate([[0.0], np.geomspace(1e-6, 1e9, 16001)])
+
+
+def gmag_histogram(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction) -> np.ndarray:
+    """Counts of ``|∇d|`` in :data:`GMAG_EDGES` over voxels where ``α_tf > 0``."""
+    sel = gmag[tf(values) > 0]
+    return np.histogram(sel, bins=GMAG_EDGES)[0].astype(np.int64)
+
+
+def percentile_from_histogram(counts: np.ndarray, q: float) -> float | None:
+    """The ``q``-th percentile (0..100) of the histogrammed magnitudes, interpolated
+    log-linearly inside its bin; ``None`` when the histogram is empty."""
+    total = int(counts.sum())
+    if total == 0:
+        return None
+    cum = np.cumsum(counts)
+    target = q / 100.0 * total
+    i = int(np.searchsorted(cum, target, side="left"))
+    i = min(i, len(counts) - 1)
+    before = cum[i - 1] if i > 0 else 0
+    frac = (target - before) / max(counts[i], 1)
+    lo, hi = GMAG_EDGES[i], GMAG_EDGES[i + 1]
+    if lo <= 0:
+        return float(hi * frac)
+    return float(lo * (hi / lo) ** frac)

@@ -1,0 +1,114 @@
+"""Derived arrays of a volume store (gradient, opacity, occupancy), written atomically.
+
+A derived array is written under a temporary name inside the store and renamed over the
+old one only when complete, so a failure (bad parameters, full disk, Ctrl-C) leaves the
+previous array intact and current. Each array records its key, its inputs' keys and its
+parameters; :meth:`VolumeStore.status` compares them to tell current from stale.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+
+from holostream.errors import StoreError
+from holostream.store.volume import VolumeStore, blosc
+
+
+def derive_key(kind: str, inputs: dict[str, str | None], params: dict[str, Any]) -> str:
+    """The key of a derived array: a hash of its inputs' keys and its parameters."""
+    doc = json.dumps({"kind": kind, "inputs": inputs, "params": params}, sort_keys=True,
+                     default=str)
+    return hashlib.sha256(doc.encode()).hexdigest()[:32]
+
+
+def check_writable(store: VolumeStore) -> None:
+    """Refuse early, with a clear message, a store whose folder cannot take new files."""
+    try:
+        fd, probe = tempfile.mkstemp(dir=store.path, prefix=".holostream-probe-")
+    except OSError as exc:
+        raise StoreError(f"the store is read-only ({exc.strerror}); derived arrays cannot be "
+                         "written", store.path) from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+class DerivedWriter:
+    """``with DerivedWriter(store, "opacity", ...) as arrays: ...write into arrays[name]``.
+
+    Several arrays may be written together (opacity with occupancy): all are published
+    at the end, or none.
+    """
+
+    def __init__(self, store: VolumeStore, specs: dict[str, dict[str, Any]],
+                 compressor: str = "lz4") -> None:
+        self.store = store
+        self.specs = specs
+        self.compressor = compressor
+        self.tag = uuid.uuid4().hex[:8]
+        self.arrays: dict[str, zarr.Array] = {}
+
+    def _tmp_name(self, name: str) -> str:
+        return f"_partial_{name}_{self.tag}"
+
+    def __enter__(self) -> dict[str, zarr.Array]:
+        check_writable(self.store)
+        try:
+            for name, spec in self.specs.items():
+                dtype = np.dtype(spec["dtype"])
+                self.arrays[name] = self.store.group.create_array(
+                    self._tmp_name(name), shape=spec["shape"], chunks=spec["chunks"],
+                    dtype=dtype, fill_value=spec.get("fill_value", 0),
+                    compressors=blosc(spec.get("compressor", self.compressor), dtype.itemsize),
+                    dimension_names=spec.get("dims"))
+        except BaseException as exc:
+            self._cleanup()
+            if isinstance(exc, OSError):
+                raise _os_error(exc, self.store.path) from exc
+            raise
+        return self.arrays
+
+    def _cleanup(self) -> None:
+        for name in self.specs:
+            shutil.rmtree(self.store.path / self._tmp_name(name), ignore_errors=True)
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is not None:
+            self._cleanup()
+            if isinstance(exc, OSError):
+                raise _os_error(exc, self.store.path) from exc
+            return
+        try:
+            for name, spec in self.specs.items():
+                self.arrays[name].attrs.update({**spec.get("attrs", {}), "key": spec["key"],
+                                                "inputs": spec.get("inputs", {}),
+                                                "params": spec.get("params", {}),
+                                                "complete": True})
+            for name in self.specs:
+                final = self.store.path / name
+                trash = self.store.path / f"_old_{name}_{self.tag}"
+                if final.exists():
+                    final.rename(trash)
+                (self.store.path / self._tmp_name(name)).rename(final)
+                shutil.rmtree(trash, ignore_errors=True)
+        except OSError as err:
+            self._cleanup()
+            raise _os_error(err, self.store.path) from err
+
+
+def _os_error(exc: OSError, where: Path) -> StoreError:
+    if exc.errno == errno.ENOSPC:
+        return StoreError("the disk is full; the previous arrays are intact", where)
+    if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return StoreError(f"the store is read-only ({exc.strerror})", where)
+    return StoreError(f"cannot write derived array: {exc.strerror or exc}", where)
