@@ -52,7 +52,7 @@ def vol() -> np.ndarray:
 
 def test_central_gradient_matches_numpy_incl_borders(tmp_path: Path, vol: np.ndarray) -> None:
     path = _store(tmp_path, vol)
-    assert compute_gradient(path, progress=False)
+    assert compute_gradient(path, progress=False)[0]
     got = open_volume(path).array("gradient")[:]
     np.testing.assert_allclose(got, _numpy_gradient(vol), rtol=1e-6, atol=1e-3)
 

@@ -11,7 +11,6 @@ of the stored float32 gradient.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -105,62 +104,107 @@ def _known(cls: type, d: dict[str, Any], section: str) -> dict[str, Any]:
     return d
 
 
-# ---------------------------------------------------------------- graph pieces
+# ---------------------------------------------------------------- kernels on windows
 
-def _shift(arr: da.Array, j: int) -> da.Array:
-    """``arr[clip(k + j)]`` along axis 0, with the same plane chunks."""
-    if j == 0:
-        return arr
-    nz = arr.shape[0]
-    idx = np.clip(np.arange(nz) + j, 0, nz - 1)
-    return arr[idx].rechunk(arr.chunks)
-
-
-def _window(arr: da.Array, radius: int) -> list[da.Array]:
-    return [_shift(arr, j) for j in range(-radius, radius + 1)]
+def plan_slabs(nz: int, plane_voxels: int, budget: int = 32 << 20) -> list[tuple[int, int]]:
+    """Split ``nz`` planes into slabs of consecutive planes, one task each, so that one
+    task's working set (data, gradients, opacities of its planes; ~28 bytes a voxel)
+    stays near ``budget`` bytes."""
+    size = int(np.clip(budget // max(plane_voxels * 28, 1), 1, 32))
+    return [(k0, min(k0 + size, nz)) for k0 in range(0, nz, size)]
 
 
-def _gradient_block(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, *, nz: int,
-                    spacing: tuple[float, float, float], method: str,
-                    block_info: dict | None = None) -> np.ndarray:
-    k0 = block_info[None]["array-location"][0][0] if block_info else 0
-    return np.stack([gradient_plane(prev[i], cur[i], nxt[i], k0 + i, nz, spacing, method)
-                     for i in range(cur.shape[0])])
+def _clamp(k: int, nz: int) -> int:
+    return min(max(k, 0), nz - 1)
 
 
-def _box_block(*window: np.ndarray, size: int) -> np.ndarray:
-    return np.stack([box_plane([w[i] for w in window], size) for i in range(window[0].shape[0])])
+def gradient_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
+                    spacing: tuple[float, float, float], params: GradientParams) -> np.ndarray:
+    """Gradients of planes ``k0:k1`` from ``window`` = data planes ``a:a+len(window)``,
+    which must hold planes ``k0 - 1 - r .. k1 + r`` (clamped to the volume; ``r`` the
+    smoothing radius). ``(k1 - k0, Y, X, 3)`` float32."""
+    r = (params.smooth or 1) // 2
+    plane = lambda k: window[_clamp(k, nz) - a]  # noqa: E731
+    raw = {k: gradient_plane(plane(k - 1), plane(k), plane(k + 1), k, nz, spacing,
+                             params.method)
+           for k in range(max(k0 - r, 0), min(k1 + r, nz))}
+    if not params.smooth:
+        return np.stack([raw[k] for k in range(k0, k1)])
+    return np.stack([box_plane([raw[_clamp(j, nz)] for j in range(k - r, k + r + 1)],
+                               params.smooth) for k in range(k0, k1)])
 
 
-def gradient_graph(data: da.Array, spacing: tuple[float, float, float],
-                   params: GradientParams) -> da.Array:
-    """The lazy gradient volume (Z, Y, X, 3) float32 over plane chunks of ``data``."""
-    nz, ny, nx = data.shape
-    prev, cur, nxt = _window(data, 1)
-    grad = da.map_blocks(_gradient_block, prev, cur, nxt, nz=nz, spacing=tuple(spacing),
-                         method=params.method, dtype=np.float32, new_axis=3,
-                         chunks=(cur.chunks[0], (ny,), (nx,), (3,)))
-    if params.smooth:
-        grad = da.map_blocks(_box_block, *_window(grad, params.smooth // 2),
-                             size=params.smooth, dtype=np.float32)
-    return grad
+def opacity_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
+                   spacing: tuple[float, float, float], gparams: GradientParams,
+                   params: ClassifyParams, g_ref: float | None) -> np.ndarray:
+    """Opacities of planes ``k0:k1`` (smoothed if asked) from data planes ``a:...``."""
+    ro = (params.smooth_opacity or 1) // 2
+    lo, hi = max(k0 - ro, 0), min(k1 + ro, nz)
+    mags = magnitude(gradient_window(window, a, lo, hi, nz, spacing, gparams))
+    ops = {k: opacity_plane(window[k - a], mags[k - lo], params.tf, g_ref)
+           for k in range(lo, hi)}
+    if not params.smooth_opacity:
+        return np.stack([ops[k] for k in range(k0, k1)])
+    return np.stack([box_plane([ops[_clamp(j, nz)] for j in range(k - ro, k + ro + 1)],
+                               params.smooth_opacity) for k in range(k0, k1)])
 
 
-def _hist_block(values: np.ndarray, grad: np.ndarray, *, tf: TransferFunction) -> np.ndarray:
-    return gmag_histogram(values, magnitude(grad), tf)
+def _halo(gparams: GradientParams, cparams: ClassifyParams | None = None) -> int:
+    """Data planes needed on each side of a slab."""
+    return 1 + (gparams.smooth or 0) // 2 + ((cparams.smooth_opacity or 0) // 2 if cparams else 0)
 
 
-def _opacity_block(values: np.ndarray, grad: np.ndarray, *, tf: TransferFunction,
-                   g_ref: float | None) -> np.ndarray:
-    return opacity_plane(values, magnitude(grad), tf, g_ref)
+def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
+    import zarr
+
+    data = zarr.open_array(f"{store}/data", mode="r")
+    nz = data.shape[0]
+    a, b = max(k0 - halo, 0), min(k1 + halo, nz)
+    return np.asarray(data[a:b]), a
 
 
-def _occupancy_block(opacity: np.ndarray) -> np.ndarray:
-    return np.stack([occupancy_rows(p) for p in opacity])
+# ---------------------------------------------------------------- tasks: paths in, small out
+
+def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
+                   spacing: tuple[float, float, float], gparams: GradientParams,
+                   tf: TransferFunction | None) -> np.ndarray | None:
+    import zarr
+
+    window, a = _read_window(store, k0, k1, _halo(gparams))
+    grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
+    zarr.open_array(f"{store}/{target}", mode="r+")[k0:k1] = grads.astype(gparams.dtype)
+    if tf is None:
+        return None
+    return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
 
 
-def _plane_max_block(opacity: np.ndarray) -> np.ndarray:
-    return opacity.reshape(opacity.shape[0], -1).max(axis=1)
+def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, float, float],
+               gparams: GradientParams, tf: TransferFunction) -> np.ndarray:
+    window, a = _read_window(store, k0, k1, _halo(gparams))
+    grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
+    return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+
+
+def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int,
+                  spacing: tuple[float, float, float], gparams: GradientParams,
+                  params: ClassifyParams, g_ref: float | None) -> None:
+    import zarr
+
+    window, a = _read_window(store, k0, k1, _halo(gparams, params))
+    ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
+    zarr.open_array(f"{store}/{targets['opacity']}", mode="r+")[k0:k1] = ops
+    zarr.open_array(f"{store}/{targets['occupancy']}", mode="r+")[k0:k1] = np.stack(
+        [occupancy_rows(p) for p in ops])
+    zarr.open_array(f"{store}/{targets['plane_max']}", mode="r+")[k0:k1] = ops.reshape(
+        ops.shape[0], -1).max(axis=1)
+
+
+def _tree_sum(parts: list[Any]) -> Any:
+    """A tree of pairwise sums, so few partial histograms are alive at once."""
+    while len(parts) > 1:
+        parts = [dask.delayed(np.add)(*parts[i:i + 2]) if i + 1 < len(parts) else parts[i]
+                 for i in range(0, len(parts), 2)]
+    return parts[0]
 
 
 # ---------------------------------------------------------------- progress
@@ -168,27 +212,34 @@ def _plane_max_block(opacity: np.ndarray) -> np.ndarray:
 class _DaskProgress(Callback):
     """Feeds a :class:`Progress` from Dask's task-finished events."""
 
-    def __init__(self, progress: Progress, count: Callable[[str], bool]) -> None:
+    def __init__(self, progress: Progress, prefix: str) -> None:
         super().__init__()
-        self.progress, self.count = progress, count
+        self.progress, self.prefix = progress, prefix
 
     def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
         name = key[0] if isinstance(key, tuple) else key
-        if self.count(str(name)):
+        if str(name).startswith(self.prefix):
             self.progress.update(1)
 
 
-def _run(label: str, nz: int, targets: list[tuple[da.Array, Any]], progress: bool,
-         marker: str = "store") -> None:
-    """Compute and store ``(dask array, zarr array)`` pairs with a progress bar counting
-    the store tasks of the first target."""
-    sources, dests = zip(*targets, strict=True)
-    delayed = da.store(list(sources), list(dests), lock=False, compute=False,
-                       return_stored=False)
-    first = str(sources[0].name)
-    with Progress(label, nz, enabled=progress) as bar, \
-            _DaskProgress(bar, lambda n: n.startswith(marker) and first in n or n == first):
-        dask.compute(delayed, scheduler="threads")
+def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, obj: Any,
+             progress: bool) -> Any:
+    nz = slabs[-1][1]
+    with Progress(label, nz, enabled=progress) as bar, _Planes(bar, prefix, slabs):
+        return dask.compute(obj, scheduler="threads")[0]
+
+
+class _Planes(_DaskProgress):
+    """Counts planes (not tasks) for slab tasks named ``prefix-k0``."""
+
+    def __init__(self, progress: Progress, prefix: str, slabs: list[tuple[int, int]]) -> None:
+        super().__init__(progress, prefix)
+        self.sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
+
+    def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
+        n = self.sizes.get(str(key))
+        if n:
+            self.progress.update(n)
 
 
 # ---------------------------------------------------------------- stages
@@ -197,26 +248,54 @@ def gradient_key(store: VolumeStore, params: GradientParams) -> str:
     return derive_key("gradient", {"data": store.content_key}, asdict(params))
 
 
+def _gradient_spec(store: VolumeStore, params: GradientParams, key: str) -> dict[str, Any]:
+    nz, ny, nx = store.shape
+    return {"gradient": {"shape": (nz, ny, nx, 3), "chunks": (1, ny, nx, 3),
+                         "dtype": params.dtype, "key": key, "dims": ("z", "y", "x", "c"),
+                         "inputs": {"data": store.content_key}, "params": asdict(params),
+                         "attrs": {"components": ["x", "y", "z"], "units": "value per mm"}}}
+
+
 def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
-                     force: bool = False, progress: bool = True) -> bool:
+                     force: bool = False, progress: bool = True,
+                     tf: TransferFunction | None = None) -> tuple[bool, np.ndarray | None]:
     """Write the gradient volume unless a current one with these parameters exists.
-    Returns True if it was computed."""
+
+    Returns ``(computed, histogram)``: with ``tf`` given and the gradient computed, the
+    histogram of ``|∇d|`` where ``α_tf > 0`` is accumulated in the same pass."""
     params = params or GradientParams()
     store = open_volume(path, mode="r+")
     key = gradient_key(store, params)
     if not force and store.key_of("gradient") == key and _current(store, "gradient"):
         log.info("gradient is current (key %s); not recomputed", key[:12])
-        return False
+        return False, None
     nz, ny, nx = store.shape
-    data = da.from_zarr(store.data)
-    grad = gradient_graph(data, store.spacing, params).astype(params.dtype)
-    spec = {"gradient": {"shape": (nz, ny, nx, 3), "chunks": (1, ny, nx, 3),
-                         "dtype": params.dtype, "key": key, "dims": ("z", "y", "x", "c"),
-                         "inputs": {"data": store.content_key}, "params": asdict(params),
-                         "attrs": {"components": ["x", "y", "z"], "units": "value per mm"}}}
-    with DerivedWriter(store, spec) as arrays:
-        _run("gradient", nz, [(grad, arrays["gradient"])], progress)
-    return True
+    slabs = plan_slabs(nz, ny * nx)
+    with DerivedWriter(store, _gradient_spec(store, params, key)) as arrays:
+        target = arrays["gradient"].basename
+        parts = [dask.delayed(_gradient_task, pure=False, name=f"gradient-{k0}")(
+            str(store.path), target, k0, k1, nz, tuple(store.spacing), params, tf)
+            for k0, k1 in slabs]
+        hist = _compute("gradient", slabs, "gradient", _tree_sum(parts) if tf else parts,
+                        progress)
+    return True, (hist if tf is not None else None)
+
+
+def gradient_graph(data: da.Array, spacing: tuple[float, float, float],
+                   params: GradientParams) -> da.Array:
+    """The lazy gradient volume (Z, Y, X, 3) of an in-memory or Dask array, for tests and
+    small volumes: the same window kernels as the store pass, one task per chunk."""
+    nz = data.shape[0]
+    halo = _halo(params)
+
+    def block(b: np.ndarray, block_info: dict | None = None) -> np.ndarray:
+        k0, k1 = block_info[None]["array-location"][0]
+        a, e = max(k0 - halo, 0), min(k1 + halo, nz)
+        window = np.asarray(data[a:e])
+        return gradient_window(window, a, k0, k1, nz, spacing, params)
+
+    return da.map_blocks(block, data, dtype=np.float32, new_axis=3,
+                         chunks=(data.chunks[0], (data.shape[1],), (data.shape[2],), (3,)))
 
 
 def _current(store: VolumeStore, name: str) -> bool:
@@ -237,50 +316,57 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
              gradient: GradientParams | None = None, *, force: bool = False,
              progress: bool = True) -> ClassifyResult:
     """Write ``opacity``, ``occupancy`` and ``plane_max`` for a transfer function,
-    computing the gradient first if it is missing or stale."""
+    computing the gradient first if it is missing or stale (in the same pass as the
+    g_ref histogram)."""
     params = params or ClassifyParams()
     gparams = gradient or _stored_gradient_params(path)
-    grad_done = compute_gradient(path, gparams, progress=progress)
     store = open_volume(path, mode="r+")
     gkey = gradient_key(store, gparams)
     key = derive_key("opacity", {"data": store.content_key, "gradient": gkey},
                      params.key_params())
     if not force and store.key_of("opacity") == key and _current(store, "opacity"):
+        compute_gradient(path, gparams, progress=progress)
         log.info("opacity is current (key %s); not recomputed", key[:12])
-        g_ref = store.array("opacity").attrs.get("g_ref")
-        return ClassifyResult(g_ref, grad_done, False, key)
+        return ClassifyResult(store.array("opacity").attrs.get("g_ref"), False, False, key)
+    auto = params.gradient_scale == "auto"
+    grad_done, hist = compute_gradient(path, gparams, progress=progress,
+                                       tf=params.tf if auto else None)
+    store = open_volume(path, mode="r+")
     nz, ny, nx = store.shape
-    data = da.from_zarr(store.data)
-    grad = gradient_graph(data, store.spacing, gparams)
-    g_ref = _g_ref(data, grad, params, progress)
-    if params.gradient_scale == "auto" and g_ref is None:
-        log.warning("no voxel has a non-zero mapped opacity; the opacity volume is empty")
-    opacity = da.blockwise(_opacity_block, "zyx", data, "zyx", grad, "zyxc", tf=params.tf,
-                           g_ref=g_ref, dtype=np.float32, concatenate=True)
-    if params.smooth_opacity:
-        opacity = da.map_blocks(_box_block, *_window(opacity, params.smooth_opacity // 2),
-                                size=params.smooth_opacity, dtype=np.float32)
-    occ = da.blockwise(_occupancy_block, "zyb", opacity, "zyx", new_axes={"b": 2},
-                       dtype=np.int32, concatenate=True)
-    pmax = da.blockwise(_plane_max_block, "z", opacity, "zyx", dtype=np.float32,
-                        concatenate=True)
+    slabs = plan_slabs(nz, ny * nx)
+    spacing = tuple(store.spacing)
+    if params.gradient_scale == "off":
+        g_ref = None
+    elif isinstance(params.gradient_scale, float):
+        g_ref = params.gradient_scale
+    else:
+        if hist is None:
+            parts = [dask.delayed(_hist_task, pure=False, name=f"histogram-{k0}")(
+                str(store.path), k0, k1, nz, spacing, gparams, params.tf) for k0, k1 in slabs]
+            hist = _compute("gradient histogram", slabs, "histogram", _tree_sum(parts),
+                            progress)
+        g_ref = percentile_from_histogram(np.asarray(hist), params.percentile)
+        if g_ref is None:
+            log.warning("no voxel has a non-zero mapped opacity; the opacity volume is empty")
     inputs = {"data": store.content_key, "gradient": gkey}
-    kp = params.key_params()
     attrs = {"g_ref": g_ref, "tf": params.tf.text(), "colors": params.tf.to_attrs()["colors"]}
+    occ_chunk = slabs[0][1] - slabs[0][0]
     spec = {
         "opacity": {"shape": (nz, ny, nx), "chunks": (1, ny, nx), "dtype": "float32",
-                    "key": key, "inputs": inputs, "params": kp, "attrs": attrs,
-                    "dims": ("z", "y", "x")},
-        "occupancy": {"shape": (nz, ny, 2), "chunks": (OCC_CHUNK, ny, 2), "dtype": "int32",
+                    "key": key, "inputs": inputs, "params": params.key_params(),
+                    "attrs": attrs, "dims": ("z", "y", "x")},
+        "occupancy": {"shape": (nz, ny, 2), "chunks": (occ_chunk, ny, 2), "dtype": "int32",
                       "key": key, "inputs": {"opacity": key}, "fill_value": -1,
                       "dims": ("z", "y", "bound")},
-        "plane_max": {"shape": (nz,), "chunks": (OCC_CHUNK,), "dtype": "float32",
+        "plane_max": {"shape": (nz,), "chunks": (occ_chunk,), "dtype": "float32",
                       "key": key, "inputs": {"opacity": key}, "dims": ("z",)},
     }
     with DerivedWriter(store, spec) as arrays:
-        _run("classify", nz, [(opacity, arrays["opacity"]),
-                              (occ.rechunk((OCC_CHUNK, ny, 2)), arrays["occupancy"]),
-                              (pmax.rechunk((OCC_CHUNK,)), arrays["plane_max"])], progress)
+        targets = {name: arr.basename for name, arr in arrays.items()}
+        parts = [dask.delayed(_opacity_task, pure=False, name=f"opacity-{k0}")(
+            str(store.path), targets, k0, k1, nz, spacing, gparams, params, g_ref)
+            for k0, k1 in slabs]
+        _compute("classify", slabs, "opacity", parts, progress)
     return ClassifyResult(g_ref, grad_done, True, key)
 
 
@@ -293,23 +379,6 @@ def _stored_gradient_params(path: str | Path) -> GradientParams:
         except (KeyError, ParameterError, TypeError):
             pass
     return GradientParams()
-
-
-def _g_ref(data: da.Array, grad: da.Array, params: ClassifyParams,
-           progress: bool) -> float | None:
-    if params.gradient_scale == "off":
-        return None
-    if isinstance(params.gradient_scale, float):
-        return params.gradient_scale
-    parts = [dask.delayed(_hist_block)(d, g, tf=params.tf)
-             for d, g in zip(data.to_delayed().ravel(), grad.to_delayed().ravel(), strict=True)]
-    while len(parts) > 1:  # a tree of sums keeps few histograms alive at once
-        parts = [dask.delayed(np.add)(*parts[i:i + 2]) if i + 1 < len(parts) else parts[i]
-                 for i in range(0, len(parts), 2)]
-    with Progress("gradient histogram", data.shape[0], enabled=progress) as bar, \
-            _DaskProgress(bar, lambda n: n.startswith("_hist_block")):
-        counts = parts[0].compute(scheduler="threads")
-    return percentile_from_histogram(np.asarray(counts), params.percentile)
 
 
 def require_classified(path: str | Path) -> VolumeStore:

@@ -20,10 +20,11 @@ def _inplane(plane: np.ndarray, axis: int, step: float, method: str) -> np.ndarr
     if n < 2:
         return np.zeros(plane.shape, np.float32)
     if method == "central":
-        return np.gradient(plane, step, axis=axis).astype(np.float32, copy=False)
+        return np.gradient(plane, np.float32(step), axis=axis).astype(np.float32, copy=False)
     d = np.diff(plane, axis=axis)
     last = np.take(d, [-1], axis=axis)  # backward difference at the far border
-    return (np.concatenate([d, last], axis=axis) / step).astype(np.float32, copy=False)
+    return (np.concatenate([d, last], axis=axis) / np.float32(step)).astype(np.float32,
+                                                                             copy=False)
 
 
 def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, nz: int,
@@ -32,7 +33,7 @@ def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, n
     borders: pass ``cur`` again where a neighbour does not exist). Returns ``(Y, X, 3)``
     float32."""
     sz, sy, sx = (float(s) for s in spacing)
-    c = cur.astype(np.float64)
+    c = cur.astype(np.float32, copy=False)  # exact for data of up to 24 bits
     out = np.empty((*cur.shape, 3), np.float32)
     out[..., 0] = _inplane(c, 1, sx, method)
     out[..., 1] = _inplane(c, 0, sy, method)
@@ -42,11 +43,11 @@ def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, n
         lo, hi = max(k - 1, 0), min(k + 1, nz - 1)
         a = prev if k > 0 else cur
         b = nxt if k < nz - 1 else cur
-        out[..., 2] = (b.astype(np.float64) - a) / ((hi - lo) * sz)
+        out[..., 2] = (b.astype(np.float32) - a) / np.float32((hi - lo) * sz)
     elif k < nz - 1:
-        out[..., 2] = (nxt.astype(np.float64) - c) / sz
+        out[..., 2] = (nxt.astype(np.float32) - c) / np.float32(sz)
     else:
-        out[..., 2] = (c - prev) / sz
+        out[..., 2] = (c - prev) / np.float32(sz)
     return out
 
 
