@@ -172,7 +172,7 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
 
     window, a = _read_window(store, k0, k1, _halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
-    zarr.open_array(f"{store}/{target}", mode="r+")[k0:k1] = grads.astype(gparams.dtype)
+    zarr.open_array(f"{store}/{target}", mode="r+")[k0:k1] = grads.astype(gparams.dtype, copy=False)
     if tf is None:
         return None
     return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)

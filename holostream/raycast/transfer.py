@@ -74,7 +74,23 @@ class TransferFunction:
         return tf
 
     def __call__(self, values: np.ndarray) -> np.ndarray:
-        """``α_tf`` of an array of values, float32."""
+        """``α_tf`` of an array of values, float32 (8/16-bit integers via a lookup table
+        of the same values)."""
+        v = np.asarray(values)
+        if v.dtype.kind in "ui" and v.dtype.itemsize <= 2:
+            lut = self._lut(v.dtype)
+            return lut[v.astype(np.int32) - int(np.iinfo(v.dtype).min)] if v.dtype.kind == "i" \
+                else lut[v]
+        return self._evaluate(v)
+
+    def _lut(self, dtype: np.dtype) -> np.ndarray:
+        cache = self.__dict__.setdefault("_luts", {})
+        if dtype.str not in cache:
+            info = np.iinfo(dtype)
+            cache[dtype.str] = self._evaluate(np.arange(info.min, info.max + 1))
+        return cache[dtype.str]
+
+    def _evaluate(self, values: np.ndarray) -> np.ndarray:
         xs = np.array([p[0] for p in self.points])
         ys = np.array([p[1] for p in self.points])
         v = np.asarray(values, np.float64)
@@ -124,14 +140,19 @@ def occupancy_rows(opacity: np.ndarray) -> np.ndarray:
     return np.stack([first, last], axis=1).astype(np.int32)
 
 
-#: log-spaced bins of |∇d| for the g_ref percentile: 0.2 % wide, 1e-6 .. 1e9
-GMAG_EDGES = np.concatenate([[0.0], np.geomspace(1e-6, 1e9, 16001)])
+#: log-spaced bins of |∇d| for the g_ref percentile: 0.2 % wide, 1e-6 .. 1e9, after a
+#: first bin [0, 1e-6)
+_LOG_LO, _LOG_HI, _NBINS = -6.0, 9.0, 16000
+GMAG_EDGES = np.concatenate([[0.0], np.logspace(_LOG_LO, _LOG_HI, _NBINS + 1)])
 
 
 def gmag_histogram(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction) -> np.ndarray:
     """Counts of ``|∇d|`` in :data:`GMAG_EDGES` over voxels where ``α_tf > 0``."""
-    sel = gmag[tf(values) > 0]
-    return np.histogram(sel, bins=GMAG_EDGES)[0].astype(np.int64)
+    sel = gmag[tf(values) > 0].astype(np.float64)
+    with np.errstate(divide="ignore"):
+        pos = (np.log10(sel) - _LOG_LO) * (_NBINS / (_LOG_HI - _LOG_LO))
+    idx = np.clip(np.floor(np.nan_to_num(pos, neginf=-1.0)), -1, _NBINS - 1).astype(np.int64) + 1
+    return np.bincount(idx, minlength=_NBINS + 1).astype(np.int64)
 
 
 def percentile_from_histogram(counts: np.ndarray, q: float) -> float | None:
