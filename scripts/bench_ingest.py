@@ -1,0 +1,165 @@
+"""Measure ``holostream ingest`` on a large raw volume: peak memory and throughput, against
+a same-run baseline that only copies the planes into a Zarr array.
+
+    python scripts/bench_ingest.py [--shape 512,1024,1024] [--repeat-planes 4]
+        [--raw FILE] [--workdir DIR] [--runs 1] [--keep] [-- EXTRA INGEST OPTIONS]
+
+Without ``--raw`` a phantom of ``--shape`` (uint16, 1 GiB by default) is generated plane
+by plane with ``scripts/make_phantom.py`` (which see for ``--repeat-planes``). Then, each
+in its own process, measured from the operating system (``wait4``: wall time, CPU time,
+peak RSS of that process alone):
+
+- baseline: read the raw file plane by plane (seek + readinto) and write the same planes,
+  unchanged, to a Zarr v3 array with the store's chunks (one plane) and compressor
+  (Blosc lz4 + shuffle); nothing else;
+- ingest: ``python -m holostream.cli -q ingest RAW --format raw --shape ... -o OUT``
+  (plus the extra options), i.e. the whole pipeline: reader, stages, histogram,
+  content key, publish.
+
+Throughput is input bytes / wall time, in MB/s (10^6 bytes). The raw file was just
+written, so both read it from the page cache: the numbers are the processing cost, not
+the disk's. With ``--runs N`` the runs alternate and the fastest of each is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCRIPTS = Path(__file__).resolve().parent
+
+
+@dataclass
+class Run:
+    """One measured child process."""
+
+    wall_s: float
+    cpu_s: float
+    peak_rss: int  # bytes
+
+    def mbps(self, nbytes: int) -> float:
+        return nbytes / 1e6 / self.wall_s
+
+
+def run_measured(cmd: list[str]) -> Run:
+    """Run ``cmd`` and return its wall time, CPU time and peak RSS (from ``wait4``)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    out = proc.stdout.read() if proc.stdout else b""  # the child says little; no deadlock
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        sys.stdout.write(out.decode(errors="replace"))
+        raise SystemExit(f"bench_ingest: {' '.join(cmd[:4])} ... failed ({proc.returncode})")
+    return Run(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss * 1024)
+
+
+def copy_planes(raw: Path, out: Path, shape: tuple[int, int, int], dtype: str) -> None:
+    """The baseline: planes of ``raw`` into a Zarr array, unchanged (runs in a child)."""
+    import zarr
+    from zarr.codecs import BloscCodec
+
+    dt = np.dtype(dtype)
+    arr = zarr.create_array(store=str(out), shape=shape, chunks=(1, *shape[1:]), dtype=dt,
+                            fill_value=0, dimension_names=("z", "y", "x"),
+                            compressors=[BloscCodec(cname="lz4", clevel=5, shuffle="shuffle",
+                                                    typesize=dt.itemsize)])
+    plane = np.empty(shape[1:], dt)
+    with raw.open("rb") as f:
+        for k in range(shape[0]):
+            f.seek(k * plane.nbytes)
+            if f.readinto(memoryview(plane).cast("B")) != plane.nbytes:
+                raise SystemExit(f"{raw}: truncated at plane {k}")
+            arr[k] = plane
+
+
+def _du(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--copy-planes"]:  # the baseline child
+        raw, out, shape, dtype = argv[1:5]
+        copy_planes(Path(raw), Path(out), tuple(int(v) for v in shape.split(",")), dtype)
+        return 0
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--shape", default="512,1024,1024", help="Z,Y,X of the volume")
+    ap.add_argument("--repeat-planes", type=int, default=4,
+                    help="phantom planes repeated N times (generation speed only)")
+    ap.add_argument("--raw", type=Path, help="an existing uint16 raw file of --shape to use")
+    ap.add_argument("--workdir", type=Path, help="folder for the files (default: a temp dir)")
+    ap.add_argument("--runs", type=int, default=1, help="alternating runs; fastest reported")
+    ap.add_argument("--keep", action="store_true", help="keep the generated files")
+    args = ap.parse_args(argv)
+    shape = tuple(int(v) for v in args.shape.split(","))
+    if len(shape) != 3 or args.runs < 1:
+        raise SystemExit("bench_ingest: --shape needs Z,Y,X and --runs >= 1")
+    work = Path(tempfile.mkdtemp(prefix="bench-ingest-", dir=args.workdir))
+    try:
+        raw = args.raw
+        if raw is None:
+            sys.path.insert(0, str(SCRIPTS))
+            from make_phantom import phantom_source, write_raw
+
+            raw = work / "phantom.raw"
+            t0 = time.perf_counter()
+            write_raw(phantom_source(shape, repeat=args.repeat_planes), raw)
+            print(f"generated {raw.name}: {args.shape} uint16 phantom (planes repeated "
+                  f"{args.repeat_planes}x) in {time.perf_counter() - t0:.1f} s")
+        nbytes = int(np.prod(shape)) * 2
+        if raw.stat().st_size < nbytes:
+            raise SystemExit(f"bench_ingest: {raw} is smaller than {args.shape} uint16")
+        copy_out, store_out = work / "copy.zarr", work / "ingest.zarr"
+        base_cmd = [sys.executable, str(Path(__file__).resolve()), "--copy-planes", str(raw),
+                    str(copy_out), args.shape, "uint16"]
+        ingest_cmd = [sys.executable, "-m", "holostream.cli", "-q", "ingest", str(raw),
+                      "--format", "raw", "--shape", args.shape, "--dtype", "uint16",
+                      "-o", str(store_out), *extra]
+        base: Run | None = None
+        ing: Run | None = None
+        for _ in range(args.runs):
+            for path in (copy_out, store_out):
+                shutil.rmtree(path, ignore_errors=True)
+            b = run_measured(base_cmd)
+            i = run_measured(ingest_cmd)
+            base = b if base is None or b.wall_s < base.wall_s else base
+            ing = i if ing is None or i.wall_s < ing.wall_s else ing
+        assert base is not None and ing is not None
+        mib = 1 << 20
+        print(f"input: {raw.name}, {args.shape} uint16, {nbytes / mib:.0f} MiB "
+              f"({nbytes / 1e9:.3f} GB); {os.cpu_count()} cores; runs: {args.runs}")
+        print(f"ingest   (holostream ingest{' ' + ' '.join(extra) if extra else ''}): "
+              f"{ing.wall_s:.2f} s wall, {ing.cpu_s:.2f} s CPU, "
+              f"{ing.mbps(nbytes):.0f} MB/s, peak RSS {ing.peak_rss / mib:.1f} MiB, "
+              f"store {_du(store_out) / mib:.0f} MiB")
+        print(f"baseline (read planes, write to zarr lz4, no processing): "
+              f"{base.wall_s:.2f} s wall, {base.cpu_s:.2f} s CPU, "
+              f"{base.mbps(nbytes):.0f} MB/s, peak RSS {base.peak_rss / mib:.1f} MiB, "
+              f"array {_du(copy_out) / mib:.0f} MiB")
+        print(f"ratio ingest / baseline wall time: {ing.wall_s / base.wall_s:.2f}x "
+              f"(throughput {ing.mbps(nbytes) / base.mbps(nbytes):.0%} of the baseline)")
+    finally:
+        if args.keep:
+            print(f"files kept in {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
