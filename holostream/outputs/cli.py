@@ -1,0 +1,241 @@
+"""Command-line front ends of the outputs: ``export``, ``composite`` and ``view``.
+
+The main CLI calls :func:`add_cli` with its subparsers; each command only parses and
+calls the Python API. ``python -m holostream.outputs.cli`` runs these commands alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from holostream.errors import HolostreamError, ParameterError
+from holostream.outputs.postprocess import FILTERS, TONES, PostParams, parse_size
+
+log = logging.getLogger("holostream")
+
+
+def _load_post_table(path: str | None) -> dict[str, Any]:
+    if not path:
+        return {}
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise ParameterError(f"cannot read config: {exc.strerror}", path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"malformed TOML: {exc}", path) from None
+    table = doc.get("post", {})
+    if not isinstance(table, dict):
+        raise ParameterError("[post] must be a table", path)
+    return table
+
+
+def _add_common(p: argparse.ArgumentParser, background: bool = True) -> None:
+    p.add_argument("frames", help="frame store (a folder)")
+    p.add_argument("-o", "--output", required=True, help="what to write")
+    p.add_argument("--views", help="views to use: all (default), 0,10,20 or 0:100:10")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="use the complete views of an interrupted render")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    q = p.add_argument_group("post-processing (in this order; a TOML [post] table also works)")
+    q.add_argument("--config", help="TOML file whose [post] table holds these parameters")
+    if background:
+        q.add_argument("--background", dest="flatten_bg", metavar="COLOR",
+                       help="flatten onto this colour (R,G,B in [0,1], #rrggbb or a name) "
+                       "instead of the render's")
+    q.add_argument("--pad", metavar="WxH", help="pad with background to this size")
+    q.add_argument("--pad-aspect", metavar="W:H", help="pad with background to this aspect")
+    q.add_argument("--resize", metavar="WxH", help="resample to this size")
+    q.add_argument("--filter", choices=list(FILTERS), help="resampling filter (bicubic)")
+    q.add_argument("--exposure", type=float, help="multiply values by this before tone")
+    q.add_argument("--tone", choices=list(TONES), help="clip (default) or reinhard")
+    q.add_argument("--gamma", help="encoding gamma (1 = none, 2.2) or srgb")
+    q.add_argument("--bits", type=int, choices=[8, 16], help="8 or 16 bits per sample")
+
+
+def post_from_args(args: argparse.Namespace, default_bits: int = 8,
+                   background: Any = None) -> PostParams:
+    """:class:`PostParams` from a ``[post]`` table overridden by command-line flags."""
+    values: dict[str, Any] = dict(_load_post_table(getattr(args, "config", None)))
+    flags = {"background": getattr(args, "flatten_bg", None) or background,
+             "pad_aspect": args.pad_aspect, "filter": args.filter, "exposure": args.exposure,
+             "tone": args.tone, "bits": args.bits}
+    if args.pad:
+        flags["pad_size"] = parse_size(args.pad, "--pad")
+    if args.resize:
+        flags["resize"] = parse_size(args.resize, "--resize")
+    if args.gamma is not None:
+        flags["gamma"] = args.gamma if args.gamma.lower() == "srgb" else _float(args.gamma,
+                                                                                "--gamma")
+    values.update({k: v for k, v in flags.items() if v is not None})
+    values.setdefault("bits", default_bits)
+    return PostParams.from_dict(values)
+
+
+def _float(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ParameterError(f"{what}: cannot read {text!r} as a number") from None
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    return not getattr(args, "quiet", False)
+
+
+# ---------------------------------------------------------------- export
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    from holostream.outputs.export import FORMATS
+
+    p = sub.add_parser("export", help="write views as images, separations, previews, a "
+                       "quilt, hogels or a contact sheet",
+                       description="Export a frame store, one view at a time. Formats: "
+                       + ", ".join(FORMATS) + ".")
+    p.add_argument("--format", required=True, metavar="FORMAT",
+                   help="one of " + ", ".join(FORMATS))
+    _add_common(p)
+    f = p.add_argument_group("format options")
+    f.add_argument("--fps", type=float, default=25.0, help="gif/mp4 frames per second")
+    f.add_argument("--no-swing", action="store_true",
+                   help="gif/mp4: play 0…V−1 only, not back again")
+    f.add_argument("--columns", type=int, help="quilt/sheet columns")
+    f.add_argument("--rows", type=int, help="quilt rows")
+    f.add_argument("--tile-width", type=int, help="sheet thumbnail width")
+    f.add_argument("--image-format", choices=["png", "tiff"], default="png",
+                   help="separations/hogel file type")
+    f.add_argument("--memory", type=float, default=256.0, metavar="MB",
+                   help="hogel: memory for the transpose (MiB)")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from holostream.outputs.export import export
+
+    post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8)
+    written = export(args.frames, args.format, args.output, post, views=args.views,
+                     allow_partial=args.allow_partial, overwrite=args.overwrite,
+                     progress=_progress(args), fps=args.fps, swing=not args.no_swing,
+                     columns=args.columns, rows=args.rows, tile_width=args.tile_width,
+                     image_format=args.image_format, memory=int(args.memory * 2**20))
+    if _progress(args):
+        print(f"{args.format} written to {written}")
+    return 0
+
+
+# ---------------------------------------------------------------- composite
+
+def _add_composite(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("composite", help="composite a render onto a background, or a front "
+                       "render over a back render",
+                       description="With --background: each view onto a colour or image, "
+                       "written as an image sequence. With --over: FRAMES (the front part) "
+                       "over BACK, written as a new frame store.")
+    _add_common(p, background=False)
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument("--background", metavar="COLOR|IMAGE",
+                     help="colour (R,G,B in [0,1], #rrggbb, a name) or image file")
+    how.add_argument("--over", metavar="BACK", help="back render's frame store")
+    p.add_argument("--format", choices=["png", "tiff"], default="png",
+                   help="image type with --background")
+    p.add_argument("--pad-color", metavar="COLOR", help="padding colour with --background "
+                   "(default: the background's mean)")
+    p.set_defaults(func=cmd_composite)
+
+
+def cmd_composite(args: argparse.Namespace) -> int:
+    from holostream.outputs.composite import composite_background, composite_over
+    from holostream.outputs.source import open_source, parse_views
+    from holostream.store.frames import FrameStore
+
+    if args.over:
+        for flag in ("views", "pad", "pad_aspect", "resize", "filter", "exposure", "tone",
+                     "gamma", "bits", "config", "pad_color"):
+            if getattr(args, flag):
+                raise ParameterError(f"--{flag.replace('_', '-')} does not apply to --over "
+                                     "(it writes a frame store)")
+        front, _ = open_source(args.frames)
+        back, _ = open_source(args.over)
+        store = composite_over(front, back, args.output, overwrite=args.overwrite,
+                               progress=_progress(args))
+        assert isinstance(store, FrameStore)
+        if _progress(args):
+            print(f"frame store written to {store.path}")
+        return 0
+    post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8,
+                          background=args.pad_color)
+    frames, available = open_source(args.frames, args.allow_partial)
+    views = parse_views(args.views, available, frames.views)
+    out = composite_background(frames, views, args.background, args.output, post,
+                               image_format=args.format, overwrite=args.overwrite,
+                               progress=_progress(args))
+    if _progress(args):
+        print(f"composite written to {out}")
+    return 0
+
+
+# ---------------------------------------------------------------- view
+
+def _add_view(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("view", help="write a static web page that shows the views as a "
+                       "hologram would",
+                       description="Write a folder with index.html: moving the pointer, a "
+                       "finger or the arrow keys changes the view; the camera and the "
+                       "render's provenance are shown beside it. No server is needed.")
+    _add_common(p)
+    p.add_argument("--title", help="page title")
+    p.set_defaults(func=cmd_view)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from holostream.outputs.source import open_source, parse_views
+    from holostream.outputs.viewer import write_viewer
+
+    if args.bits == 16:
+        raise ParameterError("the viewer shows 8-bit images; drop --bits 16")
+    post = post_from_args(args)
+    frames, available = open_source(args.frames, args.allow_partial)
+    views = parse_views(args.views, available, frames.views)
+    index = write_viewer(frames, views, args.output, post, title=args.title,
+                         overwrite=args.overwrite, progress=_progress(args))
+    if _progress(args):
+        print(f"viewer written to {index} (open it in a browser)")
+    return 0
+
+
+# ---------------------------------------------------------------- hook
+
+def add_cli(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``export``, ``composite`` and ``view`` on the main CLI's subparsers."""
+    _add_export(subparsers)
+    _add_composite(subparsers)
+    _add_view(subparsers)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """These three commands alone, with the main CLI's error handling."""
+    parser = argparse.ArgumentParser(prog="holostream")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    add_cli(sub)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
+                        format="%(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except HolostreamError as exc:
+        print(f"holostream: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("holostream: interrupted; nothing incomplete was left behind", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""``holostream export``: one entry point over every output format.
+
+| format | writes |
+| --- | --- |
+| ``png`` | folder of 8-bit RGB ``view_NNNN.png`` |
+| ``tiff`` | folder of 16-bit (``bits=16``, the default here) or 8-bit RGB ``view_NNNN.tif`` |
+| ``separations`` | folder of ``red/``, ``green/``, ``blue/`` grey sequences (PNG or TIFF) |
+| ``gif`` / ``mp4`` | an animated preview swinging 0 … V−1 … 1 |
+| ``quilt`` | one Looking Glass quilt image, ``…_qs{c}x{r}a{aspect}.png`` |
+| ``hogel`` | folder of hogel-column images (:mod:`holostream.outputs.hogel`) |
+| ``sheet`` | one contact sheet PNG of selected views |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from holostream.errors import ParameterError
+from holostream.outputs.animate import write_gif, write_mp4
+from holostream.outputs.hogel import DEFAULT_MEMORY, write_hogels
+from holostream.outputs.postprocess import PostParams
+from holostream.outputs.quilt import write_quilt
+from holostream.outputs.sequence import write_separations, write_sequence
+from holostream.outputs.sheet import write_sheet
+from holostream.outputs.source import evenly, open_source, parse_views
+
+FORMATS = ("png", "tiff", "separations", "gif", "mp4", "quilt", "hogel", "sheet")
+SHEET_VIEWS = 12
+
+
+def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams | None = None,
+           *, views: str | None = None, allow_partial: bool = False, overwrite: bool = False,
+           progress: bool = True, fps: float = 25.0, swing: bool = True,
+           columns: int | None = None, rows: int | None = None,
+           tile_width: int | None = None, image_format: str = "png",
+           memory: int = DEFAULT_MEMORY) -> Path:
+    """Export frame store ``frames_path`` as ``fmt`` to ``out``; returns what was written.
+
+    ``views`` selects store views (``"0:100:10"``, ``"3,7"``; all by default, 12 evenly
+    spread for ``sheet``). ``post`` defaults to :class:`PostParams` (16 bits for
+    ``tiff``).
+    """
+    if fmt not in FORMATS:
+        raise ParameterError(f"unknown export format {fmt!r}; choose from {', '.join(FORMATS)}")
+    if post is None:
+        post = PostParams(bits=16 if fmt == "tiff" else 8)
+    frames, available = open_source(frames_path, allow_partial)
+    chosen = parse_views(views, available, frames.views)
+    common: dict[str, Any] = {"overwrite": overwrite, "progress": progress}
+    if fmt == "png":
+        return write_sequence(frames, chosen, out, post, "png", **common)
+    if fmt == "tiff":
+        return write_sequence(frames, chosen, out, post, "tiff", **common)
+    if fmt == "separations":
+        return write_separations(frames, chosen, out, post, image_format, **common)
+    if fmt == "gif":
+        return write_gif(frames, chosen, out, post, fps=fps, swing=swing, **common)
+    if fmt == "mp4":
+        return write_mp4(frames, chosen, out, post, fps=fps, swing=swing, **common)
+    if fmt == "quilt":
+        return write_quilt(frames, chosen, out, post, columns, rows, **common)
+    if fmt == "hogel":
+        return write_hogels(frames, chosen, out, post, image_format, memory, **common)
+    if views is None:
+        chosen = evenly(chosen, SHEET_VIEWS)
+    return write_sheet(frames, chosen, out, dataclasses.replace(post, bits=8), columns,
+                       tile_width, **common)

@@ -1,0 +1,66 @@
+"""A contact sheet: selected views as labelled thumbnails on one 8-bit PNG.
+
+Tiles run left to right, top to bottom, in view order, each labelled with its store view
+number; by default 12 views spread evenly over the sequence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from holostream.errors import ParameterError
+from holostream.outputs.images import check_suffix, write_image
+from holostream.outputs.output import OutputFile, manifest, write_manifest
+from holostream.outputs.postprocess import MAX_SIDE, PostParams, output_size, render_view
+from holostream.progress import Progress
+from holostream.store.frames import FrameStore
+
+GAP = 6
+LABEL = 16
+SHEET_BG = (32, 32, 32)
+
+
+def write_sheet(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
+                columns: int | None = None, tile_width: int | None = None,
+                overwrite: bool = False, progress: bool = True) -> Path:
+    """Write the contact sheet of ``views`` (thumbnails ``tile_width`` pixels wide)."""
+    out = check_suffix(out, (".png",), "contact sheet")
+    n = len(views)
+    columns = columns or math.ceil(math.sqrt(n))
+    if isinstance(columns, bool) or not isinstance(columns, int) or not 1 <= columns <= 64:
+        raise ParameterError(f"contact sheet columns must be in 1..64, not {columns!r}")
+    rows = math.ceil(n / columns)
+    _, h, w = frames.shape
+    oh, ow = output_size(post, h, w)
+    tw = tile_width or min(ow, 256)
+    if isinstance(tw, bool) or not isinstance(tw, int) or not 1 <= tw <= MAX_SIDE:
+        raise ParameterError(f"tile width must be in 1..{MAX_SIDE}, not {tile_width!r}")
+    th = max(1, round(oh * tw / ow))
+    sw, sh = GAP + columns * (tw + GAP), GAP + rows * (th + LABEL + GAP)
+    if max(sw, sh) > MAX_SIDE:
+        raise ParameterError(f"the contact sheet would be {sw}x{sh} pixels (over {MAX_SIDE}); "
+                             "choose fewer views or a smaller --tile-width")
+    target = OutputFile(out, overwrite)
+    sheet = Image.new("RGB", (sw, sh), SHEET_BG)
+    draw = ImageDraw.Draw(sheet)
+    font = ImageFont.load_default()
+    eight = dataclasses.replace(post, bits=8)
+    with Progress("contact sheet", n, "views", enabled=progress) as bar:
+        for k, v in enumerate(views):
+            x = GAP + (k % columns) * (tw + GAP)
+            y = GAP + (k // columns) * (th + LABEL + GAP)
+            tile = Image.fromarray(render_view(frames, v, eight))
+            sheet.paste(tile.resize((tw, th), Image.Resampling.LANCZOS), (x, y))
+            draw.text((x, y + th + 2), f"view {v}", fill=(220, 220, 220), font=font)
+            bar.update()
+    with target as tmp:
+        write_image(tmp, np.asarray(sheet))
+    write_manifest(out.with_name(out.name + ".json"),
+                   manifest("sheet", frames, views=views, columns=columns, tile=[tw, th],
+                            post=post.to_dict(), files=[out.name]))
+    return out
