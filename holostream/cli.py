@@ -245,26 +245,102 @@ def _cmd_classify(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- render
+
+def _add_render(sub: argparse._SubParsersAction) -> None:
+    from holostream.config import PRESET_NAMES
+
+    p = sub.add_parser("render", help="render all views in one streaming sweep",
+                       description="Render the view sequence of a holographic stereogram "
+                       "(or a turntable) from a classified volume store into a frame store.")
+    p.add_argument("store")
+    p.add_argument("-o", "--output", required=True, help="frame store to write")
+    p.add_argument("--preset", choices=PRESET_NAMES, help="the thesis's mapping and shading")
+    p.add_argument("--config", help="TOML parameter file ([classify], [render] tables)")
+    p.add_argument("--views", type=int, help="number of views (printer geometry)")
+    p.add_argument("--width", type=int, help="image columns (default: the H2 width)")
+    p.add_argument("--samples-per-voxel", type=int)
+    p.add_argument("--no-opacity-correction", action="store_true",
+                   help="the thesis's behaviour: one opacity per sample whatever its length")
+    p.add_argument("--a-max", type=float, help="early ray termination coverage (0.98)")
+    p.add_argument("--shear-plane", type=float, metavar="MM",
+                   help="depth of the image plane from plane 0 (default: volume centre)")
+    p.add_argument("--turntable", metavar="DEG,...", help="orthographic views at these "
+                   "angles instead of the stereogram's sheared views (|angle| <= 60)")
+    p.add_argument("--planes", metavar="K0:K1", help="render only planes K0..K1 (multi-pass)")
+    p.add_argument("--memory-limit", help="bound for the whole process, e.g. 1GiB")
+    p.add_argument("--init-from", metavar="FRAMES", help="start from an earlier render's "
+                   "colour and coverage (the part in front)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    p.set_defaults(func=_cmd_render)
+
+
+def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
+    """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ flags."""
+    from holostream.config import load_toml, merge, preset, section
+    from holostream.raycast.derive import ClassifyParams
+    from holostream.raycast.render import RenderParams
+
+    doc: dict[str, Any] = preset(args.preset) if args.preset else {}
+    if args.config:
+        doc = merge(doc, load_toml(args.config))
+    rd = section(doc, "render", args.config)
+    cd = section(doc, "classify", args.config)
+    if args.views is not None:
+        if args.views < 1:
+            raise ParameterError(f"--views must be at least 1, not {args.views}")
+        rd["printer"] = {**rd.get("printer", {}), "views": args.views}
+    for flag, key in (("width", "width"), ("samples_per_voxel", "samples_per_voxel"),
+                      ("a_max", "a_max"), ("shear_plane", "shear_plane")):
+        if getattr(args, flag) is not None:
+            rd[key] = getattr(args, flag)
+    if args.no_opacity_correction:
+        rd["opacity_correction"] = False
+    if args.turntable:
+        rd["turntable"] = _floats(args.turntable, tuple(range(1, 10000)), "--turntable")
+    if args.planes:
+        rd["planes"] = _ints(args.planes.replace(":", ","), (2,), "--planes") if \
+            not args.planes.startswith("0:") else (0, int(args.planes.split(":")[1]))
+    return RenderParams.from_dict(rd), (ClassifyParams.from_dict(cd) if cd else None)
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from holostream.raycast.render import render
+    from holostream.store.limits import parse_size
+
+    params, cparams = render_params_from_args(args)
+    limit = parse_size(args.memory_limit) if args.memory_limit else None
+    frames = render(args.store, args.output, params, classify_params=cparams,
+                    memory_limit=limit, init_from=args.init_from, overwrite=args.overwrite,
+                    progress=not args.quiet)
+    v, h, w = frames.shape
+    print(f"rendered {v} views of {w} x {h} into {frames.path}")
+    return 0
+
+
 # ---------------------------------------------------------------- demo
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the pipeline on a built-in head phantom")
     p.add_argument("--out", default="holostream-demo", help="output folder")
     p.add_argument("--size", type=int, default=128, help="phantom voxels a side")
+    p.add_argument("--views", type=int, default=100, help="views to render")
     p.set_defaults(func=_cmd_demo)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from holostream.demo import run_demo
 
-    run_demo(Path(args.out), size=args.size, progress=not args.quiet)
+    if args.size < 8 or args.views < 1:
+        raise ParameterError("--size must be at least 8 and --views at least 1")
+    run_demo(Path(args.out), size=args.size, views=args.views, progress=not args.quiet)
     return 0
 
 
 # ---------------------------------------------------------------- main
 
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify]
+    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render]
 
 
 def build_parser() -> argparse.ArgumentParser:

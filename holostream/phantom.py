@@ -23,6 +23,18 @@ def _ellipsoid(z: np.ndarray, y: np.ndarray, x: np.ndarray,
     return ((z - c[0]) / r[0]) ** 2 + ((y - c[1]) / r[1]) ** 2 + ((x - c[2]) / r[2]) ** 2
 
 
+def _soft(e: np.ndarray, width: float) -> np.ndarray:
+    """A mask that is 1 inside ``e <= 1`` and falls to 0 across ``width`` (normalised
+    units) at the surface: partial-volume edges, so gradients and normals are smooth."""
+    d = (1.0 - np.sqrt(np.maximum(e, 0.0))) / width
+    return np.clip(d + 0.5, 0.0, 1.0)
+
+
+def _put(out: np.ndarray, mask: np.ndarray, value: float | np.ndarray) -> None:
+    out *= 1.0 - mask
+    out += mask * value
+
+
 def phantom_plane(k: int, shape: tuple[int, int, int], noise: float = 8.0,
                   seed: int = 1988) -> np.ndarray:
     """Plane ``k`` of a head phantom of ``shape`` (Z, Y, X), as uint16."""
@@ -30,35 +42,34 @@ def phantom_plane(k: int, shape: tuple[int, int, int], noise: float = 8.0,
     z = np.float64(2.0 * (k + 0.5) / nz - 1.0)
     y = (2.0 * (np.arange(ny) + 0.5) / ny - 1.0)[:, None]
     x = (2.0 * (np.arange(nx) + 0.5) / nx - 1.0)[None, :]
-    out = np.full((ny, nx), AIR, np.float64)
+    w = 3.0 / min(shape)  # about 1.5 voxels
+    out = np.zeros((ny, nx), np.float64)
     head = _ellipsoid(z, y, x, (0.0, -0.05, 0.0), (0.86, 0.80, 0.70))
-    out[head <= 1.0] = SOFT
-    outer = _ellipsoid(z, y, x, (0.02, -0.12, 0.0), (0.78, 0.66, 0.63))
-    inner = _ellipsoid(z, y, x, (0.03, -0.11, 0.0), (0.70, 0.58, 0.55))
+    _put(out, _soft(head, w), SOFT)
     # thicker bone at the skull base, thinner at the vault
-    shell = (outer <= 1.0) & (inner > 1.0)
-    base = BONE + 300.0 * np.clip(y + 0.2, 0.0, 1.0)
-    out[shell] = np.broadcast_to(base, out.shape)[shell]
-    out[inner <= 1.0] = BRAIN
+    bone = BONE + 300.0 * np.clip(y + 0.2, 0.0, 1.0) + 0.0 * x
+    _put(out, _soft(_ellipsoid(z, y, x, (0.02, -0.12, 0.0), (0.78, 0.66, 0.63)), w), bone)
+    _put(out, _soft(_ellipsoid(z, y, x, (0.03, -0.11, 0.0), (0.70, 0.58, 0.55)), w), BRAIN)
     for side in (-1.0, 1.0):
-        vent = _ellipsoid(z, y, x, (0.05, -0.2, side * 0.12), (0.25, 0.12, 0.07))
-        out[vent <= 1.0] = VENTRICLE
-        orbit = _ellipsoid(z, y, x, (-0.62, 0.0, side * 0.26), (0.16, 0.14, 0.14))
-        out[orbit <= 1.0] = SOFT
-        eye = _ellipsoid(z, y, x, (-0.66, 0.0, side * 0.26), (0.10, 0.10, 0.10))
-        out[eye <= 1.0] = EYE
+        _put(out, _soft(_ellipsoid(z, y, x, (0.05, -0.2, side * 0.12), (0.25, 0.12, 0.07)), w),
+             VENTRICLE)
+        _put(out, _soft(_ellipsoid(z, y, x, (-0.62, 0.0, side * 0.26), (0.16, 0.14, 0.14)), w),
+             SOFT)
+        _put(out, _soft(_ellipsoid(z, y, x, (-0.66, 0.0, side * 0.26), (0.10, 0.10, 0.10)), w),
+             EYE)
+    inside = _soft(head, w)
     # mandible: a U-shaped bar of bone low in the face
-    if -0.6 <= z <= 0.2:
-        ring = np.sqrt((x / 0.5) ** 2 + ((z - 0.2) / 0.75) ** 2)
-        jaw = (np.abs(ring - 0.92) < 0.08) & (np.abs(y - 0.58) < 0.07)
-        out[jaw & (head <= 1.0)] = BONE + 200
+    ring = np.sqrt((x / 0.5) ** 2 + ((z - 0.2) / 0.75) ** 2) + 0.0 * y
+    jaw = ((ring - 0.92) / 0.08) ** 2 + ((y - 0.58) / 0.07) ** 2
+    front = np.clip((0.2 - z) / w + 0.5, 0.0, 1.0)
+    _put(out, _soft(jaw, w / 0.08) * inside * front, BONE + 200)
     # cervical spine: a vertical column of bone behind the jaw
-    spine = ((z - 0.35) / 0.13) ** 2 + (x / 0.13) ** 2 <= 1.0
-    out[np.broadcast_to(spine, out.shape) & (y > 0.35) & (head <= 1.0)] = BONE + 100
+    spine = ((z - 0.35) / 0.13) ** 2 + (x / 0.13) ** 2 + 0.0 * y
+    below = np.clip((y - 0.35) / w + 0.5, 0.0, 1.0)
+    _put(out, _soft(spine, w / 0.13) * below * inside, BONE + 100)
     if noise > 0:
         rng = np.random.default_rng((seed, k))
-        tissue = out > AIR
-        out[tissue] += rng.normal(0.0, noise, size=int(tissue.sum()))
+        out += rng.normal(0.0, noise, size=out.shape) * (out > 1.0)
     return np.clip(np.rint(out), 0, 65535).astype(np.uint16)
 
 

@@ -273,9 +273,9 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
     slabs = plan_slabs(nz, ny * nx)
     with DerivedWriter(store, _gradient_spec(store, params, key)) as arrays:
         target = arrays["gradient"].basename
-        parts = [dask.delayed(_gradient_task, pure=False, name=f"gradient-{k0}")(
-            str(store.path), target, k0, k1, nz, tuple(store.spacing), params, tf)
-            for k0, k1 in slabs]
+        parts = [dask.delayed(_gradient_task, pure=False)(
+            str(store.path), target, k0, k1, nz, tuple(store.spacing), params, tf,
+            dask_key_name=f"gradient-{k0}") for k0, k1 in slabs]
         hist = _compute("gradient", slabs, "gradient", _tree_sum(parts) if tf else parts,
                         progress)
     return True, (hist if tf is not None else None)
@@ -341,8 +341,9 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         g_ref = params.gradient_scale
     else:
         if hist is None:
-            parts = [dask.delayed(_hist_task, pure=False, name=f"histogram-{k0}")(
-                str(store.path), k0, k1, nz, spacing, gparams, params.tf) for k0, k1 in slabs]
+            parts = [dask.delayed(_hist_task, pure=False)(
+                str(store.path), k0, k1, nz, spacing, gparams, params.tf,
+                dask_key_name=f"histogram-{k0}") for k0, k1 in slabs]
             hist = _compute("gradient histogram", slabs, "histogram", _tree_sum(parts),
                             progress)
         g_ref = percentile_from_histogram(np.asarray(hist), params.percentile)
@@ -363,9 +364,9 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     }
     with DerivedWriter(store, spec) as arrays:
         targets = {name: arr.basename for name, arr in arrays.items()}
-        parts = [dask.delayed(_opacity_task, pure=False, name=f"opacity-{k0}")(
-            str(store.path), targets, k0, k1, nz, spacing, gparams, params, g_ref)
-            for k0, k1 in slabs]
+        parts = [dask.delayed(_opacity_task, pure=False)(
+            str(store.path), targets, k0, k1, nz, spacing, gparams, params, g_ref,
+            dask_key_name=f"opacity-{k0}") for k0, k1 in slabs]
         _compute("classify", slabs, "opacity", parts, progress)
     return ClassifyResult(g_ref, grad_done, True, key)
 

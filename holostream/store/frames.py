@@ -24,6 +24,12 @@ from holostream.errors import StoreError
 from holostream.store.volume import _marker, _open_checked, blosc, check_output, publish
 
 KIND = "frames"
+DONE_DIR = "_done"
+
+
+def _done_markers(folder: Path) -> set[str]:
+    d = folder / DONE_DIR
+    return {p.name for p in d.iterdir()} if d.is_dir() else set()
 
 
 def partial_frames_path(final: str | Path) -> Path:
@@ -74,8 +80,9 @@ class FrameWriter:
 
     @property
     def done(self) -> set[str]:
-        """Names of the tasks recorded as complete."""
-        return set(zarr.open_group(self.tmp, mode="r").attrs.get("done", []))
+        """Names of the tasks recorded as complete (one marker file each, so tasks on
+        different threads, processes or machines never race on one attribute)."""
+        return _done_markers(self.tmp)
 
     def write(self, views: slice, rows: slice, color: np.ndarray, coverage: np.ndarray) -> None:
         """Store one task's result (views × rows; rows aligned to the band chunks)."""
@@ -87,12 +94,16 @@ class FrameWriter:
 
     def mark_done(self, names: list[str]) -> None:
         """Record tasks as complete (after their chunks are written)."""
-        done = sorted(self.done | set(names))
-        self.group.attrs["done"] = done
+        folder = self.tmp / DONE_DIR
+        folder.mkdir(exist_ok=True)
+        for name in names:
+            (folder / name).write_text("done\n")
 
     def publish(self, extra: dict[str, Any] | None = None) -> FrameStore:
         """Mark the store complete and move it into place."""
-        self.group.attrs.update({**(extra or {}), "holostream": _marker(KIND, True)})
+        self.group.attrs.update({**(extra or {}), "done": sorted(self.done),
+                                 "holostream": _marker(KIND, True)})
+        shutil.rmtree(self.tmp / DONE_DIR, ignore_errors=True)
         if self.final.exists():
             check_output(self.final, overwrite=True)
         publish(self.tmp, self.final)
@@ -141,7 +152,7 @@ class FrameStore:
         if self.complete:
             return []
         rows = np.zeros((self.views, self.shape[1]), bool)
-        done = set(self.attrs.get("done", []))
+        done = set(self.attrs.get("done", [])) | _done_markers(self.path)
         for task in self.attrs.get("tasks", []):
             if task["name"] in done:
                 rows[task["v0"]:task["v1"], task["y0"]:task["y1"]] = True

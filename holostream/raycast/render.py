@@ -1,0 +1,345 @@
+"""The render stage: one streaming sweep per view group, as a Dask graph over the volume
+store, written to a frame store.
+
+A render is split into chains, one per (view group, row band). Each chain walks the
+volume's slabs front to back: ``load`` tasks read a slab's opacity, gradient and
+occupancy rows (a load may run only ``prefetch`` slabs ahead of its chain: it depends
+on a token of an earlier step), ``step`` tasks pass the compositing state along the
+chain through the sweep kernel, and a ``write`` task stores the finished state in the
+frame store and marks the chain done. Tasks take paths, not open objects, so the same
+graph runs on a cluster. Slabs whose planes are all empty (``plane_max``) are skipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import dask
+import numpy as np
+
+from holostream import __version__
+from holostream.errors import ParameterError, StoreError
+from holostream.progress import Progress
+from holostream.raycast.camera import Camera, PrinterGeometry
+from holostream.raycast.derive import ClassifyParams, classify, require_classified
+from holostream.raycast.kernel import sample_count, sweep_slab
+from holostream.raycast.planner import Plan, plan_render
+from holostream.raycast.shading import Shading
+from holostream.store.frames import FrameStore, FrameWriter, open_frames
+from holostream.store.volume import VolumeStore, open_volume
+
+log = logging.getLogger("holostream")
+#: one sweep kernel call at a time per process: the kernel is itself parallel over the
+#: cores (numba), and loads overlap it on the other Dask thread
+_KERNEL_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """Everything that determines the frames (besides the volume store's arrays)."""
+
+    printer: PrinterGeometry = field(default_factory=PrinterGeometry)
+    width: int | None = None
+    #: depth of the shear (image) plane in mm from plane 0; default the volume centre
+    shear_plane: float | None = None
+    #: turntable angles in degrees instead of the stereogram's sheared views
+    turntable: tuple[float, ...] | None = None
+    samples_per_voxel: int = 2
+    opacity_correction: bool = True
+    a_max: float = 0.98
+    shading: Shading = field(default_factory=lambda: Shading.preset("ct-bone"))
+    #: render only planes [k0, k1] (multi-pass rendering split in depth)
+    planes: tuple[int, int] | None = None
+    slab: int = 16
+    prefetch: int = 1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples_per_voxel, bool) or int(self.samples_per_voxel) != \
+                self.samples_per_voxel or self.samples_per_voxel < 1:
+            raise ParameterError(f"[render] samples_per_voxel must be a whole number ≥ 1, "
+                                 f"not {self.samples_per_voxel!r}")
+        if not 0.0 < float(self.a_max) <= 1.0:
+            raise ParameterError(f"[render] a_max must lie in (0, 1], not {self.a_max!r}")
+        if self.width is not None and (int(self.width) != self.width or self.width < 1
+                                       or self.width > 1 << 15):
+            raise ParameterError(f"[render] width must be 1..32768 columns, not {self.width!r}")
+        if self.slab < 2 or self.prefetch < 0:
+            raise ParameterError("[render] slab must be ≥ 2 planes and prefetch ≥ 0")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RenderParams:
+        """From a ``[render]`` table (``printer`` and ``shading`` sub-tables)."""
+        d = dict(d)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ParameterError(f"[render] has unknown key(s): {', '.join(unknown)} "
+                                 f"(known: {', '.join(sorted(known))})")
+        if "printer" in d:
+            d["printer"] = PrinterGeometry.from_dict(_table(d["printer"], "render.printer"))
+        if "shading" in d:
+            d["shading"] = Shading.from_dict(_table(d["shading"], "render.shading"))
+        for key in ("turntable", "planes"):
+            if d.get(key) is not None:
+                d[key] = tuple(d[key])
+        for key, kind in (("samples_per_voxel", int), ("a_max", float), ("slab", int),
+                          ("prefetch", int), ("opacity_correction", bool)):
+            if key in d and not isinstance(d[key], kind | (int if kind is float else kind)):
+                raise ParameterError(f"[render] {key} must be a {kind.__name__}, not "
+                                     f"{d[key]!r}")
+        return cls(**d)
+
+    def to_attrs(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["shading"] = _jsonable(d["shading"])
+        return _jsonable(d)
+
+
+def _table(value: Any, name: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ParameterError(f"[{name}] must be a table")
+    return value
+
+
+def _jsonable(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist")
+                                 else str(o)))
+
+
+def make_camera(store: VolumeStore, params: RenderParams) -> Camera:
+    shape, spacing = store.shape, store.spacing
+    if params.turntable is not None:
+        return Camera.turntable(params.turntable, shape, spacing, width=params.width,
+                                z_c=params.shear_plane,
+                                viewing_distance=params.printer.viewing_distance)
+    return Camera.stereogram(params.printer, shape, spacing, width=params.width,
+                             z_c=params.shear_plane)
+
+
+def camera_attrs(camera: Camera) -> dict[str, Any]:
+    return _jsonable({f.name: getattr(camera, f.name) for f in dataclasses.fields(camera)})
+
+
+# ---------------------------------------------------------------- tasks
+
+def _load(store: str, k0: int, k1: int, y0: int, y1: int, with_data: bool,
+          _after: Any = None) -> dict[str, np.ndarray]:
+    """Rows ``y0:y1`` of planes ``k0:k1``: opacity, gradient, occupancy (and data)."""
+    import zarr
+
+    def rd(name: str) -> np.ndarray:
+        return np.asarray(zarr.open_array(f"{store}/{name}", mode="r")[k0:k1, y0:y1])
+
+    slab = {"opacity": rd("opacity"), "gradient": rd("gradient"), "occupancy": rd("occupancy")}
+    if with_data:
+        slab["data"] = rd("data")
+    return slab
+
+
+def _token(state: Any) -> None:
+    """A tiny dependency standing for a finished step (bounds prefetch)."""
+    return None
+
+
+def _init_state(init: str | None, v0: int, v1: int, y0: int, y1: int, width: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    shape = (v1 - v0, y1 - y0, width)
+    if init is None:
+        return np.zeros((*shape, 3), np.float32), np.zeros(shape, np.float32)
+    frames = open_frames(init)
+    return (np.ascontiguousarray(frames.color[v0:v1, y0:y1], dtype=np.float32),
+            np.ascontiguousarray(frames.coverage[v0:v1, y0:y1], dtype=np.float32))
+
+
+def _step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray] | None, *,
+          k0: int, y0: int, camera: Camera, ctx: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    if slab is None:
+        return state
+    color, coverage = state
+    with _KERNEL_LOCK:
+        sweep_slab(color, coverage, slab["opacity"], slab["gradient"], slab["occupancy"],
+                   first_plane=k0, first_row=y0, volume_shape=ctx["shape"],
+                   spacing=ctx["spacing"], camera=camera, shading=ctx["shading"],
+                   samples_per_voxel=ctx["spv"], opacity_correction=ctx["correction"],
+                   a_max=ctx["a_max"], sample_range=ctx["samples"], data=slab.get("data"))
+    return color, coverage
+
+
+def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: int, v1: int,
+           y0: int, y1: int) -> str:
+    import zarr
+
+    color, coverage = state
+    group = zarr.open_group(frames, mode="r+")
+    group["color"][v0:v1, y0:y1] = color
+    group["coverage"][v0:v1, y0:y1] = coverage
+    done = Path(frames) / "_done"
+    done.mkdir(exist_ok=True)
+    (done / name).write_text("done\n")
+    return name
+
+
+# ---------------------------------------------------------------- graph
+
+def slabs_for(nz: int, slab: int, planes: tuple[int, int]) -> list[tuple[int, int]]:
+    """Slabs ``[k0, k1)`` covering planes ``planes[0]..planes[1]``, overlapping by one."""
+    lo, hi = planes
+    out, k0 = [], lo
+    while True:
+        k1 = min(hi + 1, k0 + slab)
+        out.append((k0, k1))
+        if k1 >= hi + 1:
+            return out
+        k0 = k1 - 1
+
+
+def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: RenderParams,
+                plan: Plan, init: str | None, done: set[str]) -> tuple[list[Any], list[dict]]:
+    """The delayed write tasks of every unfinished chain, and the task table."""
+    nz, ny, nx = store.shape
+    spv = int(params.samples_per_voxel)
+    k_lo, k_hi = params.planes or (0, nz - 1)
+    if not 0 <= k_lo < k_hi <= nz - 1:
+        raise ParameterError(f"planes {k_lo}:{k_hi} must lie within 0:{nz - 1}")
+    j_hi = sample_count(nz, spv) if k_hi == nz - 1 else k_hi * spv
+    with_data = bool(params.shading.tissue_colours)
+    ctx = {"shape": store.shape, "spacing": store.spacing, "shading": params.shading,
+           "spv": spv, "correction": bool(params.opacity_correction),
+           "a_max": float(params.a_max), "samples": (k_lo * spv, j_hi)}
+    pmax = np.asarray(store.array("plane_max")[:])
+    slabs = slabs_for(nz, params.slab, (k_lo, k_hi))
+    src = str(store.path)
+    tasks, writes = [], []
+    for v0 in range(0, camera.views, plan.group):
+        v1 = min(v0 + plan.group, camera.views)
+        cam = camera.select(np.arange(v0, v1))
+        for y0 in range(0, ny, plan.band):
+            y1 = min(y0 + plan.band, ny)
+            name = f"v{v0:05d}-{v1:05d}_y{y0:05d}-{y1:05d}"
+            tasks.append({"name": name, "v0": v0, "v1": v1, "y0": y0, "y1": y1})
+            if name in done:
+                continue
+            state = dask.delayed(_init_state, pure=True)(init, v0, v1, y0, y1, camera.width,
+                                                         dask_key_name=f"init-{name}")
+            tokens: list[Any] = []
+            for i, (k0, k1) in enumerate(slabs):
+                if pmax[k0:k1].max() <= 0:
+                    slab = None
+                else:
+                    after = tokens[i - 1 - params.prefetch] if i - 1 - params.prefetch >= 0 \
+                        else None
+                    slab = dask.delayed(_load, pure=True)(
+                        src, k0, k1, y0, y1, with_data, after,
+                        dask_key_name=f"load-{name}-{k0}")
+                state = dask.delayed(_step, pure=True)(
+                    state, slab, k0=k0, y0=y0, camera=cam, ctx=ctx,
+                    dask_key_name=f"step-{name}-{k0}")
+                tokens.append(dask.delayed(_token, pure=True)(
+                    state, dask_key_name=f"token-{name}-{k0}"))
+            writes.append(dask.delayed(_write, pure=True)(
+                state, frames=str(frames_path), name=name, v0=v0, v1=v1, y0=y0, y1=y1,
+                dask_key_name=f"write-{name}"))
+    return writes, tasks
+
+
+def render_key(store: VolumeStore, camera: Camera, params: RenderParams,
+               init: str | None) -> str:
+    doc = {"opacity": store.key_of("opacity"), "gradient": store.key_of("gradient"),
+           "data": store.content_key, "camera": camera_attrs(camera),
+           "params": params.to_attrs(), "init": None if init is None else
+           open_frames(init).attrs.get("render_key")}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:32]
+
+
+# ---------------------------------------------------------------- stage
+
+def render(store_path: str | Path, out: str | Path, params: RenderParams | None = None, *,
+           classify_params: ClassifyParams | None = None, memory_limit: int | None = None,
+           init_from: str | Path | None = None, overwrite: bool = False,
+           progress: bool = True, group: int | None = None, band: int | None = None,
+           threads: int = 2) -> FrameStore:
+    """Render every view of a stereogram (or turntable) in one streaming sweep per view
+    group, into the frame store ``out``. Opacity (and gradient) are computed first when
+    missing or stale, or when ``classify_params`` asks for another mapping."""
+    params = params or RenderParams()
+    out = Path(out)
+    _ensure_classified(store_path, classify_params, progress)
+    store = open_volume(store_path)
+    nz, ny, nx = store.shape
+    if nz < 2:
+        raise StoreError("a volume needs at least two planes to render", store_path)
+    camera = make_camera(store, params)
+    init = None if init_from is None else str(init_from)
+    if init is not None:
+        _check_init(init, camera)
+    plan = plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
+                       prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
+                       with_data=bool(params.shading.tissue_colours), group=group, band=band)
+    key = render_key(store, camera, params, init)
+    attrs = {"render_key": key, "camera": camera_attrs(camera),
+             "printer": params.printer.to_dict(), "params": params.to_attrs(),
+             "background": list(params.shading.background), "plan": plan.to_attrs(),
+             "volume": {"path": str(store.path), "content_key": store.content_key,
+                        "opacity_key": store.key_of("opacity"),
+                        "gradient_key": store.key_of("gradient"),
+                        "shape": list(store.shape), "spacing": list(store.spacing)},
+             "init_from": init, "software": __version__}
+    writer = FrameWriter(out, camera.views, ny, camera.width, plan.band, attrs,
+                         overwrite=overwrite)
+    try:
+        writes, tasks = build_graph(store, writer.tmp, camera, params, plan, init, set())
+        writer.group.attrs["tasks"] = tasks
+        _run_graph(writes, tasks, plan, nz, progress)
+        return writer.publish()
+    except BaseException:
+        writer.discard()
+        raise
+
+
+def _run_graph(writes: list[Any], tasks: list[dict], plan: Plan, nz: int,
+               progress: bool) -> None:
+    from dask.callbacks import Callback
+
+    total = sum((t["v1"] - t["v0"]) * (t["y1"] - t["y0"]) for t in tasks)
+
+    class Bar(Callback):
+        def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
+            if isinstance(key, str) and key.startswith("write-"):
+                t = next(t for t in tasks if f"write-{t['name']}" == key)
+                bar.update((t["v1"] - t["v0"]) * (t["y1"] - t["y0"]))
+
+    with Progress("render", total, unit="view-rows", enabled=progress) as bar, Bar():
+        dask.compute(writes, scheduler="threads", num_workers=plan.threads)
+
+
+def _ensure_classified(path: str | Path, params: ClassifyParams | None, progress: bool) -> None:
+    store = open_volume(path)
+    if params is None and all(store.has(n) for n in ("opacity", "occupancy", "plane_max")):
+        try:
+            require_classified(path)
+            return
+        except StoreError:
+            pass
+    try:
+        classify(path, params, progress=progress)
+    except StoreError as exc:
+        if "read-only" in str(exc):
+            raise StoreError("the opacity volume is missing or stale and cannot be rebuilt: "
+                             "the store is read-only", path) from None
+        raise
+
+
+def _check_init(init: str, camera: Camera) -> None:
+    frames = open_frames(init)
+    if frames.shape != (camera.views, camera.height, camera.width):
+        raise ParameterError(f"--init-from frames are {frames.shape}, this render makes "
+                             f"{(camera.views, camera.height, camera.width)}", init)
+    if frames.attrs.get("camera") != camera_attrs(camera):
+        raise ParameterError("--init-from frames were rendered with another camera", init)
