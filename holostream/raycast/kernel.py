@@ -81,142 +81,6 @@ def _power(x: float, n: float, n_int: int) -> float:
     return result
 
 
-@njit(cache=True)
-def _basis(
-    grad, kl, r, i, kg, y, sx, sz, lkind, lvec, lrgb, kd, slot, b_n, b_flag, b_dp, b_dm, b_r
-):
-    """View-independent shading of voxel (plane ``kl`` of the slab, row ``r``, column ``i``)."""
-    gx = np.float64(grad[kl, r, i, 0])
-    gy = np.float64(grad[kl, r, i, 1])
-    gz = np.float64(grad[kl, r, i, 2])
-    m = math.sqrt(gx * gx + gy * gy + gz * gz)
-    if m < GRADIENT_EPSILON:
-        b_flag[slot, i] = 0
-        return
-    b_flag[slot, i] = 1
-    nx = gx / m
-    ny = gy / m
-    nz = gz / m
-    b_n[slot, i, 0] = nx
-    b_n[slot, i, 1] = ny
-    b_n[slot, i, 2] = nz
-    dp0 = 0.0
-    dp1 = 0.0
-    dp2 = 0.0
-    dm0 = 0.0
-    dm1 = 0.0
-    dm2 = 0.0
-    px = i * sx
-    pz = kg * sz
-    for li in range(lkind.shape[0]):
-        if lkind[li] == 0:
-            lx = lvec[li, 0]
-            ly = lvec[li, 1]
-            lz = lvec[li, 2]
-        else:
-            lx = lvec[li, 0] - px
-            ly = lvec[li, 1] - y
-            lz = lvec[li, 2] - pz
-            ll = math.sqrt(lx * lx + ly * ly + lz * lz)
-            if ll > 0.0:
-                lx /= ll
-                ly /= ll
-                lz /= ll
-        nl = nx * lx + ny * ly + nz * lz
-        b_r[slot, i, li, 0] = 2.0 * nl * nx - lx
-        b_r[slot, i, li, 1] = 2.0 * nl * ny - ly
-        b_r[slot, i, li, 2] = 2.0 * nl * nz - lz
-        if nl > 0.0:
-            dp0 += lrgb[li, 0] * kd * nl
-            dp1 += lrgb[li, 1] * kd * nl
-            dp2 += lrgb[li, 2] * kd * nl
-        elif nl < 0.0:
-            dm0 -= lrgb[li, 0] * kd * nl
-            dm1 -= lrgb[li, 1] * kd * nl
-            dm2 -= lrgb[li, 2] * kd * nl
-    b_dp[slot, i, 0] = dp0
-    b_dp[slot, i, 1] = dp1
-    b_dp[slot, i, 2] = dp2
-    b_dm[slot, i, 0] = dm0
-    b_dm[slot, i, 1] = dm1
-    b_dm[slot, i, 2] = dm2
-
-
-@njit(cache=True)
-def _colour(
-    slot, i, kg, vx, vy, vz, b_n, b_flag, b_dp, b_dm, b_r, lrgb, amb, kd, ks, nspec, n_int,
-    head, has_head, dc_on, dc_scale, dc_k, ep0, epx, epz, sx, sz, x_c, z_c,
-    use_tissue, t_idx, t_rgb, kl, r, cc,
-):
-    """Colour of a voxel for one view (eye direction ``V``) into ``cc[slot, i]``."""
-    c0 = amb[0]
-    c1 = amb[1]
-    c2 = amb[2]
-    if b_flag[slot, i] != 0:
-        nx = b_n[slot, i, 0]
-        ny = b_n[slot, i, 1]
-        nz = b_n[slot, i, 2]
-        nv = nx * vx + ny * vy + nz * vz
-        if nv < 0.0:
-            a0 = b_dm[slot, i, 0]
-            a1 = b_dm[slot, i, 1]
-            a2 = b_dm[slot, i, 2]
-        else:
-            a0 = b_dp[slot, i, 0]
-            a1 = b_dp[slot, i, 1]
-            a2 = b_dp[slot, i, 2]
-        for li in range(lrgb.shape[0]):
-            rv = b_r[slot, i, li, 0] * vx + b_r[slot, i, li, 1] * vy + b_r[slot, i, li, 2] * vz
-            if rv > 0.0 or n_int == 0 or nspec == 0.0:
-                s = ks * _power(max(rv, 0.0), nspec, n_int)
-                a0 += lrgb[li, 0] * s
-                a1 += lrgb[li, 1] * s
-                a2 += lrgb[li, 2] * s
-        if has_head:
-            anv = abs(nv)
-            rv = 2.0 * nv * nv - 1.0
-            s = kd * anv
-            if rv > 0.0 or n_int == 0 or nspec == 0.0:
-                s += ks * _power(max(rv, 0.0), nspec, n_int)
-            a0 += head[0] * s
-            a1 += head[1] * s
-            a2 += head[2] * s
-        if dc_on:
-            d_eye = ep0 + epx * (i * sx - x_c) + epz * (kg * sz - z_c)
-            f = dc_scale / (d_eye + dc_k)
-            a0 *= f
-            a1 *= f
-            a2 *= f
-        c0 += a0
-        c1 += a1
-        c2 += a2
-    if use_tissue:
-        t = t_idx[kl, r, i]
-        c0 *= t_rgb[t, 0]
-        c1 *= t_rgb[t, 1]
-        c2 *= t_rgb[t, 2]
-    cc[slot, i, 0] = c0
-    cc[slot, i, 1] = c1
-    cc[slot, i, 2] = c2
-
-
-@njit(cache=True)
-def _fill(
-    sl, col, kl, kg, epoch, r, y, vx, vy, vz, ep0, epx, epz, grad, sx, sz, x_c, z_c,
-    lkind, lvec, lrgb, amb, kd, ks, nspec, n_int, head, has_head, dc_on, dc_scale, dc_k,
-    use_tissue, t_idx, t_rgb, b_n, b_flag, b_dp, b_dm, b_r, b_stamp, cc, c_stamp,
-):
-    """Make ``cc[sl, col]`` the current view's colour of voxel (plane ``kg``, column ``col``)."""
-    if b_stamp[sl, col] != kg:
-        _basis(grad, kl, r, col, kg, y, sx, sz, lkind, lvec, lrgb, kd, sl, b_n, b_flag, b_dp,
-               b_dm, b_r)
-        b_stamp[sl, col] = kg
-    _colour(sl, col, kg, vx, vy, vz, b_n, b_flag, b_dp, b_dm, b_r, lrgb, amb, kd, ks, nspec,
-            n_int, head, has_head, dc_on, dc_scale, dc_k, ep0, epx, epz, sx, sz, x_c, z_c,
-            use_tissue, t_idx, t_rgb, kl, r, cc)
-    c_stamp[sl, col] = epoch
-
-
 @njit(cache=True, parallel=True)
 def _sweep(
     color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
@@ -239,6 +103,10 @@ def _sweep(
         je += 1
     je = min(je, j_hi)
     counts = np.zeros(n_blocks, dtype=np.int64)
+    head0 = head[0]
+    head1 = head[1]
+    head2 = head[2]
+    spec_at_zero = nspec == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
     if je <= js:
         return 0
     n_groups = (n_views + vchunk - 1) // vchunk
@@ -312,10 +180,6 @@ def _sweep(
                     ep0 = eplane[v, 0]
                     epx = eplane[v, 1]
                     epz = eplane[v, 2]
-                    shade = (r, y, vx, vy, vz, ep0, epx, epz, grad, sx, sz, x_c, z_c, lkind,
-                             lvec, lrgb, amb, kd, ks, nspec, n_int, head, has_head, dc_on,
-                             dc_scale, dc_k, use_tissue, t_idx, t_rgb, b_n, b_flag, b_dp, b_dm,
-                             b_r, b_stamp, cc, c_stamp)
                     for j in range(j_start, j_stop):
                         w = (j - k * s_per) / s_per
                         one = single or w == 0.0
@@ -355,15 +219,109 @@ def _sweep(
                             else:
                                 alpha_s = -math.expm1(expo * math.log1p(-alpha))
                             # the colours of the (up to) four voxels, computed on demand
-                            if in1 and c_stamp[slot_a, i] != epoch:
-                                _fill(slot_a, i, ka, k, epoch, *shade)
-                            if in2 and c_stamp[slot_a, i + 1] != epoch:
-                                _fill(slot_a, i + 1, ka, k, epoch, *shade)
-                            if not one:
-                                if in1 and c_stamp[slot_b, i] != epoch:
-                                    _fill(slot_b, i, kb, kg_b, epoch, *shade)
-                                if in2 and c_stamp[slot_b, i + 1] != epoch:
-                                    _fill(slot_b, i + 1, kb, kg_b, epoch, *shade)
+                            # (written out here: helper calls would cost array refcounts)
+                            for q in range(4):
+                                if q == 0:
+                                    ok, sl, col, kl, kg = in1, slot_a, i, ka, k
+                                elif q == 1:
+                                    ok, sl, col, kl, kg = in2, slot_a, i + 1, ka, k
+                                elif q == 2:
+                                    ok, sl, col, kl, kg = in1 and not one, slot_b, i, kb, kg_b
+                                else:
+                                    ok, sl, col, kl, kg = in2 and not one, slot_b, i + 1, kb, kg_b
+                                if not ok or c_stamp[sl, col] == epoch:
+                                    continue
+                                if b_stamp[sl, col] != kg:
+                                    # view-independent: normal, diffuse terms, reflections
+                                    b_stamp[sl, col] = kg
+                                    gx = np.float64(grad[kl, r, col, 0])
+                                    gy = np.float64(grad[kl, r, col, 1])
+                                    gz = np.float64(grad[kl, r, col, 2])
+                                    mag = math.sqrt(gx * gx + gy * gy + gz * gz)
+                                    if mag < GRADIENT_EPSILON:
+                                        b_flag[sl, col] = 0
+                                    else:
+                                        b_flag[sl, col] = 1
+                                        nx = gx / mag
+                                        ny = gy / mag
+                                        nz_ = gz / mag
+                                        b_n[sl, col, 0] = nx
+                                        b_n[sl, col, 1] = ny
+                                        b_n[sl, col, 2] = nz_
+                                        for ch in range(3):
+                                            b_dp[sl, col, ch] = 0.0
+                                            b_dm[sl, col, ch] = 0.0
+                                        for li in range(n_lights):
+                                            lx = lvec[li, 0]
+                                            ly = lvec[li, 1]
+                                            lz = lvec[li, 2]
+                                            if lkind[li] != 0:
+                                                lx -= col * sx
+                                                ly -= y
+                                                lz -= kg * sz
+                                                ll = math.sqrt(lx * lx + ly * ly + lz * lz)
+                                                if ll > 0.0:
+                                                    lx /= ll
+                                                    ly /= ll
+                                                    lz /= ll
+                                            nl = nx * lx + ny * ly + nz_ * lz
+                                            b_r[sl, col, li, 0] = 2.0 * nl * nx - lx
+                                            b_r[sl, col, li, 1] = 2.0 * nl * ny - ly
+                                            b_r[sl, col, li, 2] = 2.0 * nl * nz_ - lz
+                                            for ch in range(3):
+                                                if nl > 0.0:
+                                                    b_dp[sl, col, ch] += lrgb[li, ch] * kd * nl
+                                                elif nl < 0.0:
+                                                    b_dm[sl, col, ch] -= lrgb[li, ch] * kd * nl
+                                # this view's colour
+                                c0 = amb[0]
+                                c1 = amb[1]
+                                c2 = amb[2]
+                                if b_flag[sl, col] != 0:
+                                    nv = (b_n[sl, col, 0] * vx + b_n[sl, col, 1] * vy
+                                          + b_n[sl, col, 2] * vz)
+                                    if nv < 0.0:
+                                        d0 = b_dm[sl, col, 0]
+                                        d1 = b_dm[sl, col, 1]
+                                        d2 = b_dm[sl, col, 2]
+                                    else:
+                                        d0 = b_dp[sl, col, 0]
+                                        d1 = b_dp[sl, col, 1]
+                                        d2 = b_dp[sl, col, 2]
+                                    for li in range(n_lights):
+                                        rv = (b_r[sl, col, li, 0] * vx + b_r[sl, col, li, 1] * vy
+                                              + b_r[sl, col, li, 2] * vz)
+                                        if rv > 0.0 or spec_at_zero:
+                                            sp = ks * _power(max(rv, 0.0), nspec, n_int)
+                                            d0 += lrgb[li, 0] * sp
+                                            d1 += lrgb[li, 1] * sp
+                                            d2 += lrgb[li, 2] * sp
+                                    if has_head:
+                                        rv = 2.0 * nv * nv - 1.0
+                                        sp = kd * abs(nv)
+                                        if rv > 0.0 or spec_at_zero:
+                                            sp += ks * _power(max(rv, 0.0), nspec, n_int)
+                                        d0 += head0 * sp
+                                        d1 += head1 * sp
+                                        d2 += head2 * sp
+                                    if dc_on:
+                                        d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
+                                        fdc = dc_scale / (d_eye + dc_k)
+                                        d0 *= fdc
+                                        d1 *= fdc
+                                        d2 *= fdc
+                                    c0 += d0
+                                    c1 += d1
+                                    c2 += d2
+                                if use_tissue:
+                                    tt = t_idx[kl, r, col]
+                                    c0 *= t_rgb[tt, 0]
+                                    c1 *= t_rgb[tt, 1]
+                                    c2 *= t_rgb[tt, 2]
+                                cc[sl, col, 0] = c0
+                                cc[sl, col, 1] = c1
+                                cc[sl, col, 2] = c2
+                                c_stamp[sl, col] = epoch
                             t = (1.0 - acc_a) * alpha_s
                             for ch in range(3):
                                 ca1 = cc[slot_a, i, ch] if in1 else 0.0
@@ -550,13 +508,15 @@ def render_in_memory(
     slab: int | None = DEFAULT_SLAB,
     data: np.ndarray | None = None,
     sample_range: tuple[int, int] | None = None,
+    stats: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Render volumes held in memory by sweeping slabs of ``slab`` planes front to back.
 
     Returns ``(color (V, H, W, 3), coverage (V, H, W))`` float32 for the chosen ``views``
     (indices into ``camera``, default all) and the row band ``rows = (start, stop)``
     (default all rows), starting from ``init`` (copied) or zeros. ``slab=None`` sweeps
-    the whole volume in one call; ``occupancy=None`` computes it.
+    the whole volume in one call; ``occupancy=None`` computes it. If ``stats`` is given,
+    its ``"samples"`` entry receives the number of samples composited.
     """
     opacity = np.asarray(opacity)
     if opacity.ndim != 3:
@@ -585,11 +545,12 @@ def render_in_memory(
     s_per = int(samples_per_voxel)
     j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
     k0 = 0
+    composited = 0
     while True:
         k1 = min(nz, k0 + step)
         last = (k1 - 1) * s_per + (1 if k1 == nz else 0)
         if k0 * s_per < j_hi and last > j_lo:
-            sweep_slab(
+            composited += sweep_slab(
                 color, coverage, opacity[k0:k1, r0:r1], gradient[k0:k1, r0:r1],
                 occupancy[k0:k1, r0:r1], first_plane=k0, first_row=r0,
                 volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
@@ -600,4 +561,6 @@ def render_in_memory(
         if k1 == nz:
             break
         k0 = k1 - 1
+    if stats is not None:
+        stats["samples"] = composited
     return color, coverage

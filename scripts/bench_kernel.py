@@ -1,0 +1,231 @@
+"""Benchmark the sweep kernel on the CT head against VTK's fixed-point ray caster.
+
+Loads ``shared/data/ct-head-quarter`` (93 slices of 64 × 64, 1.5 mm × 3.2 mm × 3.2 mm),
+resamples it to ~0.8 mm (174 × 256 × 256, linear), computes central-difference gradients
+and ``opacity = min(1, |∇d|/g_ref)·tf(d)`` with the CT-bone mapping, all in memory, then
+renders the thesis's 100 stereogram views, 256 columns wide, ``ct-bone`` shading, S = 2.
+
+Printed figures:
+- ``positions/s``: every ray's sample positions (views × rows × columns × (Z−1)·S+1),
+  whether the kernel visited them or skipped them as empty or behind terminated rays;
+- ``composited/s``: the samples actually interpolated and composited.
+
+If ``vtk`` imports, the same 100 views are rendered offscreen by
+``vtkFixedPointVolumeRayCastMapper`` (parallel projection rotated by each view's angle
+``atan(s_i)``, which costs VTK as much as a shear; same scalar opacity mapping with
+gradient opacity, same Phong coefficients and headlight, sample distance 0.4 mm) and the
+time ratio holostream / VTK is printed (goal ≤ 1). VTK's first render, which computes
+its gradients, is timed separately and left out, as our gradients are precomputed too.
+``vtk`` is not a project dependency: ``pip install vtk`` to compare.
+
+    python scripts/bench_kernel.py [--views N] [--slab P] [--png DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from holostream.raycast.camera import Camera, PrinterGeometry
+from holostream.raycast.kernel import occupancy_of, render_in_memory, sample_count
+from holostream.raycast.shading import Shading
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(os.environ.get("HOLOSTREAM_SHARED_DATA", ROOT.parent / "shared" / "data"))
+TF_VALUES = [0.0, 1200.0, 1300.0, 3000.0, 4000.0]
+TF_OPACITY = [0.0, 0.0, 1.0, 1.0, 0.0]
+
+
+def load_head() -> tuple[np.ndarray, tuple[float, float, float]]:
+    folder = DATA / "ct-head-quarter"
+    if not folder.is_dir():
+        sys.exit(f"bench_kernel: {folder} is absent")
+    planes = [np.fromfile(folder / f"quarter.{n}", dtype="<u2").reshape(64, 64)
+              for n in range(1, 94)]
+    raw = np.stack(planes).astype(np.float32)
+    spacing = (1.5, 3.2, 3.2)
+    factors = [s / 0.8 for s in spacing]
+    vol = ndimage.zoom(raw, factors, order=1)
+    # zoom maps the end samples onto each other: the true spacing is extent / (n − 1)
+    new = tuple(s * (n - 1) / (m - 1) for s, n, m in zip(spacing, raw.shape, vol.shape,
+                                                         strict=True))
+    return vol, new  # type: ignore[return-value]
+
+
+def classify(vol: np.ndarray, spacing) -> tuple[np.ndarray, np.ndarray, float]:
+    gz, gy, gx = np.gradient(vol, *spacing)
+    grad = np.stack([gx, gy, gz], axis=-1).astype(np.float32)
+    mag = np.sqrt(gx * gx + gy * gy + gz * gz)
+    tf = np.interp(vol, TF_VALUES, TF_OPACITY, left=0.0, right=0.0)
+    g_ref = float(np.percentile(mag[tf > 0], 99.5))
+    opacity = (np.minimum(1.0, mag / g_ref) * tf).astype(np.float32)
+    return opacity, grad, g_ref
+
+
+def bench_holostream(opacity, grad, spacing, cam, shading, slab, repeat):
+    occ = occupancy_of(opacity)
+    tiny = (slice(0, 3), slice(0, 2))
+    render_in_memory(opacity[tiny], grad[tiny], None, spacing,
+                     Camera.turntable(0.0, opacity[tiny].shape, spacing), shading)  # compile
+    best, result, stats = math.inf, None, {}
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = render_in_memory(opacity, grad, occ, spacing, cam, shading,
+                                  samples_per_voxel=2, slab=slab, stats=stats)
+        best = min(best, time.perf_counter() - t0)
+    return best, result, stats["samples"]
+
+
+def bench_vtk(vol, spacing, g_ref, cam, shading, size):
+    try:
+        import vtk
+        from vtk.util import numpy_support
+    except ImportError:
+        return None
+    nz, ny, nx = vol.shape
+    sz, sy, sx = spacing
+    img = vtk.vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(sx, sy, sz)
+    scalars = np.clip(np.rint(vol), 0, 65535).astype(np.uint16)
+    img.GetPointData().SetScalars(
+        numpy_support.numpy_to_vtk(scalars.ravel(), deep=True, array_type=vtk.VTK_UNSIGNED_SHORT))
+    opacity_tf = vtk.vtkPiecewiseFunction()
+    for v, a in zip(TF_VALUES, TF_OPACITY, strict=True):
+        opacity_tf.AddPoint(v, a)
+    gradient_tf = vtk.vtkPiecewiseFunction()
+    gradient_tf.AddPoint(0.0, 0.0)
+    gradient_tf.AddPoint(g_ref, 1.0)
+    gradient_tf.AddPoint(100 * g_ref, 1.0)
+    colour_tf = vtk.vtkColorTransferFunction()
+    colour_tf.AddRGBPoint(0.0, 1.0, 1.0, 1.0)
+    colour_tf.AddRGBPoint(4000.0, 1.0, 1.0, 1.0)
+    prop = vtk.vtkVolumeProperty()
+    prop.SetScalarOpacity(opacity_tf)
+    prop.SetGradientOpacity(gradient_tf)
+    prop.SetColor(colour_tf)
+    prop.SetInterpolationTypeToLinear()
+    prop.ShadeOn()
+    m = shading.material
+    prop.SetAmbient(m.k_a)
+    prop.SetDiffuse(m.k_d)
+    prop.SetSpecular(m.k_s)
+    prop.SetSpecularPower(m.n)
+    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+    mapper.SetInputData(img)
+    mapper.SetAutoAdjustSampleDistances(0)
+    mapper.SetLockSampleDistanceToInputSpacing(0)
+    mapper.SetSampleDistance(0.4)
+    mapper.SetImageSampleDistance(1.0)
+    volume = vtk.vtkVolume()
+    volume.SetMapper(mapper)
+    volume.SetProperty(prop)
+    ren = vtk.vtkRenderer()
+    ren.AddVolume(volume)
+    ren.SetBackground(*shading.background)
+    light = vtk.vtkLight()
+    light.SetLightTypeToHeadlight()
+    light.SetColor(*shading.lights[0].colour)
+    ren.AddLight(light)
+    window = vtk.vtkRenderWindow()
+    window.SetOffScreenRendering(1)
+    window.SetSize(*size)
+    window.AddRenderer(ren)
+    camera = ren.GetActiveCamera()
+    camera.ParallelProjectionOn()
+    camera.SetParallelScale(size[1] * sy / 2.0)
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    d = cam.viewing_distance
+
+    def place(v: int) -> None:
+        phi = math.atan(cam.shear[v])
+        camera.SetFocalPoint(*centre)
+        camera.SetPosition(*(centre + d * np.array([math.sin(phi), 0.0, -math.cos(phi)])))
+        camera.SetViewUp(0.0, -1.0, 0.0)
+        ren.ResetCameraClippingRange()
+
+    place(cam.views // 2)
+    t0 = time.perf_counter()
+    window.Render()
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for v in range(cam.views):
+        place(v)
+        window.Render()
+    elapsed = time.perf_counter() - t0
+    grab = vtk.vtkWindowToImageFilter()
+    grab.SetInput(window)
+    grab.Update()
+    shot = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
+    shot = shot.reshape(size[1], size[0], -1)[::-1]
+    return elapsed, first, shot, vtk.vtkVersion.GetVTKVersion(), mapper.GetNumberOfThreads()
+
+
+def save_png(path: Path, rgb: np.ndarray) -> None:
+    from PIL import Image
+
+    Image.fromarray(np.clip(rgb * 255 + 0.5, 0, 255).astype(np.uint8)).save(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--views", type=int, default=100)
+    ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--slab", type=int, default=16)
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--no-vtk", action="store_true")
+    ap.add_argument("--png", type=Path, help="write the last view of each renderer here")
+    args = ap.parse_args()
+
+    t0 = time.perf_counter()
+    vol, spacing = load_head()
+    opacity, grad, g_ref = classify(vol, spacing)
+    prep = time.perf_counter() - t0
+    nz, ny, nx = vol.shape
+    print(f"volume {nz}×{ny}×{nx}, spacing {tuple(round(s, 4) for s in spacing)} mm, "
+          f"g_ref {g_ref:.1f}/mm, opacity>0 in {np.mean(opacity > 0):.1%} of voxels "
+          f"(prepared in {prep:.1f} s)")
+
+    import numba
+
+    shading = Shading.preset("ct-bone")
+    cam = Camera.stereogram(PrinterGeometry(views=args.views), vol.shape, spacing,
+                            width=args.width)
+    elapsed, (color, coverage), composited = bench_holostream(
+        opacity, grad, spacing, cam, shading, args.slab, args.repeat)
+    positions = cam.views * ny * cam.width * sample_count(nz, 2)
+    print(f"holostream: {cam.views} views of {cam.width}×{ny}, S=2, slab {args.slab}, "
+          f"{numba.get_num_threads()} threads: {elapsed:.2f} s "
+          f"({elapsed / cam.views * 1e3:.0f} ms/view)")
+    print(f"  positions/s  {positions / elapsed:.3e}  ({positions:.3e} ray-sample positions)")
+    print(f"  composited/s {composited / elapsed:.3e}  ({composited:.3e} samples composited, "
+          f"{composited / positions:.1%} of positions)")
+    if args.png:
+        args.png.mkdir(parents=True, exist_ok=True)
+        bg = np.asarray(shading.background)
+        v = cam.views - 1
+        save_png(args.png / "holostream.png", color[v] + (1 - coverage[v, ..., None]) * bg)
+    if args.no_vtk:
+        return
+    out = bench_vtk(vol, spacing, g_ref, cam, shading, (cam.width, ny))
+    if out is None:
+        print("vtk: not installed (pip install vtk) — no comparison")
+        return
+    vtk_time, first, shot, version, threads = out
+    print(f"vtk {version} vtkFixedPointVolumeRayCastMapper, {threads} threads: "
+          f"{vtk_time:.2f} s ({vtk_time / cam.views * 1e3:.0f} ms/view; first render "
+          f"with gradients {first:.2f} s, not counted)")
+    print(f"ratio holostream/vtk = {elapsed / vtk_time:.2f}")
+    if args.png:
+        save_png(args.png / "vtk.png", shot[..., :3] / 255.0)
+
+
+if __name__ == "__main__":
+    main()
