@@ -14,6 +14,7 @@ def demo_outputs(frames_path: str | Path, out: str | Path, progress: bool = True
                  ) -> dict[str, Path]:
     """Write ``out/viewer/`` and ``out/separations/`` from a frame store (replacing them)."""
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     frames, views = open_source(frames_path)
     post = PostParams()
     return {

@@ -15,13 +15,16 @@ i.e. image row ``y`` is hogel ``(y, u)``, its column ``i`` the ``i``-th exported
 ascending order (column 0 = view 0 = the leftmost eyepoint). A printer whose optics
 mirror the directions flips each image left-right. ``export.json`` lists the views.
 
-The transpose reads views one at a time: for a block of columns, every view is read and
-the block's columns kept, so memory is the block (``memory`` bytes at most) plus one view.
-Blocks whose output would not fit are made narrower, down to one column per pass.
+The transpose is out of core, reading every view once: views are rendered a block at a
+time (as many as ``memory`` bytes hold), each block is written column-major to a scratch
+file in the output's temporary folder, then each hogel image is gathered from its
+column's pieces. Memory is the block plus one hogel image; the scratch file, as large
+as the output, is deleted when done.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -41,10 +44,9 @@ def hogel_name(u: int, suffix: str) -> str:
     return f"hogel_{u:05d}{suffix}"
 
 
-def columns_per_pass(height: int, width: int, n: int, itemsize: int, memory: int) -> int:
-    """How many hogel columns one pass over the views can gather within ``memory`` bytes."""
-    per_column = height * n * 3 * itemsize
-    return int(max(1, min(width, memory // per_column)))
+def views_per_block(height: int, width: int, itemsize: int, memory: int) -> int:
+    """How many rendered views of ``height × width × 3`` fit in ``memory`` bytes (≥ 1)."""
+    return int(max(1, memory // (height * width * 3 * itemsize)))
 
 
 def write_hogels(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
@@ -59,24 +61,38 @@ def write_hogels(frames: FrameStore, views: list[int], out: str | Path, post: Po
         raise ParameterError(f"hogel memory must be a positive number of bytes, not {memory!r}")
     _, h, w = frames.shape
     oh, ow = output_size(post, h, w)
-    block = columns_per_pass(oh, ow, n, post.dtype.itemsize, memory)
-    passes = -(-ow // block)
+    dtype = post.dtype
+    per_block = min(n, views_per_block(oh, ow, dtype.itemsize, memory))
+    blocks = [(i0, min(n, i0 + per_block)) for i0 in range(0, n, per_block)]
     files = []
-    with OutputDir(out, overwrite) as tmp, Progress("hogels", passes * n, "view reads",
+    with OutputDir(out, overwrite) as tmp, Progress("hogels", n + ow, "views+columns",
                                                     enabled=progress) as bar:
-        for u0 in range(0, ow, block):
-            u1 = min(ow, u0 + block)
-            gathered = np.empty((oh, u1 - u0, n, 3), post.dtype)
-            for i, v in enumerate(views):
-                gathered[:, :, i, :] = render_view(frames, v, post)[:, u0:u1]
-                bar.update()
-            for u in range(u0, u1):
+        scratch = tmp / ".transpose.scratch"
+        with open(scratch, "w+b") as f:
+            offsets = []
+            for i0, i1 in blocks:  # stage 1: views → column-major pieces, [u][y][i][c]
+                block = np.empty((ow, oh, i1 - i0, 3), dtype)
+                for j, v in enumerate(views[i0:i1]):
+                    block[:, :, j, :] = render_view(frames, v, post).transpose(1, 0, 2)
+                    bar.update()
+                offsets.append(f.tell())
+                f.write(block.tobytes())
+                del block
+            f.flush()
+            fd = f.fileno()
+            for u in range(ow):  # stage 2: each column's pieces → one hogel image
+                hogel = np.empty((oh, n, 3), dtype)
+                for (i0, i1), offset in zip(blocks, offsets, strict=True):
+                    size = oh * (i1 - i0) * 3 * dtype.itemsize
+                    piece = os.pread(fd, size, offset + u * size)
+                    hogel[:, i0:i1] = np.frombuffer(piece, dtype).reshape(oh, i1 - i0, 3)
                 name = hogel_name(u, suffix)
-                write_image(tmp / name, np.ascontiguousarray(gathered[:, u - u0]))
+                write_image(tmp / name, hogel)
                 files.append(name)
-            del gathered
+                bar.update()
+        scratch.unlink()
         write_manifest(tmp / MANIFEST, manifest(
             "hogel", frames, views=views, layout="hogel_u[y, i, c] = view[views[i]][y, u, c]",
-            hogel_shape=[oh, n, 3], columns=ow, passes=passes, post=post.to_dict(),
+            hogel_shape=[oh, n, 3], columns=ow, view_blocks=len(blocks), post=post.to_dict(),
             files=files))
     return Path(out)

@@ -1,0 +1,158 @@
+"""Bad input through the CLI: incomplete stores, unknown formats, existing outputs, bad
+sizes. Each is one clear line on stderr and a non-zero exit; nothing half-written stays."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from test_outputs_common import make_frames
+
+from holostream.outputs import cli
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_frames(tmp_path_factory.mktemp("e") / "f.zarr", views=6, height=5, width=7)
+
+
+@pytest.fixture(scope="module")
+def partial(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("p") / "part.zarr"
+    make_frames(path, views=8, height=5, width=7, band=2, publish=False,
+                done_views=[0, 1, 2, 5])
+    return path
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str]:
+    code = cli.main(["-q", *argv])
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def test_incomplete_store_names_missing_views(partial: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture) -> None:
+    code, err = run(["export", str(partial), "--format", "png", "-o", str(tmp_path / "o")],
+                    capsys)
+    assert code == 2 and len(err.splitlines()) == 1
+    assert "4 of 8 views are missing (3–4, 6–7)" in err and "--allow-partial" in err
+    assert not (tmp_path / "o").exists()
+    code, err = run(["export", str(partial), "--format", "png", "-o", str(tmp_path / "o"),
+                     "--allow-partial"], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (tmp_path / "o").glob("*.png")) == [
+        "view_0000.png", "view_0001.png", "view_0002.png", "view_0005.png"]
+    code, err = run(["view", str(partial), "-o", str(tmp_path / "v"), "--allow-partial",
+                     "--views", "3"], capsys)
+    assert code == 2 and "view 3 is not rendered yet" in err
+
+
+def test_unknown_format_and_missing_store(store: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture) -> None:
+    code, err = run(["export", str(store), "--format", "bmp", "-o", str(tmp_path / "o")],
+                    capsys)
+    assert code == 2 and "unknown export format 'bmp'" in err and "quilt" in err
+    code, err = run(["export", str(tmp_path / "nope.zarr"), "--format", "png", "-o",
+                     str(tmp_path / "o")], capsys)
+    assert code == 2 and "no such frames store" in err
+
+
+def test_existing_output(store: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "o"
+    assert run(["export", str(store), "--format", "png", "-o", str(out)], capsys)[0] == 0
+    code, err = run(["export", str(store), "--format", "png", "-o", str(out)], capsys)
+    assert code == 2 and "output exists (use --overwrite" in err
+    assert run(["export", str(store), "--format", "png", "-o", str(out), "--overwrite"],
+               capsys)[0] == 0
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "thesis.txt").write_text("keep me")
+    code, err = run(["export", str(store), "--format", "png", "-o", str(foreign),
+                     "--overwrite"], capsys)
+    assert code == 2 and "not a holostream export" in err
+    assert (foreign / "thesis.txt").read_text() == "keep me"
+    (tmp_path / "a.gif").write_bytes(b"x")
+    code, err = run(["export", str(store), "--format", "gif", "-o", str(tmp_path / "a.gif")],
+                    capsys)
+    assert code == 2 and "output exists" in err
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--resize", "0x10"], "outside 1..16384"),
+    (["--resize=-4x10"], "outside 1..16384"),
+    (["--resize", "100000x10"], "outside 1..16384"),
+    (["--pad", "3x3"], "smaller than the frames"),
+    (["--pad-aspect", "0:1"], "makes no sense"),
+    (["--gamma", "-1"], "gamma"),
+    (["--fps", "0"], "fps 0 is outside"),
+    (["--views", "0:0"], "select no view"),
+    (["--views", "9"], "outside 0..5"),
+])
+def test_sizes_and_values_that_make_no_sense(store: Path, tmp_path: Path, flags: list[str],
+                                             message: str,
+                                             capsys: pytest.CaptureFixture) -> None:
+    fmt = "gif" if "--fps" in flags else "png"
+    out = tmp_path / ("o.gif" if fmt == "gif" else "o")
+    code, err = run(["export", str(store), "--format", fmt, "-o", str(out), *flags], capsys)
+    assert code == 2 and message in err and len(err.splitlines()) == 1
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if ".partial" in p.name]
+
+
+def test_quilt_and_hogel_bounds(store: Path, tmp_path: Path,
+                                capsys: pytest.CaptureFixture) -> None:
+    code, err = run(["export", str(store), "--format", "quilt", "-o", str(tmp_path / "q.png"),
+                     "--columns", "0", "--rows", "2"], capsys)
+    assert code == 2 and "columns must be a whole number in 1..64" in err
+    code, err = run(["export", str(store), "--format", "quilt", "-o", str(tmp_path / "q.png"),
+                     "--resize", "9000x10"], capsys)
+    assert code == 2 and "over 16384" in err
+    code, err = run(["export", str(store), "--format", "hogel", "-o", str(tmp_path / "h"),
+                     "--memory", "-1"], capsys)
+    assert code == 2 and "hogel memory" in err
+
+
+def test_failure_midway_leaves_nothing(store: Path, tmp_path: Path,
+                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from holostream.outputs import sequence
+
+    calls = []
+
+    def broken(frames, v, post):  # noqa: ANN001, ANN202
+        calls.append(v)
+        if len(calls) > 2:
+            raise OSError("disk full")
+        return real(frames, v, post)
+
+    real = sequence.render_view
+    monkeypatch.setattr(sequence, "render_view", broken)
+    with pytest.raises(OSError):
+        cli.main(["-q", "export", str(store), "--format", "png", "-o", str(tmp_path / "o")])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_in_a_subprocess(store: Path, tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "holostream.outputs.cli", "export", str(store),
+                          "--format", "tiff", "--resize", "0x0", "-o", str(tmp_path / "o")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "holostream: error: --resize 0x0 is outside 1..16384 pixels a side"]
+
+
+def test_composite_cli(store: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    code, err = run(["composite", str(store), "--background", "#ff0000", "-o",
+                     str(tmp_path / "c")], capsys)
+    assert code == 0, err
+    assert (tmp_path / "c" / "view_0005.png").exists()
+    code, err = run(["composite", str(store), "--background", "purple-ish", "-o",
+                     str(tmp_path / "d")], capsys)
+    assert code == 2 and "neither a colour" in err
+    code, err = run(["composite", str(store), "--over", str(store), "-o",
+                     str(tmp_path / "s.zarr")], capsys)
+    assert code == 0, err
+    code, err = run(["composite", str(store), "--over", str(store), "-o",
+                     str(tmp_path / "t.zarr"), "--resize", "4x4"], capsys)
+    assert code == 2 and "--resize does not apply" in err
