@@ -9,45 +9,73 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 from scipy import ndimage
 
 METHODS = ("central", "forward")
 
 
-def _inplane(plane: np.ndarray, axis: int, step: float, method: str) -> np.ndarray:
-    n = plane.shape[axis]
-    if n < 2:
-        return np.zeros(plane.shape, np.float32)
-    if method == "central":
-        return np.gradient(plane, np.float32(step), axis=axis).astype(np.float32, copy=False)
-    d = np.diff(plane, axis=axis)
-    last = np.take(d, [-1], axis=axis)  # backward difference at the far border
-    return (np.concatenate([d, last], axis=axis) / np.float32(step)).astype(np.float32,
-                                                                             copy=False)
+@numba.njit(cache=True, inline="always")
+def _diff(a: float, b: float, steps: int, h: float) -> float:
+    return (a - b) / (steps * h) if steps > 0 else 0.0
+
+
+@numba.njit(cache=True)
+def _gradient_kernel(prev, cur, nxt, k, nz, sz, sy, sx, forward, out):  # noqa: ANN001
+    """Central (or forward) differences of plane ``k`` into ``out`` (Y, X, 3), one-sided
+    at the borders; float32 arithmetic, serial: Dask runs slabs in parallel."""
+    ny, nx = cur.shape
+    for j in range(ny):
+        for i in range(nx):
+            c = np.float32(cur[j, i])
+            if forward:
+                if i + 1 < nx:
+                    gx = _diff(np.float32(cur[j, i + 1]), c, 1, sx)
+                else:
+                    gx = _diff(c, np.float32(cur[j, i - 1]), 1 if nx > 1 else 0, sx)
+                if j + 1 < ny:
+                    gy = _diff(np.float32(cur[j + 1, i]), c, 1, sy)
+                else:
+                    gy = _diff(c, np.float32(cur[j - 1, i]), 1 if ny > 1 else 0, sy)
+                if k + 1 < nz:
+                    gz = _diff(np.float32(nxt[j, i]), c, 1, sz)
+                else:
+                    gz = _diff(c, np.float32(prev[j, i]), 1 if nz > 1 else 0, sz)
+            else:
+                i0, i1 = max(i - 1, 0), min(i + 1, nx - 1)
+                j0, j1 = max(j - 1, 0), min(j + 1, ny - 1)
+                gx = _diff(np.float32(cur[j, i1]), np.float32(cur[j, i0]), i1 - i0, sx)
+                gy = _diff(np.float32(cur[j1, i]), np.float32(cur[j0, i]), j1 - j0, sy)
+                a = np.float32(prev[j, i]) if k > 0 else c
+                b = np.float32(nxt[j, i]) if k < nz - 1 else c
+                gz = _diff(b, a, min(k + 1, nz - 1) - max(k - 1, 0), sz)
+            out[j, i, 0] = gx
+            out[j, i, 1] = gy
+            out[j, i, 2] = gz
+
+
+@numba.njit(cache=True)
+def _magnitude_kernel(grad, out):  # noqa: ANN001
+    ny, nx = out.shape
+    for j in range(ny):
+        for i in range(nx):
+            gx, gy, gz = grad[j, i, 0], grad[j, i, 1], grad[j, i, 2]
+            out[j, i] = np.sqrt(gx * gx + gy * gy + gz * gz)
 
 
 def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, nz: int,
                    spacing: Sequence[float], method: str = "central") -> np.ndarray:
-    """The gradient of plane ``k`` of ``nz`` from planes ``k-1, k, k+1`` (clamped at the
-    borders: pass ``cur`` again where a neighbour does not exist). Returns ``(Y, X, 3)``
-    float32."""
-    sz, sy, sx = (float(s) for s in spacing)
-    c = cur.astype(np.float32, copy=False)  # exact for data of up to 24 bits
+    """The gradient of plane ``k`` of ``nz`` from planes ``k-1, k, k+1`` (pass ``cur``
+    again where a neighbour does not exist): central differences ½(d[i+1] − d[i−1]) (or
+    forward d[i+1] − d[i]), one-sided at the borders, divided by the spacing. Returns
+    ``(Y, X, 3)`` float32 ordered (gx, gy, gz); float32 arithmetic, exact differences for
+    data of up to 24 bits."""
+    if method not in METHODS:
+        raise ValueError(f"unknown gradient method {method!r}")
+    sz, sy, sx = (np.float32(s) for s in spacing)
     out = np.empty((*cur.shape, 3), np.float32)
-    out[..., 0] = _inplane(c, 1, sx, method)
-    out[..., 1] = _inplane(c, 0, sy, method)
-    if nz < 2:
-        out[..., 2] = 0.0
-    elif method == "central":
-        lo, hi = max(k - 1, 0), min(k + 1, nz - 1)
-        a = prev if k > 0 else cur
-        b = nxt if k < nz - 1 else cur
-        out[..., 2] = (b.astype(np.float32) - a) / np.float32((hi - lo) * sz)
-    elif k < nz - 1:
-        out[..., 2] = (nxt.astype(np.float32) - c) / np.float32(sz)
-    else:
-        out[..., 2] = (c - prev) / np.float32(sz)
+    _gradient_kernel(prev, cur, nxt, int(k), int(nz), sz, sy, sx, method == "forward", out)
     return out
 
 
@@ -66,9 +94,12 @@ def box_plane(window: Sequence[np.ndarray], size: int) -> np.ndarray:
 
 
 def magnitude(grad: np.ndarray) -> np.ndarray:
-    """``|∇d|`` of ``(..., 3)`` gradients, float32."""
-    g = grad.astype(np.float32, copy=False)
-    return np.sqrt(g[..., 0] ** 2 + g[..., 1] ** 2 + g[..., 2] ** 2)
+    """``|∇d|`` of ``(..., Y, X, 3)`` gradients, float32."""
+    g = np.ascontiguousarray(grad, dtype=np.float32)
+    flat = g.reshape(-1, g.shape[-2], 3) if g.ndim >= 3 else g.reshape(1, -1, 3)
+    out = np.empty(flat.shape[:2], np.float32)
+    _magnitude_kernel(flat, out)
+    return out.reshape(g.shape[:-1])
 
 
 def gradient_volume(volume: np.ndarray, spacing: Sequence[float], method: str = "central",
