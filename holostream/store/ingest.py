@@ -19,6 +19,11 @@ from holostream.store.volume import DEFAULT_COMPRESSOR, VolumeStore, VolumeWrite
 _READ_ERRORS = (ValueError, OSError, EOFError, zlib.error, struct.error, KeyError, IndexError)
 
 
+def _naming(exc: InputError, where: str | Path | None) -> InputError:
+    """``exc``, or the same error naming ``where`` when it names no file (a stage's)."""
+    return exc if exc.path is not None or where is None else InputError(str(exc), where)
+
+
 def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = False,
                  compressor: str = DEFAULT_COMPRESSOR, progress: bool = True,
                  where: str | Path | None = None) -> VolumeStore:
@@ -34,6 +39,8 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
         for k in range(source.shape[0]):
             try:
                 plane = source.read_plane(k)
+            except InputError as exc:
+                raise _naming(exc, where) from None
             except HolostreamError:
                 raise
             except _READ_ERRORS as exc:
@@ -69,7 +76,10 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     except _READ_ERRORS as exc:
         raise InputError(f"cannot read: {exc}", src) from exc
     try:
-        pipeline = build_pipeline(source, params, scratch)
+        try:
+            pipeline = build_pipeline(source, params, scratch)
+        except InputError as exc:
+            raise _naming(exc, src) from None
         return write_volume(pipeline, out, overwrite=overwrite, compressor=compressor,
                             progress=progress, where=src)
     finally:
