@@ -120,7 +120,7 @@ def test_failure_midway_leaves_nothing(store: Path, tmp_path: Path,
 
     calls = []
 
-    def broken(frames, v, post):  # noqa: ANN001, ANN202
+    def broken(frames: object, v: int, post: object) -> object:
         calls.append(v)
         if len(calls) > 2:
             raise OSError("disk full")
@@ -156,3 +156,15 @@ def test_composite_cli(store: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     code, err = run(["composite", str(store), "--over", str(store), "-o",
                      str(tmp_path / "t.zarr"), "--resize", "4x4"], capsys)
     assert code == 2 and "--resize does not apply" in err
+
+
+def test_hooks_into_the_main_cli(store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                 capsys: pytest.CaptureFixture) -> None:
+    from holostream import cli as main_cli
+
+    monkeypatch.setattr(main_cli, "COMMANDS", [*main_cli.COMMANDS, cli.add_cli])
+    assert main_cli.main(["-q", "view", str(store), "-o", str(tmp_path / "v")]) == 0
+    assert (tmp_path / "v" / "index.html").exists()
+    assert main_cli.main(["export", str(store), "--format", "png", "-o", str(tmp_path / "v")]) \
+        == 2
+    assert "output exists" in capsys.readouterr().err

@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -42,7 +43,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 
 @pytest.fixture(scope="module")
-def page(site: tuple[Path, Path]):  # noqa: ANN201
+def page(site: tuple[Path, Path]) -> Any:
     from playwright.sync_api import sync_playwright  # a missing package fails, never skips
 
     with sync_playwright() as pw:
@@ -55,17 +56,17 @@ def page(site: tuple[Path, Path]):  # noqa: ANN201
         pg.goto(site[0].as_uri())
         pg.wait_for_selector("body[data-ready=yes]")
         yield pg
-        assert errors == []
         browser.close()
+        assert errors == [], f"errors in the page: {errors}"
 
 
-def shown_view(page) -> int:  # noqa: ANN001
+def shown_view(page: Any) -> int:
     page.wait_for_function("() => { const i = document.getElementById('view');"
                            " return i.complete && i.naturalWidth > 0; }")
     return int(page.get_attribute("#view", "data-view"))
 
 
-def displayed_pixels(page) -> np.ndarray:  # noqa: ANN001
+def displayed_pixels(page: Any) -> np.ndarray:
     """The image as shown on screen, sampled at the centre of each (zoomed) source pixel."""
     zoom = float(page.get_attribute("#view", "data-zoom"))
     box = page.locator("#view").bounding_box()
@@ -81,12 +82,12 @@ def exported(pngs: Path, v: int) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def move_to(page, fraction: float) -> None:  # noqa: ANN001
+def move_to(page: Any, fraction: float) -> None:
     box = page.locator("#stage").bounding_box()
     page.mouse.move(box["x"] + fraction * box["width"], box["y"] + box["height"] / 2)
 
 
-def test_pointer_chooses_the_view_under_it(page, site: tuple[Path, Path]) -> None:  # noqa: ANN001
+def test_pointer_chooses_the_view_under_it(page: Any, site: tuple[Path, Path]) -> None:
     _, pngs = site
     assert shown_view(page) == (V - 1) // 2  # opens on the centre view
     seen = {}
@@ -100,7 +101,7 @@ def test_pointer_chooses_the_view_under_it(page, site: tuple[Path, Path]) -> Non
     assert "view 3 (4 of 7)" in page.inner_text("#view-label")
 
 
-def test_arrow_keys_step_through_views(page, site: tuple[Path, Path]) -> None:  # noqa: ANN001
+def test_arrow_keys_step_through_views(page: Any, site: tuple[Path, Path]) -> None:
     _, pngs = site
     move_to(page, 0.5 / V)
     assert shown_view(page) == 0
@@ -118,7 +119,7 @@ def test_arrow_keys_step_through_views(page, site: tuple[Path, Path]) -> None:  
     assert shown_view(page) == 0
 
 
-def test_a_finger_moving_across(page, site: tuple[Path, Path]) -> None:  # noqa: ANN001
+def test_a_finger_moving_across(page: Any, site: tuple[Path, Path]) -> None:
     _, pngs = site
     box = page.locator("#stage").bounding_box()
     y = box["y"] + box["height"] / 2
@@ -138,7 +139,7 @@ def test_a_finger_moving_across(page, site: tuple[Path, Path]) -> None:  # noqa:
     assert np.abs(displayed_pixels(page).astype(int) - exported(pngs, 1)).max() <= 1
 
 
-def test_info_panel_shows_camera_and_provenance(page) -> None:  # noqa: ANN001
+def test_info_panel_shows_camera_and_provenance(page: Any) -> None:
     text = page.inner_text("#info")
     for expected in ("VIEWING", "view zone width", "390 mm", "viewing distance", "500 mm",
                      "PROVENANCE", "render key", "stereogram"):
