@@ -339,8 +339,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------- main
 
+def _add_outputs(sub: argparse._SubParsersAction) -> None:
+    from holostream.outputs.cli import add_cli
+
+    add_cli(sub)
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render]
+    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render, _add_outputs]
 
 
 def build_parser() -> argparse.ArgumentParser:

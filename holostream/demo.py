@@ -58,5 +58,10 @@ def run_demo(out: Path, size: int = 128, views: int = 100, progress: bool = True
     png = views_png(frames, out / "views.png")
     print(f"rendered {v} views of {w} x {h} into {frames.path}")
     print(f"left, centre and right views: {png}")
+    from holostream.outputs import demo_outputs
+
+    demo_outputs(frames.path, out)
+    print(f"hologram viewer: open {out / 'viewer' / 'index.html'} in a browser")
+    print(f"colour separations for the printer: {out / 'separations'}")
     print(f"demo finished in {time.monotonic() - t0:.1f} s")
     return frames.path
