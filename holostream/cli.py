@@ -108,7 +108,12 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     from holostream.store.preprocess import PreprocessParams
     from holostream.store.readers import ReaderOptions
 
-    cfg = load_config(args.config, "ingest")
+    # [ingest] keys are the flags' names, with "-" or "_"
+    cfg = {str(k).replace("-", "_"): v for k, v in load_config(args.config, "ingest").items()}
+    if "lowpass" in cfg:
+        cfg["lowpass_sigma"] = cfg.pop("lowpass")
+    if isinstance(cfg.get("window"), str):  # "LO:HI" as on the command line
+        cfg["window"] = _floats(cfg["window"].replace(":", ","), (2,), "[ingest] window")
     cli: dict[str, Any] = {}
     if args.shape:
         cli["shape"] = _ints(args.shape, (2, 3), "--shape")
@@ -122,7 +127,8 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     if args.lowpass is not None:
         cli["lowpass_sigma"] = args.lowpass
     if args.spacing:
-        cli["spacing"] = _floats(args.spacing, (1, 3), "--spacing")
+        spacing = _floats(args.spacing, (1, 3), "--spacing")
+        cli["spacing"] = spacing[0] if len(spacing) == 1 else spacing
     if args.isotropic is not None:
         cli["isotropic"] = True if args.isotropic == "auto" else _floats(
             args.isotropic, (1,), "--isotropic")[0]
