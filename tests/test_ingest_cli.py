@@ -210,6 +210,18 @@ def test_real_scan_ingest_and_info(shared_data: Path, dirs: tuple[Path, Path],
         assert attrs["provenance"]["params"]["positions_mm"] == want["positions"]
 
 
+def test_ct_slice_prefix_form(shared_data: Path, dirs: tuple[Path, Path],
+                              capsys: pytest.CaptureFixture[str]) -> None:
+    """The README's ``ct-head-quarter/quarter`` prefix (no such path) reads the series."""
+    _, out = dirs
+    folder = shared_data / "ct-head-quarter"
+    for src, name in ((folder, "folder.zarr"), (folder / "quarter", "prefix.zarr")):
+        rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "-o", out / name)
+        assert rc == 0, err
+    a, b = info_json(capsys, out / "folder.zarr"), info_json(capsys, out / "prefix.zarr")
+    assert b["shape"] == [93, 64, 64] and a["content_key"] == b["content_key"]
+
+
 def test_dicom_stores_hold_no_patient_data(shared_data: Path, dirs: tuple[Path, Path],
                                            capsys: pytest.CaptureFixture[str]) -> None:
     """Patient-identifying values of the source files appear in no JSON of the store,
@@ -315,11 +327,12 @@ def test_dicom_view_anterior(shared_data: Path, dirs: tuple[Path, Path],
 
 def test_config_toml_ingest_table(shared_data: Path, dirs: tuple[Path, Path],
                                   capsys: pytest.CaptureFixture[str]) -> None:
-    """The ``[ingest]`` table gives the same options as the flags: same store."""
+    """The ``[ingest]`` table takes the flags' own names (``-`` or ``_``) and values, and
+    makes the same store; flags override it."""
     inp, out = dirs
     cfg = inp / "ct.toml"
     cfg.write_text('[ingest]\nformat = "raw-slices"\nshape = [64, 64]\ndtype = "uint16"\n'
-                   "input_spacing = [1.5, 3.2, 3.2]\nisotropic = 0.8\n"
+                   "input-spacing = [1.5, 3.2, 3.2]\nisotropic = 0.8\n"
                    'out_dtype = "float32"\n')
     src = shared_data / "ct-head-quarter"
     rc, _, err = run_cli(capsys, "-q", "ingest", src, "--config", cfg, "-o", out / "toml.zarr")
@@ -337,6 +350,19 @@ def test_config_toml_ingest_table(shared_data: Path, dirs: tuple[Path, Path],
     c = info_json(capsys, out / "override.zarr")
     assert c["dtype"] == "uint16" and c["spacing_mm"] == [3.2, 3.2, 3.2]
     assert c["shape"] == [44, 64, 64]
+    # options whose flag and parameter names differ, in the flags' form
+    filt = inp / "filters.toml"
+    filt.write_text('[ingest]\nlowpass = 0.8\nwindow = "100:3000"\nspacing = 3\n')
+    rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "--config", filt,
+                         "-o", out / "filt-toml.zarr")
+    assert rc == 0, err
+    rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "--lowpass", "0.8", "--window",
+                         "100:3000", "--spacing", "3", "-o", out / "filt-flags.zarr")
+    assert rc == 0, err
+    d, e = info_json(capsys, out / "filt-toml.zarr"), info_json(capsys, out / "filt-flags.zarr")
+    assert d["content_key"] == e["content_key"]
+    assert d["shape"] == [47, 64, 64] and d["spacing_mm"] == [3.0, 3.2, 3.2]
+    assert d["value_range"][0] == 100 and d["value_range"][1] <= 3000
 
 
 def test_readme_ingest_example_as_written(shared_data: Path, tmp_path: Path) -> None:
@@ -480,6 +506,15 @@ def test_non_image_file(shared_data: Path, dirs: tuple[Path, Path],
         (bad / "readme.txt").write_text("hello\n")
     rc, _, err = run_cli(capsys, "ingest", bad, "-o", out / "x.zarr")
     assert_refused(rc, err, out, str(bad), problem)
+
+
+def test_resampling_too_fine_is_refused_before_allocating(
+        shared_data: Path, dirs: tuple[Path, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    """1e-8 mm steps would be 10^10 planes: refused from the numbers, not a MemoryError."""
+    _, out = dirs
+    rc, _, err = run_cli(capsys, "ingest", shared_data / "ct-head-quarter", *CT_ARGS,
+                         "--isotropic", "1e-8", "-o", out / "x.zarr")
+    assert_refused(rc, err, out, "resampling 138 mm in steps of 1e-08 mm", "more than 131072")
 
 
 @pytest.fixture

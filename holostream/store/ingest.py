@@ -63,7 +63,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
 
     src, out = str(src), Path(out)
     check_output(out, overwrite)
-    if not exists(src):
+    if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
         raise InputError("no such file or folder", src)
     opts = reader or ReaderOptions()
     opts.out_dir = str(out.absolute().parent)

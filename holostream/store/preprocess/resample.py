@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from holostream.errors import InputError, ParameterError
+from holostream.store.limits import MAX_EXTENT
 from holostream.store.preprocess.base import Stage, derive_provenance, work_dtype
 from holostream.store.source import PlaneCache, PlaneSource
 
@@ -23,10 +24,16 @@ _EPS = 1e-9
 
 
 def sample_count(extent: float, step: float) -> int:
-    """Samples at ``0, step, 2 step ...`` not beyond ``extent`` (with rounding slack)."""
+    """Samples at ``0, step, 2 step ...`` not beyond ``extent`` (with rounding slack);
+    refuses more than :data:`~holostream.store.limits.MAX_EXTENT` before anything is
+    allocated for them."""
     if step <= 0 or not math.isfinite(step):
         raise ParameterError(f"resampling step must be a positive number of mm, not {step}")
-    return int(math.floor(extent / step * (1 + _EPS) + _EPS)) + 1
+    n = extent / step * (1 + _EPS) + _EPS
+    if n >= MAX_EXTENT:
+        raise ParameterError(f"resampling {extent:g} mm in steps of {step:g} mm would make "
+                             f"{math.floor(n) + 1:.0f} samples, more than {MAX_EXTENT} a side")
+    return int(math.floor(n)) + 1
 
 
 def linear_weights(positions: np.ndarray, targets: np.ndarray
@@ -163,6 +170,9 @@ class InplaneResample(Stage):
             oy, ox = (int(n) for n in size)  # type: ignore[union-attr]
             if oy < 1 or ox < 1:
                 raise ParameterError(f"in-plane size must be positive, not {size}")
+            if max(oy, ox) > MAX_EXTENT:
+                raise ParameterError(f"in-plane size {oy} x {ox} is more than {MAX_EXTENT} "
+                                     "a side")
             ty = (ny - 1) * sy / (oy - 1) if oy > 1 else sy
             tx = (nx - 1) * sx / (ox - 1) if ox > 1 else sx
             # endpoints exactly on the input's first and last samples
