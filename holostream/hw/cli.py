@@ -1,0 +1,210 @@
+"""Command-line entry points of the hardware layer: ``printer show`` and ``expose``.
+
+The main CLI hooks these in with :func:`add_cli`; :func:`printer_show` and
+:func:`run_expose` are the functions behind them (usable from Python).
+``python -m holostream.hw.cli expose …`` runs the same commands standalone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import signal
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from holostream.errors import HolostreamError
+
+log = logging.getLogger("holostream.hw")
+
+
+def printer_show(path: str | Path | None = None) -> str:
+    """The derived geometry of a printer description (``None``: the thesis default)."""
+    from holostream.hw.printer import load_printer
+    from holostream.hw.show import format_printer
+
+    return format_printer(load_printer(path))
+
+
+def default_journal(frames: str | Path, mode: str) -> Path:
+    """``<frames>.<mode>.journal.jsonl`` beside the frame store."""
+    p = Path(frames).resolve()
+    return p.parent / f"{p.name}.{mode}.journal.jsonl"
+
+
+def _resume_command(frames: str | Path, printer_toml: str | Path | None,
+                    ports: Mapping[str, str], journal: Path, extra: Sequence[str]) -> str:
+    words = ["holostream", "expose", str(frames)]
+    if printer_toml:
+        words += ["--printer", str(printer_toml)]
+    for name, path in ports.items():
+        words += ["--port", f"{name}={path}"]
+    words += [*extra, "--journal", str(journal), "--resume"]
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
+               ports: Mapping[str, str] | Sequence[str] = (), *, dry_run: bool = False,
+               resume: bool = False, assume_exposed: bool = False, redo_last: bool = False,
+               journal: str | Path | None = None, mode: str = "rainbow",
+               separation: str = "red", calibration: str | Path | None = None,
+               display_dir: str | Path | None = None, serpentine: bool = True,
+               progress: bool = True) -> int:
+    """``holostream expose``: plan, check, and (unless ``dry_run``) run the exposure job.
+
+    Returns the exit code: 0 done, 2 bad input, 3 a device fault (the job stopped safely),
+    4 an interrupted exposure needs ``assume_exposed`` or ``redo_last``. Errors are
+    printed as one line on stderr.
+    """
+    from holostream.hw.job import ExposureJob, Interrupted
+    from holostream.hw.journal import Journal, JournalError
+    from holostream.hw.plan import make_plan
+    from holostream.hw.printer import load_calibration, load_printer
+    from holostream.hw.rig import build_rig, resolve_ports
+    from holostream.store.frames import FrameStore
+
+    try:
+        printer = load_printer(printer_toml)
+        cal = load_calibration(calibration) if calibration else None
+        store = FrameStore(frames)
+        plan = make_plan(store, printer, cal, mode=mode, separation=separation,
+                         serpentine=serpentine)
+        plan.check_travel()
+        journal_path = Path(journal) if journal else default_journal(frames, mode)
+        if dry_run:
+            print(plan.summary())
+            if journal_path.exists():
+                try:
+                    j = Journal.open(journal_path)
+                    st = j.state()
+                    j.close()
+                    same = "this plan" if st.plan_digest == plan.digest else "ANOTHER plan"
+                    print(f"  journal {journal_path}: {len(st.done)} of {st.exposures} "
+                          f"exposures done for {same}"
+                          + (f"; exposure {st.pending + 1} awaits a decision"
+                             if st.pending is not None else ""))
+                except JournalError as exc:
+                    print(f"  journal: {exc}")
+            print("dry run: the plan fits the stage travel; no device was touched")
+            return 0
+        chosen = resolve_ports(printer, ports)
+        if display_dir is None:
+            display_dir = printer.devices.display_dir or (
+                journal_path.parent / (journal_path.stem + ".display"))
+        extra = ["--mode", mode] + (["--separation", separation] if mode == "achromatic"
+                                    else [])
+        if calibration:
+            extra += ["--calibration", str(calibration)]
+        job = ExposureJob(plan, store, journal_path,
+                          lambda: build_rig(printer, chosen, display_dir),
+                          resume=resume, assume_exposed=assume_exposed, redo_last=redo_last,
+                          progress=progress,
+                          resume_command=_resume_command(frames, printer_toml, chosen,
+                                                         journal_path, extra))
+        previous = None
+
+        def terminate(signum: int, frame: Any) -> None:
+            raise Interrupted()
+        try:
+            previous = signal.signal(signal.SIGTERM, terminate)
+        except ValueError:  # not the main thread
+            previous = None
+        try:
+            result = job.run()
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+        if result.exposed:
+            print(f"exposed {result.exposed} of {len(plan)}; the plate is complete "
+                  f"(journal {result.journal})")
+        else:
+            print(f"the plate was already complete (journal {result.journal})")
+        return 0
+    except HolostreamError as exc:
+        print(f"holostream: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("holostream: interrupted before the job started; no device was touched",
+              file=sys.stderr)
+        return 130
+
+
+# ---------------------------------------------------------------- argparse
+
+def _cmd_printer_show(args: argparse.Namespace) -> int:
+    if args.toml:
+        from holostream.hw.printer import load_printer, to_toml
+
+        print(to_toml(load_printer(args.printer).to_dict()))
+    else:
+        print(printer_show(args.printer))
+    return 0
+
+
+def _cmd_expose(args: argparse.Namespace) -> int:
+    return run_expose(args.frames, args.printer, args.port or (), dry_run=args.dry_run,
+                      resume=args.resume, assume_exposed=args.assume_exposed,
+                      redo_last=args.redo_last, journal=args.journal, mode=args.mode,
+                      separation=args.separation, calibration=args.calibration,
+                      display_dir=args.display_dir, serpentine=not args.no_serpentine,
+                      progress=not getattr(args, "quiet", False))
+
+
+def add_cli(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``printer show`` and ``expose`` on the main CLI's subparsers."""
+    p = subparsers.add_parser("printer", help="printer descriptions",
+                              description="Inspect a printer description (TOML).")
+    sub = p.add_subparsers(dest="printer_command", metavar="ACTION", required=True)
+    s = sub.add_parser("show", help="print the derived geometry as a table",
+                       description="Print the camera track, slit positions, the colour "
+                       "bands from the grating equations, stage travel and devices. "
+                       "Without a file: the thesis's 100 × 3 mm flat-format printer.")
+    s.add_argument("printer", nargs="?", help="printer description (TOML)")
+    s.add_argument("--toml", action="store_true",
+                   help="print the full description as TOML instead (a starting point)")
+    s.set_defaults(func=_cmd_printer_show)
+
+    e = subparsers.add_parser("expose", help="expose a frame store on the printer",
+                              description="Plan the exposures of a plate from a frame store "
+                              "and run them on the printer, journalled and resumable.")
+    e.add_argument("frames", help="frame store (a folder)")
+    e.add_argument("--printer", help="printer description (TOML); default: the thesis's")
+    e.add_argument("--port", action="append", metavar="NAME=PATH",
+                   help="serial port of a controller (grbl, sc10, smc100); repeatable")
+    e.add_argument("--dry-run", action="store_true",
+                   help="check the plan against the stage travel and estimate its duration")
+    e.add_argument("--resume", action="store_true", help="continue a journalled job")
+    e.add_argument("--assume-exposed", action="store_true",
+                   help="with --resume: count an interrupted exposure as done")
+    e.add_argument("--redo-last", action="store_true",
+                   help="with --resume: expose an interrupted exposure again")
+    e.add_argument("--journal", help="journal file (default FRAMES.MODE.journal.jsonl)")
+    e.add_argument("--mode", choices=["rainbow", "achromatic"], default="rainbow")
+    e.add_argument("--separation", choices=["red", "green", "blue"], default="red",
+                   help="achromatic mode: the separation to expose")
+    e.add_argument("--calibration", help="calibration TOML (overrides [calibration])")
+    e.add_argument("--display-dir", help="directory the display program watches")
+    e.add_argument("--no-serpentine", action="store_true",
+                   help="every band left to right (default: alternate directions)")
+    e.set_defaults(func=_cmd_expose)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="holostream-hw")
+    parser.add_argument("-q", "--quiet", action="store_true")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
+                        format="%(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except HolostreamError as exc:
+        print(f"holostream: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

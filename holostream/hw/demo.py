@@ -1,0 +1,185 @@
+"""The simulated printer, for tests and ``holostream demo --print``.
+
+:class:`SimulatedPrinter` starts the simulators a printer needs (GRBL or SMC100 stage,
+GRBL or SC10 shutter, and the display program), each in its own process on a real
+pseudo-terminal, and writes a printer description wired to them.
+:func:`synthetic_frames` makes a small frame store whose views all differ.
+:func:`run_print_demo` exposes a frame store (the demo's, or a synthetic one) on it.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from holostream.hw.printer import to_toml
+from holostream.hw.simulators.process import SimulatorProcess
+from holostream.store.frames import FrameStore, FrameWriter
+
+log = logging.getLogger("holostream.hw")
+
+GRBL_FAST = ("--set", "110=360000", "--set", "111=360000", "--set", "120=200000",
+             "--set", "121=200000", "--homing-time", "0.02")
+"""GRBL simulator settings for quick runs: 6 m/s rapids, 200 m/s² (in mm/min, mm/s²)."""
+SMC100_FAST = ("--velocity", "6000", "--accel", "200000", "--homing-time", "0.02",
+               "--travel=-160,160")
+
+
+def synthetic_frames(path: str | Path, views: int = 100, height: int = 24, width: int = 32,
+                     background: tuple[float, float, float] = (0.2, 0.1, 0.3)) -> FrameStore:
+    """A complete frame store: a disc that moves with the view over a background."""
+    writer = FrameWriter(path, views, height, width, band=height,
+                         attrs={"render_key": f"synthetic-{views}x{height}x{width}",
+                                "background": list(background)}, overwrite=True)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    for v in range(views):
+        cx = width * (0.2 + 0.6 * v / max(views - 1, 1))
+        disc = ((xx - cx) ** 2 + (yy - height / 2) ** 2 <= (height / 3) ** 2)
+        coverage = disc.astype(np.float32) * 0.9
+        colour = np.stack([coverage * (0.5 + 0.5 * xx / width), coverage * 0.6,
+                           coverage * (1.0 - yy / height)], axis=-1).astype(np.float32)
+        writer.write(slice(v, v + 1), slice(0, height), colour[None], coverage[None])
+    return writer.publish()
+
+
+class SimulatedPrinter:
+    """Simulators for a printer plus its description (``printer_path``).
+
+    ``faults`` maps a simulator name (``grbl``, ``sc10``, ``smc100``) to ``--fault``
+    specifications. ``exposure`` is the calibration (s) for red, green, blue.
+    """
+
+    def __init__(self, workdir: str | Path, *, stage: str = "grbl", shutter: str = "grbl",
+                 views: int = 100, exposure: tuple[float, float, float] = (0.01, 0.015, 0.02),
+                 settle: float = 0.0, dwell_step: float = 0.005,
+                 display_size: tuple[int, int] = (32, 24), timeout: float = 0.5,
+                 faults: Mapping[str, Sequence[str]] | None = None,
+                 stage_override: Mapping[str, Mapping[str, float]] | None = None) -> None:
+        self.workdir = Path(workdir)
+        self.stage, self.shutter = stage, shutter
+        self.views, self.exposure, self.settle = views, exposure, settle
+        self.dwell_step, self.display_size, self.timeout = dwell_step, display_size, timeout
+        self.faults = {k: list(v) for k, v in (faults or {}).items()}
+        self.stage_override = stage_override or {}
+        self.sims: dict[str, SimulatorProcess] = {}
+        self.printer_path = self.workdir / "printer.toml"
+
+    # ------------------------------------------------------------ simulators
+
+    def _args(self, name: str, faults: Sequence[str]) -> list[str]:
+        fault_args = [a for f in faults for a in ("--fault", f)]
+        if name == "grbl":
+            return [*GRBL_FAST, "--dwell-step", str(self.dwell_step), *fault_args]
+        if name == "smc100":
+            return [*SMC100_FAST, "--addresses", "1,2", *fault_args]
+        return fault_args
+
+    def start(self, name: str, faults: Sequence[str] | None = None) -> SimulatorProcess:
+        """(Re)start one simulator; ``faults`` replaces its fault list."""
+        if faults is not None:
+            self.faults[name] = list(faults)
+        if name in self.sims:
+            self.sims[name].stop()
+        sim = SimulatorProcess(name, self.workdir, *self._args(name, self.faults.get(name, [])))
+        self.sims[name] = sim.start()
+        return sim
+
+    def controllers(self) -> list[str]:
+        return list(dict.fromkeys([self.stage, self.shutter]))
+
+    def __enter__(self) -> SimulatedPrinter:
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        try:
+            for name in self.controllers():
+                self.start(name)
+            self.sims["display"] = SimulatorProcess("display", self.workdir).start()
+        except BaseException:
+            self.stop()
+            raise
+        self.write_printer()
+        return self
+
+    def stop(self) -> None:
+        for sim in self.sims.values():
+            sim.stop()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------ description
+
+    def printer_dict(self) -> dict[str, Any]:
+        red, green, blue = self.exposure
+        if self.stage == "grbl":
+            stage = {"x": {"min": -320.0, "max": 0.0, "origin": -160.0, "rate": 6000.0,
+                           "acceleration": 200000.0},
+                     "y": {"min": -254.0, "max": 0.0, "origin": -127.0, "rate": 6000.0,
+                           "acceleration": 200000.0}}
+        else:
+            stage = {"x": {"min": -160.0, "max": 160.0, "origin": 0.0, "rate": 6000.0,
+                           "acceleration": 200000.0, "steps_per_mm": 10000.0},
+                     "y": {"min": -160.0, "max": 160.0, "origin": 0.0, "rate": 6000.0,
+                           "acceleration": 200000.0, "steps_per_mm": 10000.0}}
+        for axis, values in self.stage_override.items():
+            stage[axis].update(values)
+        ports = {name: str(self.sims[name].link) if name in self.sims
+                 else str(self.workdir / f"{name}.tty") for name in self.controllers()}
+        return {
+            "geometry": {"views": self.views, "slit_width": 3.0, "magnification": 1.3,
+                         "viewing_distance": 500.0, "h2_width": 254.0},
+            "devices": {"stage": self.stage, "shutter": self.shutter, "ports": ports,
+                        "timeout": self.timeout, "grbl_dwell_step": self.dwell_step,
+                        "display_dir": str(self.workdir / "display.dir"),
+                        "display_size": list(self.display_size), "display_timeout": 2.0,
+                        "display_latency": 0.002},
+            "calibration": {"exposure": {"red": red, "green": green, "blue": blue},
+                            "settle": self.settle},
+            "stage": stage,
+        }
+
+    def write_printer(self) -> Path:
+        self.printer_path.write_text(to_toml(self.printer_dict()), encoding="utf-8")
+        return self.printer_path
+
+    # ------------------------------------------------------------ what happened
+
+    def physical_exposures(self) -> list[Any]:
+        from holostream.hw.simulators.analysis import physical_exposures
+
+        shutter = self.sims[self.shutter].events()
+        stage = self.sims[self.stage].events()
+        axes = {1: "x", 2: "y"} if self.stage == "smc100" else None
+        return physical_exposures(shutter, stage, self.sims["display"].events(), axes)
+
+
+def run_print_demo(out: str | Path, frames: str | Path | None = None,
+                   progress: bool = True) -> int:
+    """Expose ``frames`` (default: a synthetic 100-view store) on simulated GRBL and display
+    processes in ``out``; prints what the simulators recorded. Returns the exit code."""
+    from holostream.hw.cli import run_expose
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if frames is None:
+        frames = out / "synthetic-frames.zarr"
+        synthetic_frames(frames, views=100)
+    store = FrameStore(frames)
+    with SimulatedPrinter(out / "printer-sim", views=store.views, exposure=(0.05, 0.05, 0.05),
+                          settle=0.005, dwell_step=0.05,
+                          display_size=(64, 48)) as printer:
+        journal = out / "demo.journal.jsonl"
+        if journal.exists():
+            journal.unlink()
+        code = run_expose(frames, printer.printer_path, journal=journal, progress=progress)
+        seen = printer.physical_exposures()
+    if code == 0:
+        moved = sum(1 for e in seen if e.moved)
+        print(f"simulators recorded {len(seen)} shutter openings, {moved} while moving; "
+              f"printer {printer.printer_path}, journal {journal}")
+    return code

@@ -1,0 +1,302 @@
+"""Driver for a GRBL 1.1 motion controller: the XY stage and, optionally, the shutter.
+
+Protocol (gnea/grbl ``doc/markdown/interface.md``, ``commands.md``,
+``realtime_cmds.md``, ``laser_mode.md``): send-response streaming, one line at a time
+(or a few short lines at once, within the 128-byte receive buffer); each line answers
+``ok`` or ``error:N``; ``ALARM:N``, ``[MSG:…]``, ``[GC:…]`` and the welcome
+``Grbl 1.1… ['$' for help]`` are push messages; realtime bytes are not lines.
+
+Commands used: ``0x18`` soft reset (at connect, and to stop: it kills coolant and
+spindle at once, even mid-dwell, and halts motion), ``?`` status
+(``<State|MPos:x,y,z|…>``), ``!`` feed hold, ``$$`` settings (``$20`` soft limits,
+``$22`` homing, ``$32`` laser mode, ``$110/$111`` rates, ``$120/$121`` accelerations,
+``$130/$131`` travel), ``$G`` parser state (to confirm ``M9``/``M5``), ``$H`` homing,
+``G90 G0 X… Y…`` moves, ``G4 P0`` to wait for the planner, and the exposure
+``M8`` / ``G4 P<s>`` / ``M9`` (flood output as the shutter line) or ``G1 M3 S<power>`` /
+``G4 P<s>`` / ``M5 G0`` (laser mode), sent together so the controller times the dwell.
+GRBL dwells in whole ``DWELL_TIME_STEP``s (50 ms unless rebuilt), rounding up.
+Machine coordinates after homing lie in ``[−$13x, 0]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from holostream.hw.devices import (
+    DeviceAlarm,
+    DeviceDisconnected,
+    DeviceReplyError,
+    DeviceTimeout,
+    HardwareError,
+    ProtocolError,
+)
+from holostream.hw.serialport import SerialLink
+
+log = logging.getLogger("holostream.hw")
+
+ERRORS = {1: "G-code word letter not found", 2: "numeric value format not valid or missing",
+          3: "'$' command not recognized", 4: "negative value for a positive value",
+          5: "homing not enabled", 8: "'$' command needs Idle", 9: "G-code locked out "
+          "during alarm or jog", 11: "line too long", 15: "jog target exceeds travel",
+          20: "unsupported G-code command", 22: "feed rate not set",
+          24: "two G-code commands need axis words", 25: "G-code word repeated",
+          28: "missing P or L value", 36: "unused G-code words"}
+ALARMS = {1: "hard limit triggered (position likely lost)",
+          2: "G-code motion target exceeds machine travel",
+          3: "reset while in motion (position likely lost)", 6: "homing fail: reset",
+          8: "homing fail: could not clear limit switch",
+          9: "homing fail: limit switch not found"}
+
+
+@dataclass(frozen=True)
+class GrblStatus:
+    state: str
+    mpos: tuple[float, ...]
+    fields: Mapping[str, str]
+
+
+def parse_status(line: str) -> GrblStatus:
+    if not (line.startswith("<") and line.endswith(">")):
+        raise ProtocolError(f"GRBL: not a status report: {line!r}")
+    parts = line[1:-1].split("|")
+    fields = dict(p.split(":", 1) for p in parts[1:] if ":" in p)
+    pos = fields.get("MPos")
+    if pos is None:
+        raise ProtocolError(f"GRBL: status report without MPos: {line!r}")
+    try:
+        mpos = tuple(float(v) for v in pos.split(","))
+    except ValueError:
+        raise ProtocolError(f"GRBL: bad position in {line!r}") from None
+    return GrblStatus(parts[0], mpos, fields)
+
+
+class GrblController:
+    """A GRBL 1.1 controller driving axes ``x``, ``y`` and a shutter output."""
+
+    axes = ("x", "y")
+
+    def __init__(self, link: SerialLink, *, output: str = "flood", power: float = 1000.0,
+                 dwell_step: float = 0.05, home: bool = True, timeout: float = 1.0,
+                 home_timeout: float = 120.0) -> None:
+        if output not in ("flood", "laser"):
+            raise ValueError(output)
+        self.link = link
+        self.output, self.power = output, power
+        self.dwell_step = dwell_step
+        self.home_enabled = home
+        self.timeout, self.home_timeout = timeout, home_timeout
+        self.settings: dict[int, float] = {}
+        self.connected = False
+
+    # ------------------------------------------------------------ framing
+
+    def _read_reply(self, timeout: float, what: str) -> list[str]:
+        lines: list[str] = []
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = max(0.0, deadline - time.monotonic())
+            line = self.link.read_line(remaining, what=f"reply to {what}").strip()
+            if line == "ok":
+                return lines
+            if line.startswith("error:"):
+                code = _code(line)
+                raise DeviceReplyError(f"GRBL refused {what}: {line} "
+                                       f"({ERRORS.get(code, 'see the GRBL error codes')})")
+            if line.startswith("ALARM:"):
+                code = _code(line)
+                raise DeviceAlarm(f"GRBL alarm during {what}: {line} "
+                                  f"({ALARMS.get(code, 'see the GRBL alarm codes')})")
+            if line.startswith("Grbl "):
+                raise DeviceAlarm(f"GRBL reset itself during {what} (power or USB glitch?)")
+            if line == "" or line.startswith("<"):
+                continue
+            if line.startswith("[") and line.endswith("]") or re.fullmatch(r"\$\d+=.*", line):
+                lines.append(line)
+                continue
+            raise ProtocolError(f"GRBL: unrecognised reply {line!r} to {what}")
+
+    def command(self, line: str, timeout: float | None = None) -> list[str]:
+        """Send one line and wait for its ``ok``; returns the push lines before it."""
+        self.link.write(line.encode("ascii") + b"\n")
+        return self._read_reply(self.timeout if timeout is None else timeout, repr(line))
+
+    def commands(self, lines: list[str], timeout: float) -> None:
+        """Send short lines together (≤ 127 bytes) and wait for all their ``ok``s."""
+        data = "".join(f"{ln}\n" for ln in lines).encode("ascii")
+        if len(data) > 127:
+            raise ValueError("GRBL receive buffer is 128 bytes")
+        self.link.write(data)
+        deadline = time.monotonic() + timeout
+        for ln in lines:
+            self._read_reply(max(0.0, deadline - time.monotonic()), repr(ln))
+
+    def status(self) -> GrblStatus:
+        """A ``?`` status report (retried once: the query has no side effects)."""
+        for attempt in (0, 1):
+            try:
+                self.link.write(b"?")
+                deadline = time.monotonic() + self.timeout
+                while True:
+                    line = self.link.read_line(max(0.0, deadline - time.monotonic()),
+                                               what="a status report").strip()
+                    if line.startswith("<"):
+                        return parse_status(line)
+                    if line.startswith("ALARM:"):
+                        raise DeviceAlarm(f"GRBL alarm: {line} "
+                                          f"({ALARMS.get(_code(line), 'see the alarm codes')})")
+            except (DeviceTimeout, ProtocolError) as exc:
+                if attempt:
+                    raise
+                log.warning("GRBL: %s; asking again", exc)
+                self.link.drain(0.02, 0.2)
+        raise AssertionError("unreachable")
+
+    def reset(self) -> list[str]:
+        """Soft reset (``0x18``): wait for the welcome; returns the lines that followed."""
+        self.link.write(b"\x18")
+        deadline = time.monotonic() + max(2.0, self.timeout)
+        while True:
+            line = self.link.read_line(max(0.0, deadline - time.monotonic()),
+                                       what="the welcome after a soft reset").strip()
+            if line.startswith("Grbl 1.1"):
+                break
+            if line.startswith("Grbl "):
+                raise ProtocolError(f"not a GRBL 1.1 controller: {line!r}")
+        rest = self.link.drain(0.03, 0.3).decode("ascii", "replace")
+        return [s.strip() for s in rest.splitlines() if s.strip()]
+
+    # ------------------------------------------------------------ stage
+
+    def connect(self) -> None:
+        if not self.link.is_open:
+            self.link.open()
+        self.link.drain(0.02, 0.5)
+        after = self.reset()
+        self.settings = {}
+        for line in self.command("$$"):
+            m = re.fullmatch(r"\$(\d+)=([-+]?[\d.]+)", line)
+            if m:
+                self.settings[int(m.group(1))] = float(m.group(2))
+        if self.output == "laser" and not self.settings.get(32):
+            raise HardwareError("GRBL: the shutter is the laser output but laser mode is off "
+                                "($32=0); set $32=1 or use grbl_output = \"flood\"")
+        if not self.is_closed():
+            raise HardwareError("GRBL: the shutter output is still on after a reset")
+        state = self.status().state
+        if state.startswith("Alarm") or any("'$H'" in s for s in after):
+            if not self.settings.get(22):
+                raise DeviceAlarm("GRBL is in alarm and homing is disabled: check the "
+                                  "machine, then unlock it ($X) by hand")
+            if not self.home_enabled:
+                raise DeviceAlarm("GRBL needs homing ($H) and grbl_home is off")
+            self.home()
+        self.connected = True
+
+    def home(self) -> None:
+        log.info("GRBL: homing")
+        self.command("$H", timeout=self.home_timeout)
+        state = self.status().state
+        if not state.startswith("Idle"):
+            raise DeviceAlarm(f"GRBL: not Idle after homing ({state})")
+
+    def travel(self) -> dict[str, tuple[float, float]]:
+        return {a: (-self.settings.get(130 + i, math.inf), 0.0)
+                for i, a in enumerate(self.axes)}
+
+    def _move_time(self, target: Mapping[str, float], here: tuple[float, ...]) -> float:
+        worst = 0.0
+        for i, a in enumerate(self.axes):
+            d = abs(target[a] - here[i])
+            v = self.settings.get(110 + i, 500.0) / 60.0
+            acc = self.settings.get(120 + i, 10.0)
+            t = d / v + v / acc if d >= v * v / acc else 2 * math.sqrt(d / acc)
+            worst = max(worst, t)
+        return worst
+
+    def move_to(self, target: Mapping[str, float]) -> dict[str, float]:
+        here = self.status().mpos
+        words = " ".join(f"{a.upper()}{target[a]:.3f}" for a in self.axes if a in target)
+        self.command(f"G90 G0 {words}")
+        self.command("G4 P0", timeout=2.0 * self._move_time(target, here) + self.timeout)
+        st = self.status()
+        if not st.state.startswith("Idle"):
+            raise DeviceAlarm(f"GRBL: not Idle after a move ({st.state})")
+        pos = dict(zip(self.axes, st.mpos, strict=False))
+        tolerance = max(0.0015, 0.5 / min(self.settings.get(100, 250.0),
+                                          self.settings.get(101, 250.0)))
+        for a in target:
+            if abs(pos[a] - target[a]) > tolerance:
+                raise DeviceAlarm(f"GRBL: stage at {a} = {pos[a]:.3f} mm, "
+                                  f"not at the target {target[a]:.3f} mm")
+        return pos
+
+    def position(self) -> dict[str, float]:
+        return dict(zip(self.axes, self.status().mpos, strict=False))
+
+    def stop(self) -> None:
+        """Feed hold, then soft reset (outputs off, planner cleared)."""
+        self._ensure_link()
+        self.link.write(b"!")
+        self.reset()
+
+    # ------------------------------------------------------------ shutter
+
+    def quantum(self) -> float:
+        return self.dwell_step
+
+    def expose(self, seconds: float) -> float:
+        steps = max(1, math.ceil(seconds / self.dwell_step - 1e-6))
+        dwell = steps * self.dwell_step
+        p = f"G4 P{dwell:.3f}"
+        if self.output == "flood":
+            lines = ["M8", p, "M9"]
+        else:
+            lines = [f"G1 M3 S{self.power:g}", p, "M5 G0"]
+        self.commands(lines, timeout=dwell + 2 * self.timeout)
+        return dwell
+
+    def is_closed(self) -> bool:
+        lines = self.command("$G")
+        modal = next((s for s in lines if s.startswith("[GC:")), None)
+        if modal is None:
+            raise ProtocolError(f"GRBL: no parser state in reply to $G: {lines}")
+        words = modal[4:-1].split()
+        return "M9" in words and "M5" in words if self.output == "flood" else "M5" in words
+
+    def _ensure_link(self) -> None:
+        if not self.link.is_open:
+            self.link.reconnect()
+
+    def close_shutter(self) -> None:
+        """Soft reset (kills the output at once, even mid-dwell), then confirm ``M9``/``M5``;
+        reconnects once if the port was lost."""
+        for attempt in (0, 1):
+            try:
+                self._ensure_link()
+                self.link.drain(0.01, 0.2)
+                self.reset()
+                if self.is_closed():
+                    return
+                raise HardwareError("GRBL: the shutter output is still on after a reset")
+            except (DeviceDisconnected, DeviceTimeout, ProtocolError, DeviceAlarm,
+                    DeviceReplyError) as exc:
+                if attempt:
+                    raise HardwareError(f"GRBL: could not confirm the shutter closed: "
+                                        f"{exc}") from exc
+                log.warning("GRBL: %s; reconnecting to close the shutter", exc)
+                self.link.close()
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def _code(line: str) -> int:
+    try:
+        return int(line.split(":", 1)[1])
+    except (IndexError, ValueError):
+        return -1

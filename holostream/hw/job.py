@@ -1,0 +1,273 @@
+"""The exposure job: runs a plan on the devices, journalled, resumable, safe on faults.
+
+For each exposure, in plan order: move the stage to the target (the driver waits until
+it has stopped there), show the separation and wait for the display's confirmation,
+wait out the settle time, record ``start`` (flushed), let the shutter controller time
+the exposure, record ``done`` (flushed).
+
+On any fault (a device error, a timeout, a lost port, Ctrl-C or SIGTERM, a journal
+that cannot be written): close the shutter first, then stop motion, then record a
+``fault`` and raise :class:`JobFault`, whose message says what happened and how to
+resume. A resumed job continues after the last completed exposure; an exposure
+recorded as started but not finished stops it with :class:`DecisionRequired` until
+the operator says ``assume_exposed`` or ``redo_last``: it is never repeated silently.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from holostream.errors import HolostreamError, ParameterError
+from holostream.hw.devices import Display, HardwareError, Shutter, Stage
+from holostream.hw.journal import Journal, JournalError, JournalState
+from holostream.hw.plan import Exposure, ExposurePlan
+from holostream.hw.separation import separation_image
+from holostream.progress import Progress
+from holostream.store.frames import FrameStore
+
+log = logging.getLogger("holostream.hw")
+
+
+class JobFault(HardwareError):
+    """The job stopped on a fault; the message says what happened and how to resume."""
+
+
+class DecisionRequired(HardwareError):
+    """An exposure was started but not recorded as finished: the operator must decide."""
+
+    exit_code = 4
+
+
+class Interrupted(BaseException):
+    """Raised from a signal handler (SIGTERM) to stop the job safely."""
+
+
+@dataclass
+class Rig:
+    """The connected devices of a printer (``stage`` and ``shutter`` may be one object)."""
+
+    stage: Stage
+    shutter: Shutter
+    display: Display
+    extra: Sequence[Any] = field(default_factory=tuple)
+
+    def connect(self) -> None:
+        self.stage.connect()
+        if self.shutter is not self.stage:
+            self.shutter.connect()
+        self.display.connect()
+
+    def close(self) -> None:
+        for device in {id(d): d for d in (self.stage, self.shutter, self.display)}.values():
+            try:
+                device.close()
+            except Exception as exc:  # noqa: BLE001 - closing must not mask the real error
+                log.warning("closing %s: %s", type(device).__name__, exc)
+
+
+@dataclass
+class JobResult:
+    exposed: int
+    remaining: int
+    complete: bool
+    journal: Path
+
+
+def plan_header(plan: ExposurePlan) -> dict[str, Any]:
+    """The journal's first record: the plan's digest and everything it was made from."""
+    c = plan.calibration
+    return {"plan_digest": plan.digest, "mode": plan.mode, "frames": plan.frames,
+            "frames_key": plan.frames_key, "exposures": len(plan),
+            "printer": plan.printer.to_dict(),
+            "calibration": {"exposure": dict(c.exposure), "settle": c.settle,
+                            "view_scale": list(c.view_scale)}}
+
+
+class ExposureJob:
+    """Run ``plan`` with ``rig`` (connected lazily), journalled in ``journal_path``."""
+
+    def __init__(self, plan: ExposurePlan, frames: FrameStore, journal_path: str | Path,
+                 rig_factory: Callable[[], Rig], *, resume: bool = False,
+                 assume_exposed: bool = False, redo_last: bool = False,
+                 progress: bool = True, resume_command: str | None = None) -> None:
+        if assume_exposed and redo_last:
+            raise ParameterError("choose one of --assume-exposed and --redo-last")
+        self.plan, self.frames = plan, frames
+        self.journal_path = Path(journal_path)
+        self.rig_factory = rig_factory
+        self.resume, self.assume_exposed, self.redo_last = resume, assume_exposed, redo_last
+        self.progress = progress
+        self.resume_command = resume_command or "holostream expose … --resume"
+        self.rig: Rig | None = None
+        self.journal: Journal | None = None
+        self.current: Exposure | None = None
+        self.in_exposure = False
+
+    # ------------------------------------------------------------ journal
+
+    def _open_journal(self) -> tuple[Journal, JournalState]:
+        if self.resume:
+            journal = Journal.open(self.journal_path)
+            st = journal.state()
+            if st.plan_digest != self.plan.digest:
+                journal.close()
+                raise JournalError(
+                    "the journal belongs to another plan (different frames, printer, "
+                    "calibration, mode or display size): resume with exactly the same "
+                    "inputs, or start a new plate with another --journal", self.journal_path)
+            return journal, st
+        if self.assume_exposed or self.redo_last:
+            raise ParameterError("--assume-exposed and --redo-last only apply with --resume")
+        journal = Journal.create(self.journal_path, plan_header(self.plan))
+        return journal, journal.state()
+
+    def _decide(self, journal: Journal, st: JournalState) -> JournalState:
+        if st.pending is None:
+            if self.assume_exposed or self.redo_last:
+                raise ParameterError("no exposure is waiting for a decision; resume without "
+                                     "--assume-exposed/--redo-last")
+            return st
+        e = self.plan.exposures[st.pending]
+        if not (self.assume_exposed or self.redo_last):
+            raise DecisionRequired(
+                f"exposure {e.index + 1}/{len(self.plan)} ({e.label()}) was started but not "
+                "recorded as finished: the plate may or may not have received it. Decide "
+                "and resume with --assume-exposed (count it as done; nothing is exposed "
+                "twice) or --redo-last (expose that slit again)", self.journal_path)
+        decision = "assume-exposed" if self.assume_exposed else "redo"
+        journal.append({"event": "decision", "i": st.pending, "decision": decision})
+        log.warning("exposure %d (%s): operator decision %s", e.index + 1, e.label(), decision)
+        return journal.state()
+
+    # ------------------------------------------------------------ run
+
+    def run(self) -> JobResult:
+        self.plan.check_travel()
+        journal, st = self._open_journal()
+        self.journal = journal
+        try:
+            if st.complete:
+                log.info("the journal records the plate as complete; nothing to do")
+                return JobResult(0, 0, True, self.journal_path)
+            st = self._decide(journal, st)
+            journal.append({"event": "session", "session": st.sessions + 1,
+                            "pid": os.getpid(), "resume": self.resume})
+            start = st.next_index
+            try:
+                exposed = self._run_from(start)
+            except (HolostreamError, Exception, KeyboardInterrupt, Interrupted) as exc:
+                raise self._fault(exc) from exc
+            journal.append({"event": "complete"})
+            return JobResult(exposed, 0, True, self.journal_path)
+        finally:
+            if self.rig is not None:
+                self.rig.close()
+            journal.close()
+
+    def _run_from(self, start: int) -> int:
+        plan = self.plan
+        self.rig = self.rig_factory()
+        self.rig.connect()
+        self._check_device_travel()
+        if not self.rig.shutter.is_closed():
+            self.rig.shutter.close_shutter()
+        remaining = plan.exposures[start:]
+        exposed = 0
+        with Progress("expose", total=len(remaining), unit="exposures",
+                      enabled=self.progress) as bar:
+            for e in remaining:
+                self._expose(e)
+                exposed += 1
+                bar.update(1)
+        self.current = None
+        if not self.rig.shutter.is_closed():
+            self.rig.shutter.close_shutter()
+        return exposed
+
+    def _check_device_travel(self) -> None:
+        assert self.rig is not None
+        limits = self.rig.stage.travel()
+        if limits:
+            self.plan.check_travel({a: v for a, v in limits.items() if a in ("x", "y")},
+                                   source="as reported by the stage controller")
+
+    def _expose(self, e: Exposure) -> None:
+        assert self.rig is not None and self.journal is not None
+        self.current = e
+        rig = self.rig
+        rig.stage.move_to(e.target)
+        moved = time.monotonic()
+        image = separation_image(self.frames, e.view, e.separation, self.plan.display_size)
+        digest = rig.display.show(image, {"i": e.index, "band": e.band, "view": e.view,
+                                          "separation": e.separation})
+        rest = e.settle - (time.monotonic() - moved)
+        if rest > 0:
+            time.sleep(rest)
+        self.journal.append({"event": "start", "i": e.index, "band": e.band,
+                             "separation": e.separation, "view": e.view,
+                             "target": dict(e.target), "seconds": e.seconds,
+                             "digest": digest})
+        self.in_exposure = True
+        timed = rig.shutter.expose(e.seconds)
+        self.in_exposure = False
+        self.journal.append({"event": "done", "i": e.index, "seconds": timed})
+
+    # ------------------------------------------------------------ faults
+
+    def _fault(self, exc: BaseException) -> HardwareError:
+        """Close the shutter, stop motion, record, and build the message."""
+        shutter = stage = "unknown"
+        if self.rig is not None:
+            try:
+                self.rig.shutter.close_shutter()
+                shutter = "closed"
+            except Exception as err:  # noqa: BLE001 - report, keep going to stop motion
+                log.error("could not confirm the shutter closed: %s", err)
+            try:
+                self.rig.stage.stop()
+                stage = "stopped"
+            except Exception as err:  # noqa: BLE001
+                log.error("could not stop the stage: %s", err)
+        e = self.current
+        what = _describe(exc)
+        during = self.in_exposure
+        record = {"event": "fault", "i": e.index if e else None, "during_exposure": during,
+                  "message": what, "shutter": shutter, "stage": stage}
+        if self.journal is not None and not isinstance(exc, JournalError):
+            try:
+                self.journal.append(record)
+            except JournalError as err:
+                log.error("%s", err)
+        where = (f"at exposure {e.index + 1}/{len(self.plan)} ({e.label()})" if e
+                 else "before the first exposure of this session")
+        safety = (f"shutter {shutter}" + ("" if shutter == "closed"
+                                          else " (CHECK THE SHUTTER BY HAND)")
+                  + f", stage {stage}")
+        if during:
+            advice = (f"that exposure was interrupted and may be partial: resume with "
+                      f"`{self.resume_command} --assume-exposed` (count it as done) or "
+                      f"`{self.resume_command} --redo-last` (expose it again)")
+        else:
+            advice = f"resume with `{self.resume_command}`"
+        message = f"the job stopped {where}: {what}; {safety}; {advice}"
+        if isinstance(exc, HolostreamError) and not isinstance(exc, HardwareError):
+            err: HardwareError = JobFault(message)
+            err.exit_code = exc.exit_code
+            return err
+        return JobFault(message)
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    if isinstance(exc, Interrupted):
+        return "interrupted (terminated by a signal)"
+    if isinstance(exc, HolostreamError):
+        return str(exc)
+    return f"unexpected {type(exc).__name__}: {exc}"

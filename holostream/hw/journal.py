@@ -1,0 +1,210 @@
+"""The exposure journal: an append-only JSON-lines file, fsync'd after every record.
+
+One record per line, each a JSON object with ``event``, ``time`` (Unix seconds) and
+``seq`` (its line number from 0). Events:
+
+- ``plan`` (first line): ``plan_digest``, ``mode``, ``frames``, ``frames_key``,
+  ``exposures`` (count), ``printer`` (the description), ``calibration``;
+- ``session``: a run of the job starts (``session``, ``pid``, ``resume``);
+- ``start``: exposure ``i`` is about to open the shutter (``band``, ``separation``,
+  ``view``, ``target``, ``seconds``, ``digest`` of the image on the display); written
+  and flushed *before* the shutter command is sent;
+- ``done``: exposure ``i`` finished, the shutter closed (``seconds`` as timed by the
+  controller); written and flushed right after;
+- ``fault``: the job stopped (``i`` or null, ``during_exposure``, ``message``,
+  ``shutter``: ``closed`` or ``unknown``, ``stage``: ``stopped`` or ``unknown``);
+- ``decision``: the operator's verdict on an interrupted exposure ``i``:
+  ``assume-exposed`` (counts as done) or ``redo`` (it will be exposed again);
+- ``complete``: every exposure is done.
+
+Reading checks the story is consistent (each ``done`` follows its ``start``, exposures
+in plan order, none done twice). A torn last line (the process died mid-write) is
+dropped: its fsync never completed, so nothing it announced happened. A ``start``
+without ``done`` or ``decision`` is the "started, not finished" state a resumed job
+must not decide on its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from holostream.errors import HolostreamError
+
+VERSION = 1
+
+
+class JournalError(HolostreamError):
+    """A journal that is missing, foreign, inconsistent or for another plan."""
+
+
+@dataclass
+class JournalState:
+    """What the journal says about the plate."""
+
+    plan_digest: str
+    exposures: int
+    done: list[int] = field(default_factory=list)
+    pending: int | None = None
+    complete: bool = False
+    sessions: int = 0
+    faults: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def next_index(self) -> int:
+        """The first exposure not yet done (plan order)."""
+        return len(self.done)
+
+
+class Journal:
+    """An open journal file (append only)."""
+
+    def __init__(self, path: Path, records: list[dict[str, Any]], fd: int) -> None:
+        self.path = path
+        self.records = records
+        self._fd = fd
+
+    @classmethod
+    def create(cls, path: str | Path, header: dict[str, Any]) -> Journal:
+        path = Path(path)
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+        except FileExistsError:
+            raise JournalError("a journal already exists for this plate: resume it with "
+                               "--resume, or give another --journal to start a new plate",
+                               path) from None
+        except OSError as exc:
+            raise JournalError(f"cannot create the journal: {exc.strerror}", path) from None
+        journal = cls(path, [], fd)
+        journal.append({"event": "plan", "v": VERSION, **header})
+        _fsync_dir(path.parent)
+        return journal
+
+    @classmethod
+    def open(cls, path: str | Path) -> Journal:
+        path = Path(path)
+        try:
+            raw = path.read_bytes()
+        except FileNotFoundError:
+            raise JournalError("no journal to resume (start without --resume)", path) from None
+        except OSError as exc:
+            raise JournalError(f"cannot read the journal: {exc.strerror}", path) from None
+        lines = raw.split(b"\n")
+        records: list[dict[str, Any]] = []
+        torn = b""
+        for n, line in enumerate(lines):
+            if not line:
+                continue
+            last = n == len(lines) - 1  # no newline after it
+            try:
+                record = json.loads(line)
+                if not isinstance(record, dict):
+                    raise ValueError
+            except ValueError:
+                if last:
+                    torn = line
+                    break
+                raise JournalError(f"line {n + 1} is damaged; inspect the file by hand",
+                                   path) from None
+            if last:  # complete JSON but no newline: the write was cut short
+                torn = line
+                break
+            records.append(record)
+        if not records or records[0].get("event") != "plan":
+            raise JournalError("not an exposure journal (no plan record)", path)
+        if torn:
+            with open(path, "r+b") as f:
+                f.truncate(len(raw) - len(torn))
+                f.flush()
+                os.fsync(f.fileno())
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+        except OSError as exc:
+            raise JournalError(f"cannot append to the journal: {exc.strerror}", path) from None
+        journal = cls(path, records, fd)
+        if torn:
+            journal.append({"event": "repair", "dropped": torn.decode("utf-8", "replace")})
+        journal.state()  # validate
+        return journal
+
+    def append(self, record: dict[str, Any]) -> dict[str, Any]:
+        """Append one record and flush it to disk before returning."""
+        record = {**record, "seq": len(self.records), "time": time.time()}
+        data = (json.dumps(record, separators=(",", ":")) + "\n").encode("utf-8")
+        try:
+            os.write(self._fd, data)
+            os.fsync(self._fd)
+        except OSError as exc:
+            raise JournalError(f"cannot write the journal: {exc.strerror} (the job stops "
+                               "here)", self.path) from None
+        self.records.append(record)
+        return record
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+    @property
+    def header(self) -> dict[str, Any]:
+        return self.records[0]
+
+    def state(self) -> JournalState:
+        """Replay the records; raise :class:`JournalError` if they are inconsistent."""
+        head = self.header
+        st = JournalState(head.get("plan_digest", ""), int(head.get("exposures", 0)))
+        for r in self.records[1:]:
+            event, i = r.get("event"), r.get("i")
+            where = f"record {r.get('seq')} ({event} {i})"
+            if event == "session":
+                st.sessions += 1
+            elif event == "start":
+                if st.pending is not None:
+                    self._bad(f"{where}: exposure {st.pending} was started and never closed")
+                if i != st.next_index:
+                    self._bad(f"{where}: expected exposure {st.next_index} next")
+                st.pending = i
+            elif event == "done":
+                if st.pending != i:
+                    self._bad(f"{where}: done without its start")
+                st.done.append(i)
+                st.pending = None
+            elif event == "decision":
+                if st.pending != i:
+                    self._bad(f"{where}: a decision on an exposure that is not pending")
+                if r.get("decision") == "assume-exposed":
+                    st.done.append(i)
+                elif r.get("decision") != "redo":
+                    self._bad(f"{where}: unknown decision {r.get('decision')!r}")
+                st.pending = None
+            elif event == "fault":
+                st.faults.append(r)
+            elif event == "complete":
+                if st.next_index != st.exposures or st.pending is not None:
+                    self._bad(f"{where}: complete with exposures left")
+                st.complete = True
+            elif event not in ("repair",):
+                self._bad(f"{where}: unknown event")
+        if len(set(st.done)) != len(st.done):
+            self._bad("an exposure is recorded done twice")
+        return st
+
+    def _bad(self, message: str) -> None:
+        raise JournalError(f"inconsistent journal: {message}; inspect it by hand", self.path)
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -1,0 +1,152 @@
+"""A serial line to one controller: framing, timeouts and reconnection over pyserial.
+
+Drivers speak their protocol through :class:`SerialLink`: ``write`` bytes, read up to a
+terminator within a deadline, drain stale input. Port faults (the device unplugged,
+the pty gone) raise :class:`DeviceDisconnected`; :meth:`SerialLink.reconnect` reopens
+the same path, retrying for a while (a USB adapter, or a simulator, may take a moment
+to come back).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import select
+import time
+
+import serial
+
+from holostream.hw.devices import DeviceDisconnected, DeviceTimeout
+
+log = logging.getLogger("holostream.hw")
+
+
+class SerialLink:
+    """One serial port; ``name`` is the controller's name for messages."""
+
+    def __init__(self, port: str, name: str, *, baudrate: int = 115200,
+                 xonxoff: bool = False, reconnect_for: float = 3.0) -> None:
+        self.port, self.name = port, name
+        self.baudrate, self.xonxoff = baudrate, xonxoff
+        self.reconnect_for = reconnect_for
+        self._serial: serial.Serial | None = None
+        self._buffer = bytearray()
+
+    # ------------------------------------------------------------ open / close
+
+    @property
+    def is_open(self) -> bool:
+        return self._serial is not None
+
+    def open(self) -> None:
+        """Open the port (exclusively: no other program may drive the device meanwhile)."""
+        try:
+            self._serial = serial.Serial(self.port, self.baudrate, timeout=0,
+                                         write_timeout=2.0, xonxoff=self.xonxoff,
+                                         exclusive=True)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            self._serial = None
+            raise DeviceDisconnected(f"{self.name}: cannot open serial port {self.port}: "
+                                     f"{exc}") from None
+        self._buffer.clear()
+
+    def close(self) -> None:
+        if self._serial is not None:
+            with contextlib.suppress(serial.SerialException, OSError):
+                self._serial.close()
+        self._serial = None
+        self._buffer.clear()
+
+    def reconnect(self) -> None:
+        """Close and reopen the port, retrying for ``reconnect_for`` seconds."""
+        self.close()
+        deadline = time.monotonic() + self.reconnect_for
+        while True:
+            try:
+                self.open()
+                log.warning("%s: reconnected to %s", self.name, self.port)
+                return
+            except DeviceDisconnected:
+                if time.monotonic() >= deadline:
+                    raise DeviceDisconnected(
+                        f"{self.name}: lost the serial port {self.port} and could not reopen "
+                        f"it within {self.reconnect_for:g} s") from None
+                time.sleep(0.05)
+
+    # ------------------------------------------------------------ I/O
+
+    def _port(self) -> serial.Serial:
+        if self._serial is None:
+            raise DeviceDisconnected(f"{self.name}: serial port {self.port} is not open")
+        return self._serial
+
+    def _lost(self, exc: Exception) -> DeviceDisconnected:
+        self.close()
+        return DeviceDisconnected(f"{self.name}: serial port {self.port} failed ({exc})")
+
+    def write(self, data: bytes) -> None:
+        port = self._port()
+        try:
+            port.write(data)
+            port.flush()
+        except (serial.SerialException, OSError) as exc:
+            raise self._lost(exc) from None
+
+    def _fill(self, wait: float) -> None:
+        port = self._port()
+        try:
+            ready, _, _ = select.select([port.fileno()], [], [], max(0.0, wait))
+            if not ready:
+                return
+            chunk = port.read(max(1, port.in_waiting))
+        except (serial.SerialException, OSError, TypeError, ValueError) as exc:
+            raise self._lost(exc) from None
+        self._buffer.extend(chunk)
+
+    def read_until(self, terminators: tuple[bytes, ...], timeout: float,
+                   what: str = "a reply") -> bytes:
+        """Bytes up to and including the first terminator, within ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        while True:
+            cut = _first(self._buffer, terminators)
+            if cut is not None:
+                out = bytes(self._buffer[:cut])
+                del self._buffer[:cut]
+                return out
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                pending = bytes(self._buffer)
+                raise DeviceTimeout(f"{self.name}: no {what} within {timeout:g} s"
+                                    + (f" (partial: {pending[-40:]!r})" if pending else ""))
+            self._fill(min(remaining, 0.05))
+
+    def read_line(self, timeout: float, what: str = "a reply") -> str:
+        """One line (``\\n``-terminated; ``\\r`` stripped), decoded as ASCII."""
+        raw = self.read_until((b"\n",), timeout, what)
+        return raw.decode("ascii", errors="replace").strip("\r\n")
+
+    def drain(self, quiet: float = 0.05, limit: float = 1.0) -> bytes:
+        """Discard input until the line has been quiet for ``quiet`` s (at most ``limit``)."""
+        got = bytearray(self._buffer)
+        self._buffer.clear()
+        end = time.monotonic() + limit
+        last = time.monotonic()
+        while time.monotonic() < end:
+            before = len(self._buffer)
+            self._fill(min(quiet, 0.02))
+            if len(self._buffer) > before:
+                got.extend(self._buffer)
+                self._buffer.clear()
+                last = time.monotonic()
+            elif time.monotonic() - last >= quiet:
+                break
+        return bytes(got)
+
+
+def _first(buffer: bytearray, terminators: tuple[bytes, ...]) -> int | None:
+    best = None
+    for t in terminators:
+        i = buffer.find(t)
+        if i >= 0 and (best is None or i + len(t) < best):
+            best = i + len(t)
+    return best
