@@ -81,6 +81,262 @@ def _power(x: float, n: float, n_int: int) -> float:
     return result
 
 
+@njit(cache=True)
+def _block(
+    b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
+    k0, r0, nz, sz, sy, sx,
+    x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
+    amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale, dc_k,
+    s_per, correct, a_max, js, je, vchunk,
+):
+    """The items ``b, b + n_blocks, …`` of a sweep (an item: one row, a group of views)."""
+    n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
+    nx_vox = opac.shape[2]
+    n_lights = lkind.shape[0]
+    n_groups = (n_views + vchunk - 1) // vchunk
+    n_items = n_rows * n_groups
+    k_first = js // s_per
+    k_last = (je - 1) // s_per
+    spec_at_zero = nspec == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
+    # view-independent shading of the two planes' voxels of the row, valid where b_stamp = plane
+    b_n = np.zeros((2, nx_vox, 3))
+    b_flag = np.zeros((2, nx_vox), dtype=np.int8)
+    b_d = np.zeros((2, 2, nx_vox, 3))  # diffuse sums: [0] normal as is, [1] flipped
+    b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))  # reflection vectors R_l
+    b_stamp = np.empty((2, nx_vox), dtype=np.int64)
+    # the current view's voxel colours, valid where c_stamp = epoch
+    cc = np.zeros((2, nx_vox, 3))
+    c_stamp = np.empty((2, nx_vox), dtype=np.int64)
+    # per view, a union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
+    nxt = np.empty((vchunk, width + 1), dtype=np.int64)
+    # runs of non-empty voxels of the current plane pair, as x ranges (mm)
+    run_lo = np.empty(nx_vox + 1)
+    run_hi = np.empty(nx_vox + 1)
+    # the samples of one depth that will be composited
+    hit_c = np.empty(width, dtype=np.int64)
+    hit_i = np.empty(width, dtype=np.int64)
+    hit_f = np.empty(width)
+    hit_a = np.empty(width)
+    count = 0
+    epoch = 0
+    for item in range(b, n_items, n_blocks):
+        r = item // n_groups
+        va = (item % n_groups) * vchunk
+        vb = min(n_views, va + vchunk)
+        y = (r0 + r) * sy
+        b_stamp[:, :] = -1
+        c_stamp[:, :] = -1
+        for v in range(va, vb):
+            for c in range(width):
+                nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
+            nxt[v - va, width] = width
+        for k in range(k_first, k_last + 1):
+            ka = k - k0
+            single = k == nz - 1
+            kb = ka if single else ka + 1
+            lo_col, hi_col = occ[ka, r, 0], occ[ka, r, 1]
+            if not single and occ[kb, r, 0] >= 0:
+                if lo_col < 0:
+                    lo_col, hi_col = occ[kb, r, 0], occ[kb, r, 1]
+                else:
+                    lo_col = min(lo_col, occ[kb, r, 0])
+                    hi_col = max(hi_col, occ[kb, r, 1])
+            if lo_col < 0:
+                continue  # both planes empty in this row
+            # runs of columns with opacity > 0 in either plane (gaps ≤ 2 merged); a sample
+            # sees a run only while its x lies within the run widened by one column
+            n_runs = 0
+            last_nz = -10
+            for ii in range(lo_col, hi_col + 1):
+                if opac[ka, r, ii] > 0 or (not single and opac[kb, r, ii] > 0):
+                    if n_runs > 0 and ii - last_nz <= 3:
+                        run_hi[n_runs - 1] = (ii + 1) * sx
+                    else:
+                        run_lo[n_runs] = (ii - 1) * sx
+                        run_hi[n_runs] = (ii + 1) * sx
+                        n_runs += 1
+                    last_nz = ii
+            j_start = max(js, k * s_per)
+            j_stop = min(je, (k + 1) * s_per)
+            slot_a = k & 1
+            slot_b = slot_a if single else (k + 1) & 1
+            kg_b = k if single else k + 1
+            for v in range(va, vb):
+                vl = v - va
+                c = 0  # the first live ray (union-find with path halving)
+                while nxt[vl, c] != c:
+                    nxt[vl, c] = nxt[vl, nxt[vl, c]]
+                    c = nxt[vl, c]
+                if c >= width:
+                    continue  # every ray of this view and row has terminated
+                epoch += 1
+                vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
+                ep0, epx, epz = eplane[v, 0], eplane[v, 1], eplane[v, 2]
+                expo = path[v] / s_per
+                step = dxc[v]
+                inv_step = 1.0 / step
+                for j in range(j_start, j_stop):
+                    w = (j - k * s_per) / s_per
+                    one = single or w == 0.0  # on a plane: that plane alone
+                    z = (j / s_per) * sz
+                    base = x0[v] + (z - z_c) * dxdz[v]
+                    # 1. opacity of the live rays near the runs
+                    n_hit = 0
+                    c_done = 0
+                    for run in range(n_runs):
+                        c_a = max(c_done, math.floor((run_lo[run] - base) * inv_step) - 1)
+                        c_b = min(width - 1, math.ceil((run_hi[run] - base) * inv_step) + 1)
+                        if c_b < c_a:
+                            continue
+                        c_done = c_b + 1
+                        nc = c_a
+                        while nxt[vl, nc] != nc:
+                            nxt[vl, nc] = nxt[vl, nxt[vl, nc]]
+                            nc = nxt[vl, nc]
+                        while nc <= c_b:
+                            c = nc
+                            nc = c + 1
+                            while nxt[vl, nc] != nc:
+                                nxt[vl, nc] = nxt[vl, nxt[vl, nc]]
+                                nc = nxt[vl, nc]
+                            fx = (base + c * step) / sx
+                            i = math.floor(fx)
+                            f = fx - i
+                            in1 = 0 <= i < nx_vox
+                            in2 = 0 <= i + 1 < nx_vox
+                            a1 = np.float64(opac[ka, r, i]) if in1 else 0.0
+                            a2 = np.float64(opac[ka, r, i + 1]) if in2 else 0.0
+                            if one:
+                                if a1 == 0.0 and a2 == 0.0:
+                                    continue
+                                alpha = (1.0 - f) * a1 + f * a2
+                            else:
+                                b1 = np.float64(opac[kb, r, i]) if in1 else 0.0
+                                b2 = np.float64(opac[kb, r, i + 1]) if in2 else 0.0
+                                if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
+                                    continue
+                                alpha = ((1.0 - w) * ((1.0 - f) * a1 + f * a2)
+                                         + w * ((1.0 - f) * b1 + f * b2))
+                            if alpha <= 0.0:
+                                continue
+                            if not correct:
+                                alpha_s = alpha
+                            elif alpha >= 1.0:
+                                alpha_s = 1.0
+                            else:
+                                alpha_s = 1.0 - math.exp(expo * math.log(1.0 - alpha))
+                            hit_c[n_hit] = c
+                            hit_i[n_hit] = i
+                            hit_f[n_hit] = f
+                            hit_a[n_hit] = alpha_s
+                            n_hit += 1
+                    # 2. this view's colours of the hits' voxels, computed once per plane pair
+                    for h in range(n_hit):
+                        for q in range(2 if one else 4):
+                            col = hit_i[h] + (q & 1)
+                            sl = slot_a if q < 2 else slot_b
+                            if col < 0 or col >= nx_vox or c_stamp[sl, col] == epoch:
+                                continue
+                            c_stamp[sl, col] = epoch
+                            kl = ka if q < 2 else kb
+                            kg = k if q < 2 else kg_b
+                            if b_stamp[sl, col] != kg:
+                                # view-independent: normal, diffuse sums, reflections
+                                b_stamp[sl, col] = kg
+                                gx = np.float64(grad[kl, r, col, 0])
+                                gy = np.float64(grad[kl, r, col, 1])
+                                gz = np.float64(grad[kl, r, col, 2])
+                                mag = math.sqrt(gx * gx + gy * gy + gz * gz)
+                                b_flag[sl, col] = mag >= GRADIENT_EPSILON
+                                if mag >= GRADIENT_EPSILON:
+                                    nx, ny, nz_ = gx / mag, gy / mag, gz / mag
+                                    b_n[sl, col, 0] = nx
+                                    b_n[sl, col, 1] = ny
+                                    b_n[sl, col, 2] = nz_
+                                    for ch in range(3):
+                                        b_d[0, sl, col, ch] = 0.0
+                                        b_d[1, sl, col, ch] = 0.0
+                                    for li in range(n_lights):
+                                        lx, ly, lz = lvec[li, 0], lvec[li, 1], lvec[li, 2]
+                                        if lkind[li] != 0:  # a point light
+                                            lx -= col * sx
+                                            ly -= y
+                                            lz -= kg * sz
+                                            ll = math.sqrt(lx * lx + ly * ly + lz * lz)
+                                            if ll > 0.0:
+                                                lx, ly, lz = lx / ll, ly / ll, lz / ll
+                                        nl = nx * lx + ny * ly + nz_ * lz
+                                        b_r[sl, col, li, 0] = 2.0 * nl * nx - lx
+                                        b_r[sl, col, li, 1] = 2.0 * nl * ny - ly
+                                        b_r[sl, col, li, 2] = 2.0 * nl * nz_ - lz
+                                        for ch in range(3):
+                                            if nl > 0.0:
+                                                b_d[0, sl, col, ch] += lrgb[li, ch] * kd * nl
+                                            elif nl < 0.0:
+                                                b_d[1, sl, col, ch] -= lrgb[li, ch] * kd * nl
+                            c0, c1, c2 = amb[0], amb[1], amb[2]
+                            if b_flag[sl, col]:
+                                nv = (b_n[sl, col, 0] * vx + b_n[sl, col, 1] * vy
+                                      + b_n[sl, col, 2] * vz)
+                                side = 1 if nv < 0.0 else 0  # two-sided: N faces the eye
+                                d0 = b_d[side, sl, col, 0]
+                                d1 = b_d[side, sl, col, 1]
+                                d2 = b_d[side, sl, col, 2]
+                                for li in range(n_lights):
+                                    rv = (b_r[sl, col, li, 0] * vx + b_r[sl, col, li, 1] * vy
+                                          + b_r[sl, col, li, 2] * vz)
+                                    if rv > 0.0 or spec_at_zero:
+                                        sp = ks * _power(max(rv, 0.0), nspec, n_int)
+                                        d0 += lrgb[li, 0] * sp
+                                        d1 += lrgb[li, 1] * sp
+                                        d2 += lrgb[li, 2] * sp
+                                if has_head:  # L = V
+                                    rv = 2.0 * nv * nv - 1.0
+                                    sp = kd * abs(nv)
+                                    if rv > 0.0 or spec_at_zero:
+                                        sp += ks * _power(max(rv, 0.0), nspec, n_int)
+                                    d0 += head[0] * sp
+                                    d1 += head[1] * sp
+                                    d2 += head[2] * sp
+                                if dc_on:
+                                    d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
+                                    fdc = dc_scale / (d_eye + dc_k)
+                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                            if use_tissue:
+                                tt = t_idx[kl, r, col]
+                                c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
+                            cc[sl, col, 0] = c0
+                            cc[sl, col, 1] = c1
+                            cc[sl, col, 2] = c2
+                    # 3. composite front to back
+                    for h in range(n_hit):
+                        c = hit_c[h]
+                        i = hit_i[h]
+                        f = hit_f[h]
+                        in1 = 0 <= i < nx_vox
+                        in2 = 0 <= i + 1 < nx_vox
+                        acc_a = np.float64(coverage[v, r, c])
+                        t = (1.0 - acc_a) * hit_a[h]
+                        for ch in range(3):
+                            ca1 = cc[slot_a, i, ch] if in1 else 0.0
+                            ca2 = cc[slot_a, i + 1, ch] if in2 else 0.0
+                            if one:
+                                cs = (1.0 - f) * ca1 + f * ca2
+                            else:
+                                cb1 = cc[slot_b, i, ch] if in1 else 0.0
+                                cb2 = cc[slot_b, i + 1, ch] if in2 else 0.0
+                                cs = ((1.0 - w) * ((1.0 - f) * ca1 + f * ca2)
+                                      + w * ((1.0 - f) * cb1 + f * cb2))
+                            color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
+                        new_a = np.float32(acc_a + t)
+                        coverage[v, r, c] = new_a
+                        if new_a >= a_max:
+                            nxt[vl, c] = c + 1  # the ray terminates
+                    count += n_hit
+    return count
+
+
 @njit(cache=True, parallel=True)
 def _sweep(
     color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
@@ -90,258 +346,19 @@ def _sweep(
     s_per, correct, a_max, j_lo, j_hi, vchunk, n_blocks,
 ):
     """Advance ``color``/``coverage`` through the slab; returns the samples composited."""
-    n_views = color.shape[0]
-    n_rows = color.shape[1]
-    width = color.shape[2]
-    n_planes = opac.shape[0]
-    nx_vox = opac.shape[2]
-    n_lights = lkind.shape[0]
-    last_plane = k0 + n_planes - 1
+    last_plane = k0 + opac.shape[0] - 1
     js = max(j_lo, k0 * s_per)
-    je = last_plane * s_per
-    if last_plane == nz - 1:
-        je += 1
-    je = min(je, j_hi)
+    je = min(j_hi, last_plane * s_per + (1 if last_plane == nz - 1 else 0))
     counts = np.zeros(n_blocks, dtype=np.int64)
-    head0 = head[0]
-    head1 = head[1]
-    head2 = head[2]
-    spec_at_zero = nspec == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
     if je <= js:
         return 0
-    n_groups = (n_views + vchunk - 1) // vchunk
-    n_items = n_rows * n_groups
-    k_first = js // s_per
-    k_last = (je - 1) // s_per
     for b in prange(n_blocks):
-        b_n = np.zeros((2, nx_vox, 3))
-        b_flag = np.zeros((2, nx_vox), dtype=np.int8)
-        b_dp = np.zeros((2, nx_vox, 3))
-        b_dm = np.zeros((2, nx_vox, 3))
-        b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))
-        b_stamp = np.empty((2, nx_vox), dtype=np.int64)
-        cc = np.zeros((2, nx_vox, 3))
-        c_stamp = np.empty((2, nx_vox), dtype=np.int64)
-        live = np.empty((vchunk, 2), dtype=np.int64)
-        count = 0
-        epoch = 0
-        for item in range(b, n_items, n_blocks):
-            r = item // n_groups
-            va = (item % n_groups) * vchunk
-            vb = min(n_views, va + vchunk)
-            y = (r0 + r) * sy
-            b_stamp[:, :] = -1
-            c_stamp[:, :] = -1
-            for v in range(va, vb):
-                lo = 0
-                while lo < width and coverage[v, r, lo] >= a_max:
-                    lo += 1
-                hi = width - 1
-                while hi >= lo and coverage[v, r, hi] >= a_max:
-                    hi -= 1
-                live[v - va, 0] = lo
-                live[v - va, 1] = hi
-            for k in range(k_first, k_last + 1):
-                ka = k - k0
-                single = k == nz - 1
-                kb = ka if single else ka + 1
-                lo_col = occ[ka, r, 0]
-                hi_col = occ[ka, r, 1]
-                if not single:
-                    f2 = occ[kb, r, 0]
-                    l2 = occ[kb, r, 1]
-                    if f2 >= 0:
-                        if lo_col < 0:
-                            lo_col = f2
-                            hi_col = l2
-                        else:
-                            lo_col = min(lo_col, f2)
-                            hi_col = max(hi_col, l2)
-                if lo_col < 0:
-                    continue
-                j_start = max(js, k * s_per)
-                j_stop = min(je, (k + 1) * s_per)
-                slot_a = k & 1
-                slot_b = slot_a if single else (k + 1) & 1
-                kg_b = k if single else k + 1
-                x_lo = (lo_col - 1) * sx
-                x_hi = (hi_col + 1) * sx
-                for v in range(va, vb):
-                    live_lo = live[v - va, 0]
-                    live_hi = live[v - va, 1]
-                    if live_lo > live_hi:
-                        continue
-                    epoch += 1
-                    vx = veye[v, 0]
-                    vy = veye[v, 1]
-                    vz = veye[v, 2]
-                    expo = path[v] / s_per
-                    step = dxc[v]
-                    ep0 = eplane[v, 0]
-                    epx = eplane[v, 1]
-                    epz = eplane[v, 2]
-                    for j in range(j_start, j_stop):
-                        w = (j - k * s_per) / s_per
-                        one = single or w == 0.0
-                        z = (j / s_per) * sz
-                        base = x0[v] + (z - z_c) * dxdz[v]
-                        c_lo = max(live_lo, math.floor((x_lo - base) / step) - 1)
-                        c_hi = min(live_hi, math.ceil((x_hi - base) / step) + 1)
-                        for c in range(c_lo, c_hi + 1):
-                            acc_a = np.float64(coverage[v, r, c])
-                            if acc_a >= a_max:
-                                continue
-                            fx = (base + c * step) / sx
-                            i = math.floor(fx)
-                            f = fx - i
-                            in1 = 0 <= i < nx_vox
-                            in2 = 0 <= i + 1 < nx_vox
-                            a1 = np.float64(opac[ka, r, i]) if in1 else 0.0
-                            a2 = np.float64(opac[ka, r, i + 1]) if in2 else 0.0
-                            b1 = 0.0
-                            b2 = 0.0
-                            if not one:
-                                b1 = np.float64(opac[kb, r, i]) if in1 else 0.0
-                                b2 = np.float64(opac[kb, r, i + 1]) if in2 else 0.0
-                            if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
-                                continue
-                            g = 1.0 - f
-                            if one:
-                                alpha = g * a1 + f * a2
-                            else:
-                                alpha = (1.0 - w) * (g * a1 + f * a2) + w * (g * b1 + f * b2)
-                            if alpha <= 0.0:
-                                continue
-                            if not correct:
-                                alpha_s = alpha
-                            elif alpha >= 1.0:
-                                alpha_s = 1.0
-                            else:
-                                alpha_s = -math.expm1(expo * math.log1p(-alpha))
-                            # the colours of the (up to) four voxels, computed on demand
-                            # (written out here: helper calls would cost array refcounts)
-                            for q in range(4):
-                                if q == 0:
-                                    ok, sl, col, kl, kg = in1, slot_a, i, ka, k
-                                elif q == 1:
-                                    ok, sl, col, kl, kg = in2, slot_a, i + 1, ka, k
-                                elif q == 2:
-                                    ok, sl, col, kl, kg = in1 and not one, slot_b, i, kb, kg_b
-                                else:
-                                    ok, sl, col, kl, kg = in2 and not one, slot_b, i + 1, kb, kg_b
-                                if not ok or c_stamp[sl, col] == epoch:
-                                    continue
-                                if b_stamp[sl, col] != kg:
-                                    # view-independent: normal, diffuse terms, reflections
-                                    b_stamp[sl, col] = kg
-                                    gx = np.float64(grad[kl, r, col, 0])
-                                    gy = np.float64(grad[kl, r, col, 1])
-                                    gz = np.float64(grad[kl, r, col, 2])
-                                    mag = math.sqrt(gx * gx + gy * gy + gz * gz)
-                                    if mag < GRADIENT_EPSILON:
-                                        b_flag[sl, col] = 0
-                                    else:
-                                        b_flag[sl, col] = 1
-                                        nx = gx / mag
-                                        ny = gy / mag
-                                        nz_ = gz / mag
-                                        b_n[sl, col, 0] = nx
-                                        b_n[sl, col, 1] = ny
-                                        b_n[sl, col, 2] = nz_
-                                        for ch in range(3):
-                                            b_dp[sl, col, ch] = 0.0
-                                            b_dm[sl, col, ch] = 0.0
-                                        for li in range(n_lights):
-                                            lx = lvec[li, 0]
-                                            ly = lvec[li, 1]
-                                            lz = lvec[li, 2]
-                                            if lkind[li] != 0:
-                                                lx -= col * sx
-                                                ly -= y
-                                                lz -= kg * sz
-                                                ll = math.sqrt(lx * lx + ly * ly + lz * lz)
-                                                if ll > 0.0:
-                                                    lx /= ll
-                                                    ly /= ll
-                                                    lz /= ll
-                                            nl = nx * lx + ny * ly + nz_ * lz
-                                            b_r[sl, col, li, 0] = 2.0 * nl * nx - lx
-                                            b_r[sl, col, li, 1] = 2.0 * nl * ny - ly
-                                            b_r[sl, col, li, 2] = 2.0 * nl * nz_ - lz
-                                            for ch in range(3):
-                                                if nl > 0.0:
-                                                    b_dp[sl, col, ch] += lrgb[li, ch] * kd * nl
-                                                elif nl < 0.0:
-                                                    b_dm[sl, col, ch] -= lrgb[li, ch] * kd * nl
-                                # this view's colour
-                                c0 = amb[0]
-                                c1 = amb[1]
-                                c2 = amb[2]
-                                if b_flag[sl, col] != 0:
-                                    nv = (b_n[sl, col, 0] * vx + b_n[sl, col, 1] * vy
-                                          + b_n[sl, col, 2] * vz)
-                                    if nv < 0.0:
-                                        d0 = b_dm[sl, col, 0]
-                                        d1 = b_dm[sl, col, 1]
-                                        d2 = b_dm[sl, col, 2]
-                                    else:
-                                        d0 = b_dp[sl, col, 0]
-                                        d1 = b_dp[sl, col, 1]
-                                        d2 = b_dp[sl, col, 2]
-                                    for li in range(n_lights):
-                                        rv = (b_r[sl, col, li, 0] * vx + b_r[sl, col, li, 1] * vy
-                                              + b_r[sl, col, li, 2] * vz)
-                                        if rv > 0.0 or spec_at_zero:
-                                            sp = ks * _power(max(rv, 0.0), nspec, n_int)
-                                            d0 += lrgb[li, 0] * sp
-                                            d1 += lrgb[li, 1] * sp
-                                            d2 += lrgb[li, 2] * sp
-                                    if has_head:
-                                        rv = 2.0 * nv * nv - 1.0
-                                        sp = kd * abs(nv)
-                                        if rv > 0.0 or spec_at_zero:
-                                            sp += ks * _power(max(rv, 0.0), nspec, n_int)
-                                        d0 += head0 * sp
-                                        d1 += head1 * sp
-                                        d2 += head2 * sp
-                                    if dc_on:
-                                        d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
-                                        fdc = dc_scale / (d_eye + dc_k)
-                                        d0 *= fdc
-                                        d1 *= fdc
-                                        d2 *= fdc
-                                    c0 += d0
-                                    c1 += d1
-                                    c2 += d2
-                                if use_tissue:
-                                    tt = t_idx[kl, r, col]
-                                    c0 *= t_rgb[tt, 0]
-                                    c1 *= t_rgb[tt, 1]
-                                    c2 *= t_rgb[tt, 2]
-                                cc[sl, col, 0] = c0
-                                cc[sl, col, 1] = c1
-                                cc[sl, col, 2] = c2
-                                c_stamp[sl, col] = epoch
-                            t = (1.0 - acc_a) * alpha_s
-                            for ch in range(3):
-                                ca1 = cc[slot_a, i, ch] if in1 else 0.0
-                                ca2 = cc[slot_a, i + 1, ch] if in2 else 0.0
-                                if one:
-                                    cs = g * ca1 + f * ca2
-                                else:
-                                    cb1 = cc[slot_b, i, ch] if in1 else 0.0
-                                    cb2 = cc[slot_b, i + 1, ch] if in2 else 0.0
-                                    cs = (1.0 - w) * (g * ca1 + f * ca2) + w * (g * cb1 + f * cb2)
-                                color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
-                            coverage[v, r, c] = np.float32(acc_a + t)
-                            count += 1
-                    while live_lo <= live_hi and coverage[v, r, live_lo] >= a_max:
-                        live_lo += 1
-                    while live_hi >= live_lo and coverage[v, r, live_hi] >= a_max:
-                        live_hi -= 1
-                    live[v - va, 0] = live_lo
-                    live[v - va, 1] = live_hi
-        counts[b] = count
+        counts[b] = _block(
+            b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
+            k0, r0, nz, sz, sy, sx, x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
+            amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale,
+            dc_k, s_per, correct, a_max, js, je, vchunk,
+        )
     return counts.sum()
 
 
