@@ -50,18 +50,30 @@ class Run:
         return nbytes / 1e6 / self.wall_s
 
 
-def run_measured(cmd: list[str]) -> Run:
-    """Run ``cmd`` and return its wall time, CPU time and peak RSS (from ``wait4``)."""
+#: waits for its command and writes "exit-code peak-rss-KiB cpu-seconds" to argv[1]. A child's
+#: ru_maxrss counts the memory of the process it was forked from (Linux keeps the larger of
+#: the old and new image's peaks at exec), so the measured process is started by this small
+#: fresh interpreter (about 10 MiB), never by a parent holding a volume.
+LAUNCHER = (
+    "import os, subprocess, sys\n"
+    "p = subprocess.Popen(sys.argv[2:])\n"
+    "_, status, u = os.wait4(p.pid, 0)\n"
+    "with open(sys.argv[1], 'w') as f:\n"
+    "    f.write(f'{os.waitstatus_to_exitcode(status)} {u.ru_maxrss} {u.ru_utime + u.ru_stime}')\n"
+)
+
+
+def run_measured(cmd: list[str], report: Path) -> Run:
+    """Run ``cmd``; its wall time, CPU time and peak RSS (``wait4`` in a small launcher)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    out = proc.stdout.read() if proc.stdout else b""  # the child says little; no deadlock
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc = subprocess.run([sys.executable, "-I", "-S", "-c", LAUNCHER, str(report), *cmd],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode != 0:
-        sys.stdout.write(out.decode(errors="replace"))
-        raise SystemExit(f"bench_ingest: {' '.join(cmd[:4])} ... failed ({proc.returncode})")
-    return Run(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss * 1024)
+    rc, maxrss_kib, cpu = report.read_text().split()
+    if proc.returncode != 0 or int(rc) != 0:
+        sys.stdout.write(proc.stdout.decode(errors="replace"))
+        raise SystemExit(f"bench_ingest: {' '.join(cmd[:4])} ... failed ({rc})")
+    return Run(wall, float(cpu), int(maxrss_kib) * 1024)  # Linux reports KiB
 
 
 def copy_planes(raw: Path, out: Path, shape: tuple[int, int, int], dtype: str) -> None:
@@ -135,8 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.runs):
             for path in (copy_out, store_out):
                 shutil.rmtree(path, ignore_errors=True)
-            b = run_measured(base_cmd)
-            i = run_measured(ingest_cmd)
+            b = run_measured(base_cmd, work / "rusage")
+            i = run_measured(ingest_cmd, work / "rusage")
             base = b if base is None or b.wall_s < base.wall_s else base
             ing = i if ing is None or i.wall_s < ing.wall_s else ing
         assert base is not None and ing is not None

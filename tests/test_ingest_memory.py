@@ -10,7 +10,6 @@ afterwards.
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -25,14 +24,27 @@ SHAPE = (512, 1024, 1024)
 PEAK_LIMIT = 200 * 10**6
 
 
-def run_with_peak_rss(cmd: list[str]) -> tuple[int, int, str]:
-    """Run ``cmd``; ``(exit code, peak RSS in bytes of that child alone, output)``."""
-    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          text=True) as proc:
-        output = proc.stdout.read() if proc.stdout else ""
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, usage.ru_maxrss * 1024, output  # Linux reports KiB
+#: waits for its command and writes "exit-code peak-rss-KiB" to argv[1]. A child's
+#: ru_maxrss counts the memory of the process it was forked from (Linux keeps the larger of
+#: the old and new image's peaks at exec), and pytest's own peak may exceed the bound, so
+#: the ingest is started by this small fresh interpreter (about 10 MiB) instead.
+LAUNCHER = (
+    "import os, subprocess, sys\n"
+    "p = subprocess.Popen(sys.argv[2:])\n"
+    "_, status, usage = os.wait4(p.pid, 0)\n"
+    "with open(sys.argv[1], 'w') as f:\n"
+    "    f.write(f'{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss}')\n"
+)
+
+
+def run_with_peak_rss(cmd: list[str], report: Path) -> tuple[int, int, str]:
+    """Run ``cmd``; ``(exit code, peak RSS in bytes of that process alone, its output)``."""
+    proc = subprocess.run([sys.executable, "-I", "-S", "-c", LAUNCHER, str(report), *cmd],
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          timeout=600)
+    rc, maxrss_kib = report.read_text().split()
+    assert proc.returncode == 0, proc.stdout
+    return int(rc), int(maxrss_kib) * 1024, proc.stdout  # Linux reports KiB
 
 
 def test_ingest_of_1_gib_stays_under_200_mb(tmp_path: Path) -> None:
@@ -50,7 +62,7 @@ def test_ingest_of_1_gib_stays_under_200_mb(tmp_path: Path) -> None:
         rc, peak, output = run_with_peak_rss(
             [sys.executable, "-m", "holostream.cli", "-q", "ingest", str(raw), "--format", "raw",
              "--shape", shape, "--dtype", "uint16", "--input-spacing", "0.4,0.2,0.2",
-             "-o", str(store)])
+             "-o", str(store)], tmp_path / "rusage")
         assert rc == 0, output
         assert peak < PEAK_LIMIT, f"ingest peak RSS {peak / 2**20:.0f} MiB"
 
@@ -62,7 +74,20 @@ def test_ingest_of_1_gib_stays_under_200_mb(tmp_path: Path) -> None:
                 f.seek(k * plane_bytes)
                 want = np.frombuffer(f.read(plane_bytes), "<u2").reshape(SHAPE[1:])
                 np.testing.assert_array_equal(data[k], want)
-        assert sorted(p.name for p in tmp_path.iterdir()) == ["phantom.raw", "phantom.zarr"]
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["phantom.raw", "phantom.zarr",
+                                                               "rusage"]
     finally:
         raw.unlink(missing_ok=True)
         shutil.rmtree(store, ignore_errors=True)
+
+
+def test_peak_rss_is_the_measured_process_alone(tmp_path: Path) -> None:
+    """The instrument: it sees a child's 256 MiB, and not this process's own memory."""
+    hold = np.ones(256 << 17)  # 256 MiB resident here, while the children run
+    report = tmp_path / "rusage"
+    rc, small, _ = run_with_peak_rss([sys.executable, "-c", "pass"], report)
+    assert rc == 0 and small < 64 << 20
+    rc, big, _ = run_with_peak_rss(
+        [sys.executable, "-c", "import numpy; a = numpy.ones(256 << 17); a.sum()"], report)
+    assert rc == 0 and big > 256 << 20
+    assert hold.sum() == hold.size
