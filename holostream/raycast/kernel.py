@@ -47,6 +47,9 @@ from holostream.raycast.shading import GRADIENT_EPSILON, Shading
 DEFAULT_SLAB = 16
 """Planes per :func:`sweep_slab` call in :func:`render_in_memory` (slabs overlap by one)."""
 
+COLOUR_CACHE_BYTES = 4 << 20
+"""Bound on a worker's per-view colour cache; it limits how many views share one pass."""
+
 
 def sample_count(planes: int, samples_per_voxel: int) -> int:
     """Number of global sample depths of a volume: ``(planes − 1)·S + 1``."""
@@ -104,9 +107,9 @@ def _block(
     b_d = np.zeros((2, 2, nx_vox, 3))  # diffuse sums: [0] normal as is, [1] flipped
     b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))  # reflection vectors R_l
     b_stamp = np.empty((2, nx_vox), dtype=np.int64)
-    # the current view's voxel colours, valid where c_stamp = epoch
-    cc = np.zeros((2, nx_vox, 3))
-    c_stamp = np.empty((2, nx_vox), dtype=np.int64)
+    # each view's colours of the two planes' voxels, valid where c_stamp = key of the plane
+    cc = np.zeros((vchunk, 2, nx_vox, 3))
+    c_stamp = np.full((vchunk, 2, nx_vox), -1, dtype=np.int64)
     # per view, a union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
     nxt = np.empty((vchunk, width + 1), dtype=np.int64)
     # runs of non-empty voxels of the current plane pair, as x ranges (mm)
@@ -118,14 +121,13 @@ def _block(
     hit_f = np.empty(width)
     hit_a = np.empty(width)
     count = 0
-    epoch = 0
     for item in range(b, n_items, n_blocks):
         r = item // n_groups
         va = (item % n_groups) * vchunk
         vb = min(n_views, va + vchunk)
         y = (r0 + r) * sy
         b_stamp[:, :] = -1
-        c_stamp[:, :] = -1
+        key0 = item * (nz + 1)  # colour keys are unique per item and plane
         for v in range(va, vb):
             for c in range(width):
                 nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
@@ -169,7 +171,6 @@ def _block(
                     c = nxt[vl, c]
                 if c >= width:
                     continue  # every ray of this view and row has terminated
-                epoch += 1
                 vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
                 ep0, epx, epz = eplane[v, 0], eplane[v, 1], eplane[v, 2]
                 expo = path[v] / s_per
@@ -230,16 +231,16 @@ def _block(
                             hit_f[n_hit] = f
                             hit_a[n_hit] = alpha_s
                             n_hit += 1
-                    # 2. this view's colours of the hits' voxels, computed once per plane pair
+                    # 2. this view's colours of the hits' voxels, computed once per plane
                     for h in range(n_hit):
                         for q in range(2 if one else 4):
                             col = hit_i[h] + (q & 1)
                             sl = slot_a if q < 2 else slot_b
-                            if col < 0 or col >= nx_vox or c_stamp[sl, col] == epoch:
-                                continue
-                            c_stamp[sl, col] = epoch
-                            kl = ka if q < 2 else kb
                             kg = k if q < 2 else kg_b
+                            if col < 0 or col >= nx_vox or c_stamp[vl, sl, col] == key0 + kg:
+                                continue
+                            c_stamp[vl, sl, col] = key0 + kg
+                            kl = ka if q < 2 else kb
                             if b_stamp[sl, col] != kg:
                                 # view-independent: normal, diffuse sums, reflections
                                 b_stamp[sl, col] = kg
@@ -306,9 +307,9 @@ def _block(
                             if use_tissue:
                                 tt = t_idx[kl, r, col]
                                 c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
-                            cc[sl, col, 0] = c0
-                            cc[sl, col, 1] = c1
-                            cc[sl, col, 2] = c2
+                            cc[vl, sl, col, 0] = c0
+                            cc[vl, sl, col, 1] = c1
+                            cc[vl, sl, col, 2] = c2
                     # 3. composite front to back
                     for h in range(n_hit):
                         c = hit_c[h]
@@ -319,13 +320,13 @@ def _block(
                         acc_a = np.float64(coverage[v, r, c])
                         t = (1.0 - acc_a) * hit_a[h]
                         for ch in range(3):
-                            ca1 = cc[slot_a, i, ch] if in1 else 0.0
-                            ca2 = cc[slot_a, i + 1, ch] if in2 else 0.0
+                            ca1 = cc[vl, slot_a, i, ch] if in1 else 0.0
+                            ca2 = cc[vl, slot_a, i + 1, ch] if in2 else 0.0
                             if one:
                                 cs = (1.0 - f) * ca1 + f * ca2
                             else:
-                                cb1 = cc[slot_b, i, ch] if in1 else 0.0
-                                cb2 = cc[slot_b, i + 1, ch] if in2 else 0.0
+                                cb1 = cc[vl, slot_b, i, ch] if in1 else 0.0
+                                cb2 = cc[vl, slot_b, i + 1, ch] if in2 else 0.0
                                 cs = ((1.0 - w) * ((1.0 - f) * ca1 + f * ca2)
                                       + w * ((1.0 - f) * cb1 + f * cb2))
                             color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
@@ -484,6 +485,7 @@ def sweep_slab(
     threads = numba.get_num_threads()
     per_row = max(1, (n_views * n_rows) // (8 * threads))
     vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
+    vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (64 * nx)))  # 2 planes × 3 × float64
     n_items = n_rows * -(-n_views // vchunk)
     n_blocks = max(1, min(n_items, 8 * threads))
     count = _sweep(
