@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import zarr
+from memtools import run_with_peak
 
 ROOT = Path(__file__).resolve().parent.parent
 SHAPE = (512, 1024, 1024)
@@ -24,27 +25,13 @@ SHAPE = (512, 1024, 1024)
 PEAK_LIMIT = 200 * 10**6
 
 
-#: waits for its command and writes "exit-code peak-rss-KiB" to argv[1]. A child's
-#: ru_maxrss counts the memory of the process it was forked from (Linux keeps the larger of
-#: the old and new image's peaks at exec), and pytest's own peak may exceed the bound, so
-#: the ingest is started by this small fresh interpreter (about 10 MiB) instead.
-LAUNCHER = (
-    "import os, subprocess, sys\n"
-    "p = subprocess.Popen(sys.argv[2:])\n"
-    "_, status, usage = os.wait4(p.pid, 0)\n"
-    "with open(sys.argv[1], 'w') as f:\n"
-    "    f.write(f'{os.waitstatus_to_exitcode(status)} {usage.ru_maxrss}')\n"
-)
-
-
 def run_with_peak_rss(cmd: list[str], report: Path) -> tuple[int, int, str]:
-    """Run ``cmd``; ``(exit code, peak RSS in bytes of that process alone, its output)``."""
-    proc = subprocess.run([sys.executable, "-I", "-S", "-c", LAUNCHER, str(report), *cmd],
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          timeout=600)
-    rc, maxrss_kib = report.read_text().split()
-    assert proc.returncode == 0, proc.stdout
-    return int(rc), int(maxrss_kib) * 1024, proc.stdout  # Linux reports KiB
+    """Run ``python -m MODULE ARGS`` (``cmd``); ``(exit code, peak RSS in bytes of that
+    process alone from its VmHWM, its output)``."""
+    assert cmd[0] == sys.executable and cmd[1] in ("-m", "-c")
+    kw = {"module": cmd[2]} if cmd[1] == "-m" else {"code": cmd[2]}
+    rc, peak, out, err = run_with_peak(report, args=cmd[3:], **kw)
+    return rc, peak, out + err
 
 
 def test_ingest_of_1_gib_stays_under_200_mb(tmp_path: Path) -> None:

@@ -158,11 +158,10 @@ def test_composite_cli(store: Path, tmp_path: Path, capsys: pytest.CaptureFixtur
     assert code == 2 and "--resize does not apply" in err
 
 
-def test_hooks_into_the_main_cli(store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+def test_hooks_into_the_main_cli(store: Path, tmp_path: Path,
                                  capsys: pytest.CaptureFixture) -> None:
     from holostream import cli as main_cli
 
-    monkeypatch.setattr(main_cli, "COMMANDS", [*main_cli.COMMANDS, cli.add_cli])
     assert main_cli.main(["-q", "view", str(store), "-o", str(tmp_path / "v")]) == 0
     assert (tmp_path / "v" / "index.html").exists()
     assert main_cli.main(["export", str(store), "--format", "png", "-o", str(tmp_path / "v")]) \

@@ -1,9 +1,9 @@
 """Memory stays bounded by a few views whatever the number of views.
 
 A generated 400-view store (420 MB of float32 colour and coverage when decompressed) is
-exported in a child process, which reports its peak resident set size before and after
-the export; the export may add only a few views' worth, far below the store's size.
-No timing is asserted.
+exported in a child process, which reports its peak resident set size (VmHWM, from the
+kernel; see tests/memtools.py for why not ru_maxrss) before and after the export; the
+export may add only a few views' worth, far below the store's size. No timing is asserted.
 """
 
 from __future__ import annotations
@@ -23,17 +23,21 @@ VIEW_BYTES = H * W * 16  # colour (3 × float32) + coverage (float32)
 STORE_BYTES = V * VIEW_BYTES
 
 CHILD = r"""
-import json, resource, sys
+import json, sys
 from holostream.outputs import export
 from holostream.outputs.postprocess import PostParams, render_view
 from holostream.store.frames import FrameStore
 
+def peak():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+
 store, fmt, out, extra = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 render_view(FrameStore(store), 0, PostParams())  # warm up: imports, codecs, one view
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = peak()
 export(store, fmt, out, progress=False, **extra)
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"before": before * 1024, "after": after * 1024}))
+print(json.dumps({"before": before, "after": peak()}))
 """
 
 

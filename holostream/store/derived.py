@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,7 @@ class DerivedWriter:
 
     def __enter__(self) -> dict[str, zarr.Array]:
         check_writable(self.store)
+        _remove_leftovers(self.store.path)
         try:
             for name, spec in self.specs.items():
                 dtype = np.dtype(spec["dtype"])
@@ -79,8 +81,15 @@ class DerivedWriter:
         return self.arrays
 
     def _cleanup(self) -> None:
+        # a task still running on another thread may write one more chunk after the
+        # failure that stopped the stage: remove until the folder stays gone
         for name in self.specs:
-            shutil.rmtree(self.store.path / self._tmp_name(name), ignore_errors=True)
+            path = self.store.path / self._tmp_name(name)
+            for _ in range(50):
+                shutil.rmtree(path, ignore_errors=True)
+                time.sleep(0.02)
+                if not path.exists():
+                    break
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         if exc_type is not None:
@@ -104,6 +113,13 @@ class DerivedWriter:
         except OSError as err:
             self._cleanup()
             raise _os_error(err, self.store.path) from err
+
+
+def _remove_leftovers(path: Path) -> None:
+    """Delete temporary arrays an interrupted stage left behind (``_partial_*``, ``_old_*``)."""
+    for p in path.iterdir():
+        if p.is_dir() and p.name.startswith(("_partial_", "_old_")):
+            shutil.rmtree(p, ignore_errors=True)
 
 
 def _os_error(exc: OSError, where: Path) -> StoreError:
