@@ -36,7 +36,8 @@ def describe_orientation(axes: Any) -> str:
         return "unknown (the source has no patient orientation)"
     words = ", ".join(f"{a} → {_WORDS[c]}" for a, c in zip("zyx", code, strict=True))
     view = next((name for name, c in VIEWS.items() if c == code), None)
-    return f"{code} ({words})" + (f"; planes face an {view} viewer" if view else "")
+    article = "an" if view and view[0] in "aeiou" else "a"
+    return f"{code} ({words})" + (f"; planes face {article} {view} viewer" if view else "")
 
 
 def info_dict(store: VolumeStore) -> dict[str, Any]:

@@ -300,29 +300,37 @@ def test_ct_isotropic_matches_scipy(shared_data: Path, dirs: tuple[Path, Path],
 # ------------------------------------------------------------------ reorientation, config
 
 
-def test_dicom_view_anterior(shared_data: Path, dirs: tuple[Path, Path],
-                             capsys: pytest.CaptureFixture[str]) -> None:
-    """PACSMAN (z → superior, y → left, x → anterior) reoriented for an anterior viewer:
-    z → posterior, y → inferior, x → left, through the out-of-core transpose."""
+VIEW_CASES = {  # PACSMAN's index axes: z → superior, y → left, x → anterior
+    # new z = -old x, new y = -old z, new x = old y; voxel 0 = old (127, 0, 127)
+    "anterior": ("PIL", "z → posterior, y → inferior, x → left", "an anterior",
+                 (2, 0, 1), (0, 1), [-63.0, -127.0, 127.0]),
+    # new z = -old y, new y = -old z, new x = -old x; voxel 0 = old (127, 127, 127)
+    "left": ("RIP", "z → right, y → inferior, x → posterior", "a left",
+             (1, 0, 2), (0, 1, 2), [64.0, -127.0, 127.0]),
+}
+
+
+@pytest.mark.parametrize("view", list(VIEW_CASES))
+def test_dicom_view(shared_data: Path, dirs: tuple[Path, Path],
+                    capsys: pytest.CaptureFixture[str], view: str) -> None:
+    """PACSMAN reoriented for a named viewer (through the out-of-core transpose): the
+    planes, orientation and origin, and what ``info`` says of them."""
+    code, words, viewer, perm, flips, origin = VIEW_CASES[view]
     _, out = dirs
-    store = out / "anterior.zarr"
+    store = out / f"{view}.zarr"
     rc, _, err = run_cli(capsys, "-q", "ingest", shared_data / "dicom-pacsman",
-                         "--view", "anterior", "-o", store)
+                         "--view", view, "-o", store)
     assert rc == 0, err
     assert listing(out) == [store.name]  # the scratch transpose is gone
     info = info_json(capsys, store)
-    assert info["orientation"] == "PIL"
+    assert info["orientation"] == code
     assert info["shape"] == [128, 128, 128] and info["spacing_mm"] == [1.0, 1.0, 1.0]
-    # voxel (0, 0, 0) is the input's most anterior column of its top plane
-    assert info["origin_mm"] == [-63.0, -127.0, 127.0]
+    assert info["origin_mm"] == origin
     rc, text, _ = run_cli(capsys, "info", store)
-    assert re.search(r"orientation +PIL \(z → posterior, y → inferior, x → left\); "
-                     "planes face an anterior viewer", text), text
+    assert f"orientation {code} ({words}); planes face {viewer} viewer" in text, text
     plain = np.stack([dicom_pixels(shared_data / "dicom-pacsman" / f"slice{k}.dcm")
                       for k in range(128)])
-    # new z = -old x, new y = -old z, new x = old y
-    expected = np.flip(np.transpose(plain, (2, 0, 1)), (0, 1))
-    np.testing.assert_array_equal(store_data(store), expected)
+    np.testing.assert_array_equal(store_data(store), np.flip(np.transpose(plain, perm), flips))
 
 
 def test_config_toml_ingest_table(shared_data: Path, dirs: tuple[Path, Path],
