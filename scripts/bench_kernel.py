@@ -10,6 +10,9 @@ Printed figures:
   whether the kernel visited them or skipped them as empty or behind terminated rays;
 - ``composited/s``: the samples actually interpolated and composited.
 
+Times are the best of ``--repeat`` runs, wall clock and process CPU (all threads); on a
+machine shared with other work the CPU ratio is the steadier figure.
+
 If ``vtk`` imports, the same 100 views are rendered offscreen by
 ``vtkFixedPointVolumeRayCastMapper`` (parallel projection rotated by each view's angle
 ``atan(s_i)``, which costs VTK as much as a shear; same scalar opacity mapping with
@@ -74,16 +77,17 @@ def bench_holostream(opacity, grad, spacing, cam, shading, slab, repeat):
     tiny = (slice(0, 3), slice(0, 2))
     render_in_memory(opacity[tiny], grad[tiny], None, spacing,
                      Camera.turntable(0.0, opacity[tiny].shape, spacing), shading)  # compile
-    best, result, stats = math.inf, None, {}
+    best, cpu, result, stats = math.inf, math.inf, None, {}
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = render_in_memory(opacity, grad, occ, spacing, cam, shading,
                                   samples_per_voxel=2, slab=slab, stats=stats)
         best = min(best, time.perf_counter() - t0)
-    return best, result, stats["samples"]
+        cpu = min(cpu, time.process_time() - c0)
+    return best, cpu, result, stats["samples"]
 
 
-def bench_vtk(vol, spacing, g_ref, cam, shading, size):
+def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
     try:
         import vtk
         from vtk.util import numpy_support
@@ -155,17 +159,20 @@ def bench_vtk(vol, spacing, g_ref, cam, shading, size):
     t0 = time.perf_counter()
     window.Render()
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for v in range(cam.views):
-        place(v)
-        window.Render()
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = math.inf, math.inf
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        for v in range(cam.views):
+            place(v)
+            window.Render()
+        elapsed = min(elapsed, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
     grab = vtk.vtkWindowToImageFilter()
     grab.SetInput(window)
     grab.Update()
     shot = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
     shot = shot.reshape(size[1], size[0], -1)[::-1]
-    return elapsed, first, shot, vtk.vtkVersion.GetVTKVersion(), mapper.GetNumberOfThreads()
+    return elapsed, cpu, first, shot, vtk.vtkVersion.GetVTKVersion(), mapper.GetNumberOfThreads()
 
 
 def save_png(path: Path, rgb: np.ndarray) -> None:
@@ -198,12 +205,12 @@ def main() -> None:
     shading = Shading.preset("ct-bone")
     cam = Camera.stereogram(PrinterGeometry(views=args.views), vol.shape, spacing,
                             width=args.width)
-    elapsed, (color, coverage), composited = bench_holostream(
+    elapsed, cpu, (color, coverage), composited = bench_holostream(
         opacity, grad, spacing, cam, shading, args.slab, args.repeat)
     positions = cam.views * ny * cam.width * sample_count(nz, 2)
     print(f"holostream: {cam.views} views of {cam.width}×{ny}, S=2, slab {args.slab}, "
           f"{numba.get_num_threads()} threads: {elapsed:.2f} s "
-          f"({elapsed / cam.views * 1e3:.0f} ms/view)")
+          f"({elapsed / cam.views * 1e3:.0f} ms/view), CPU {cpu:.2f} s")
     print(f"  positions/s  {positions / elapsed:.3e}  ({positions:.3e} ray-sample positions)")
     print(f"  composited/s {composited / elapsed:.3e}  ({composited:.3e} samples composited, "
           f"{composited / positions:.1%} of positions)")
@@ -214,15 +221,16 @@ def main() -> None:
         save_png(args.png / "holostream.png", color[v] + (1 - coverage[v, ..., None]) * bg)
     if args.no_vtk:
         return
-    out = bench_vtk(vol, spacing, g_ref, cam, shading, (cam.width, ny))
+    out = bench_vtk(vol, spacing, g_ref, cam, shading, (cam.width, ny), args.repeat)
     if out is None:
         print("vtk: not installed (pip install vtk) — no comparison")
         return
-    vtk_time, first, shot, version, threads = out
+    vtk_time, vtk_cpu, first, shot, version, threads = out
     print(f"vtk {version} vtkFixedPointVolumeRayCastMapper, {threads} threads: "
-          f"{vtk_time:.2f} s ({vtk_time / cam.views * 1e3:.0f} ms/view; first render "
-          f"with gradients {first:.2f} s, not counted)")
-    print(f"ratio holostream/vtk = {elapsed / vtk_time:.2f}")
+          f"{vtk_time:.2f} s ({vtk_time / cam.views * 1e3:.0f} ms/view), CPU {vtk_cpu:.2f} s "
+          f"(first render, with gradients, {first:.2f} s, not counted)")
+    print(f"ratio holostream/vtk = {elapsed / vtk_time:.2f} (wall), "
+          f"{cpu / vtk_cpu:.2f} (CPU)")
     if args.png:
         save_png(args.png / "vtk.png", shot[..., :3] / 255.0)
 
