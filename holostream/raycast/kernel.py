@@ -108,7 +108,7 @@ def _block(
     b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))  # reflection vectors R_l
     b_stamp = np.empty((2, nx_vox), dtype=np.int64)
     # each view's colours of the two planes' voxels, valid where c_stamp = key of the plane
-    cc = np.zeros((vchunk, 2, nx_vox, 3))
+    cc = np.empty((vchunk, 2, nx_vox, 3))
     c_stamp = np.full((vchunk, 2, nx_vox), -1, dtype=np.int64)
     # per view, a union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
     nxt = np.empty((vchunk, width + 1), dtype=np.int64)
@@ -128,10 +128,7 @@ def _block(
         y = (r0 + r) * sy
         b_stamp[:, :] = -1
         key0 = item * (nz + 1)  # colour keys are unique per item and plane
-        for v in range(va, vb):
-            for c in range(width):
-                nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
-            nxt[v - va, width] = width
+        ready = False  # nxt is built from coverage when the row first has work
         for k in range(k_first, k_last + 1):
             ka = k - k0
             single = k == nz - 1
@@ -163,6 +160,12 @@ def _block(
             slot_a = k & 1
             slot_b = slot_a if single else (k + 1) & 1
             kg_b = k if single else k + 1
+            if not ready:
+                ready = True
+                for v in range(va, vb):
+                    for c in range(width):
+                        nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
+                    nxt[v - va, width] = width
             for v in range(va, vb):
                 vl = v - va
                 c = 0  # the first live ray (union-find with path halving)
