@@ -23,10 +23,10 @@ from holostream.store.frames import FrameStore, FrameWriter
 
 log = logging.getLogger("holostream.hw")
 
-GRBL_FAST = ("--set", "110=360000", "--set", "111=360000", "--set", "120=200000",
-             "--set", "121=200000", "--homing-time", "0.02")
-"""GRBL simulator settings for quick runs: 6 m/s rapids, 200 m/s² (in mm/min, mm/s²)."""
-SMC100_FAST = ("--velocity", "6000", "--accel", "200000", "--homing-time", "0.02",
+GRBL_FAST = ("--set", "110=600000", "--set", "111=600000", "--set", "120=2000000",
+             "--set", "121=2000000", "--homing-time", "0.02")
+"""GRBL simulator settings for quick runs: 10 m/s rapids, 2 km/s² (in mm/min, mm/s²)."""
+SMC100_FAST = ("--velocity", "10000", "--accel", "2000000", "--homing-time", "0.02",
                "--travel=-160,160")
 
 
@@ -57,7 +57,7 @@ class SimulatedPrinter:
     def __init__(self, workdir: str | Path, *, stage: str = "grbl", shutter: str = "grbl",
                  views: int = 100, exposure: tuple[float, float, float] = (0.01, 0.015, 0.02),
                  settle: float = 0.0, dwell_step: float = 0.005,
-                 display_size: tuple[int, int] = (32, 24), timeout: float = 0.5,
+                 display_size: tuple[int, int] = (32, 24), timeout: float = 0.3,
                  faults: Mapping[str, Sequence[str]] | None = None,
                  stage_override: Mapping[str, Mapping[str, float]] | None = None) -> None:
         self.workdir = Path(workdir)
@@ -79,15 +79,16 @@ class SimulatedPrinter:
             return [*SMC100_FAST, "--addresses", "1,2", *fault_args]
         return fault_args
 
-    def start(self, name: str, faults: Sequence[str] | None = None) -> SimulatorProcess:
+    def start(self, name: str, faults: Sequence[str] | None = None,
+              wait: bool = True) -> SimulatorProcess:
         """(Re)start one simulator; ``faults`` replaces its fault list."""
         if faults is not None:
             self.faults[name] = list(faults)
         if name in self.sims:
             self.sims[name].stop()
         sim = SimulatorProcess(name, self.workdir, *self._args(name, self.faults.get(name, [])))
-        self.sims[name] = sim.start()
-        return sim
+        self.sims[name] = sim.launch()
+        return sim.wait_ready() if wait else sim
 
     def controllers(self) -> list[str]:
         return list(dict.fromkeys([self.stage, self.shutter]))
@@ -96,8 +97,10 @@ class SimulatedPrinter:
         self.workdir.mkdir(parents=True, exist_ok=True)
         try:
             for name in self.controllers():
-                self.start(name)
-            self.sims["display"] = SimulatorProcess("display", self.workdir).start()
+                self.start(name, wait=False)
+            self.sims["display"] = SimulatorProcess("display", self.workdir).launch()
+            for sim in self.sims.values():
+                sim.wait_ready()
         except BaseException:
             self.stop()
             raise
@@ -117,15 +120,15 @@ class SimulatedPrinter:
     def printer_dict(self) -> dict[str, Any]:
         red, green, blue = self.exposure
         if self.stage == "grbl":
-            stage = {"x": {"min": -320.0, "max": 0.0, "origin": -160.0, "rate": 6000.0,
-                           "acceleration": 200000.0},
-                     "y": {"min": -254.0, "max": 0.0, "origin": -127.0, "rate": 6000.0,
-                           "acceleration": 200000.0}}
+            stage = {"x": {"min": -320.0, "max": 0.0, "origin": -160.0, "rate": 10000.0,
+                           "acceleration": 2e6},
+                     "y": {"min": -254.0, "max": 0.0, "origin": -127.0, "rate": 10000.0,
+                           "acceleration": 2e6}}
         else:
-            stage = {"x": {"min": -160.0, "max": 160.0, "origin": 0.0, "rate": 6000.0,
-                           "acceleration": 200000.0, "steps_per_mm": 10000.0},
-                     "y": {"min": -160.0, "max": 160.0, "origin": 0.0, "rate": 6000.0,
-                           "acceleration": 200000.0, "steps_per_mm": 10000.0}}
+            stage = {"x": {"min": -160.0, "max": 160.0, "origin": 0.0, "rate": 10000.0,
+                           "acceleration": 2e6, "steps_per_mm": 10000.0},
+                     "y": {"min": -160.0, "max": 160.0, "origin": 0.0, "rate": 10000.0,
+                           "acceleration": 2e6, "steps_per_mm": 10000.0}}
         for axis, values in self.stage_override.items():
             stage[axis].update(values)
         ports = {name: str(self.sims[name].link) if name in self.sims

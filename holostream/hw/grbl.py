@@ -92,6 +92,7 @@ class GrblController:
         self.timeout, self.home_timeout = timeout, home_timeout
         self.settings: dict[int, float] = {}
         self.connected = False
+        self._last: GrblStatus | None = None
 
     # ------------------------------------------------------------ framing
 
@@ -132,8 +133,12 @@ class GrblController:
             raise ValueError("GRBL receive buffer is 128 bytes")
         self.link.write(data)
         deadline = time.monotonic() + timeout
-        for ln in lines:
-            self._read_reply(max(0.0, deadline - time.monotonic()), repr(ln))
+        for n, ln in enumerate(lines):
+            try:
+                self._read_reply(max(0.0, deadline - time.monotonic()), repr(ln))
+            except DeviceTimeout:
+                raise DeviceTimeout(f"GRBL: {n} of {len(lines)} replies to "
+                                    f"{' / '.join(lines)} within {timeout:.3g} s") from None
 
     def status(self) -> GrblStatus:
         """A ``?`` status report (retried once: the query has no side effects)."""
@@ -145,7 +150,8 @@ class GrblController:
                     line = self.link.read_line(max(0.0, deadline - time.monotonic()),
                                                what="a status report").strip()
                     if line.startswith("<"):
-                        return parse_status(line)
+                        self._last = parse_status(line)
+                        return self._last
                     if line.startswith("ALARM:"):
                         raise DeviceAlarm(f"GRBL alarm: {line} "
                                           f"({ALARMS.get(_code(line), 'see the alarm codes')})")
@@ -158,6 +164,7 @@ class GrblController:
 
     def reset(self) -> list[str]:
         """Soft reset (``0x18``): wait for the welcome; returns the lines that followed."""
+        self._last = None
         self.link.write(b"\x18")
         deadline = time.monotonic() + max(2.0, self.timeout)
         while True:
@@ -219,7 +226,7 @@ class GrblController:
         return worst
 
     def move_to(self, target: Mapping[str, float]) -> dict[str, float]:
-        here = self.status().mpos
+        here = self._last.mpos if self._last is not None else self.status().mpos
         words = " ".join(f"{a.upper()}{target[a]:.3f}" for a in self.axes if a in target)
         self.command(f"G90 G0 {words}")
         self.command("G4 P0", timeout=2.0 * self._move_time(target, here) + self.timeout)

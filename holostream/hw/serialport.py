@@ -116,7 +116,7 @@ class SerialLink:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 pending = bytes(self._buffer)
-                raise DeviceTimeout(f"{self.name}: no {what} within {timeout:g} s"
+                raise DeviceTimeout(f"{self.name}: no {what} within {timeout:.3g} s"
                                     + (f" (partial: {pending[-40:]!r})" if pending else ""))
             self._fill(min(remaining, 0.05))
 

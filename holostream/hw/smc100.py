@@ -71,10 +71,11 @@ class SMC100Stage:
     def send(self, address: int, command: str) -> None:
         self.link.write(f"{address}{command}\r\n".encode("ascii"))
 
-    def query(self, address: int, command: str, arg: str = "") -> str:
-        """``xxAA…`` → the value after the echoed ``xxAA`` (retried once)."""
+    def query(self, address: int, command: str, arg: str = "", retry: bool = True) -> str:
+        """``xxAA…`` → the value after the echoed ``xxAA`` (retried once unless ``retry``
+        is off: ``TE`` clears the error it reports, so it is never asked twice)."""
         prefix = f"{address}{command}".upper()
-        for attempt in (0, 1):
+        for attempt in (0, 1) if retry else (1,):
             try:
                 self.send(address, command + arg)
                 deadline = time.monotonic() + self.timeout
@@ -98,7 +99,7 @@ class SMC100Stage:
 
     def check(self, address: int, what: str) -> None:
         """Read the last command error (``TE``); raise unless it is ``@``."""
-        code = self.query(address, "TE")
+        code = self.query(address, "TE", retry=False)
         if code != "@":
             raise DeviceReplyError(f"SMC100 #{address} refused {what}: error {code} "
                                    f"({ERRORS.get(code, 'unknown error')})")

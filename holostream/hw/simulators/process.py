@@ -31,6 +31,7 @@ class SimulatorProcess:
         self.log = self.workdir / f"{self.name}.events.jsonl"
         self.stderr = self.workdir / f"{self.name}.stderr"
         self.process: subprocess.Popen[bytes] | None = None
+        self._ready_before = 0
 
     def command(self) -> list[str]:
         if self.device == "display":
@@ -39,22 +40,32 @@ class SimulatorProcess:
         return [sys.executable, "-m", f"holostream.hw.simulators.{self.device}",
                 "--pty-link", str(self.link), "--log", str(self.log), *self.args]
 
-    def start(self, timeout: float = 20.0) -> SimulatorProcess:
+    def launch(self) -> SimulatorProcess:
+        """Start the process without waiting (see :meth:`wait_ready`)."""
         self.workdir.mkdir(parents=True, exist_ok=True)
-        with open(self.stderr, "wb") as err:
+        self._ready_before = len(self.events("ready"))  # a restart appends to the same log
+        with open(self.stderr, "ab") as err:
             self.process = subprocess.Popen(self.command(), stdin=subprocess.DEVNULL,
                                             stdout=subprocess.DEVNULL, stderr=err,
                                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        return self
+
+    def wait_ready(self, timeout: float = 20.0) -> SimulatorProcess:
+        """Wait until the simulator's port exists."""
+        assert self.process is not None
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 raise RuntimeError(f"simulator {self.name} exited: "
                                    f"{self.stderr.read_text()[-2000:]}")
-            if any(e["event"] == "ready" for e in self.events()):
+            if len(self.events("ready")) > self._ready_before:
                 return self
-            time.sleep(0.01)
+            time.sleep(0.005)
         self.stop()
         raise RuntimeError(f"simulator {self.name} did not start within {timeout:g} s")
+
+    def start(self, timeout: float = 20.0) -> SimulatorProcess:
+        return self.launch().wait_ready(timeout)
 
     def events(self, kind: str | None = None) -> list[dict[str, Any]]:
         """The event log so far (optionally only events of one kind)."""

@@ -1,0 +1,209 @@
+"""Exposure jobs end to end against the simulators (each in its own process, on a pty)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+
+import pytest
+
+from holostream.hw.cli import run_expose
+from holostream.hw.demo import SimulatedPrinter, synthetic_frames
+from holostream.hw.journal import Journal
+from holostream.hw.plan import make_plan
+from holostream.hw.printer import load_printer
+from holostream.hw.separation import image_digest, separation_image
+from holostream.hw.simulators.analysis import shutter_intervals
+
+TIMING = 0.002
+"""Simulator timing tolerance (s): device-timed events are stamped with the device's own
+timer (``tm``), so only the pty's delivery of a batch of lines can add to it."""
+
+
+@pytest.fixture(scope="module")
+def frames100(tmp_path_factory):
+    return synthetic_frames(tmp_path_factory.mktemp("f100") / "frames.zarr", views=100)
+
+
+@pytest.fixture(scope="module")
+def frames4(tmp_path_factory):
+    return synthetic_frames(tmp_path_factory.mktemp("f4") / "frames.zarr", views=4)
+
+
+def _key(target) -> tuple[float, float]:
+    return round(target["x"], 3), round(target["y"], 3)
+
+
+def assert_plate_exposed_once(sp: SimulatedPrinter, frames) -> None:
+    """Every planned slit got exactly one opening, at rest, and the shutter is closed."""
+    plan = make_plan(frames, load_printer(sp.printer_path))
+    physical = sp.physical_exposures()
+    seen = Counter(_key(p.position) for p in physical)
+    assert set(seen) == {_key(e.target) for e in plan.exposures}
+    assert max(seen.values()) == 1, [k for k, n in seen.items() if n > 1]
+    assert all(p.closed is not None and not p.moved for p in physical)
+    assert shutter_intervals(sp.sims[sp.shutter].events())[-1][1] is not None
+
+
+def test_full_rainbow_job(tmp_path, frames100):
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", exposure=(0.005, 0.005, 0.01)) as sp:
+        assert run_expose(frames100.path, sp.printer_path, journal=journal,
+                          progress=False) == 0
+        physical = sp.physical_exposures()
+        shutter = sp.sims["grbl"].events("shutter")
+    plan = make_plan(frames100, load_printer(sp.printer_path))
+    assert len(plan) == 300 and len(physical) == 300
+    digests = {}
+    for e, p in zip(plan.exposures, physical, strict=True):
+        assert p.duration == pytest.approx(e.seconds, abs=TIMING)
+        assert p.position["x"] == pytest.approx(e.target["x"], abs=1e-6)
+        assert p.position["y"] == pytest.approx(e.target["y"], abs=1e-6)
+        assert not p.moved
+        key = (e.view, e.separation)
+        if key not in digests:
+            digests[key] = image_digest(separation_image(frames100, e.view, e.separation,
+                                                         plan.display_size))
+        assert p.digest == digests[key]
+    assert len({_key(p.position) for p in physical}) == 300  # one per slit per band
+    assert shutter[-1]["open"] is False
+    records = [json.loads(x) for x in journal.read_text().splitlines()]
+    starts = [r for r in records if r["event"] == "start"]
+    assert [r["i"] for r in starts] == list(range(300))
+    assert [r["digest"] for r in starts] == [p.digest for p in physical]
+    assert records[-1]["event"] == "complete"
+    # resuming a complete plate exposes nothing
+    assert run_expose(frames100.path, sp.printer_path, journal=journal, resume=True,
+                      progress=False) == 0
+
+
+# (simulator, fault, stage, shutter, fault hits an exposure in progress)
+FAULTS = {
+    "grbl-noreply": ("grbl", "noreply@^M8$#4", "grbl", "grbl", True),
+    "grbl-delay": ("grbl", "delay:0.6@^G90 G0#5", "grbl", "grbl", False),
+    "grbl-garble": ("grbl", "garble@^M9$#3", "grbl", "grbl", True),
+    "grbl-error": ("grbl", "error:20@^G90 G0#6", "grbl", "grbl", False),
+    "grbl-alarm": ("grbl", r"alarm@^G4 P\d*\.\d#5", "grbl", "grbl", True),
+    "grbl-disconnect": ("grbl", r"disconnect:0.2@^G4 P\d*\.\d#4", "grbl", "grbl", True),
+    "sc10-noreply": ("sc10", "noreply@^ens$#3", "smc100", "sc10", True),
+    "sc10-error": ("sc10", "error@^ens$#2", "smc100", "sc10", True),
+    "sc10-disconnect": ("sc10", r"disconnect:0.2@^open\?$#2", "smc100", "sc10", True),
+    "smc100-alarm": ("smc100", "alarm@^1PA#4", "smc100", "sc10", False),
+    "smc100-delay": ("smc100", r"delay:0.6@^2TE$#3", "smc100", "sc10", False),
+}
+
+
+@pytest.mark.parametrize("case", list(FAULTS))
+def test_fault_stops_safely_and_resume_completes(tmp_path, frames4, case):
+    sim, fault, stage, shutter, during = FAULTS[case]
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", stage=stage, shutter=shutter, views=4,
+                          faults={sim: [fault]}) as sp:
+        assert run_expose(frames4.path, sp.printer_path, journal=journal,
+                          progress=False) == 3
+        assert any(e["event"] == "fault" for e in sp.sims[sim].events())
+        # safe: shutter closed in the device, journal consistent, the fault recorded
+        assert all(c is not None for _, c in shutter_intervals(sp.sims[shutter].events()))
+        j = Journal.open(journal)
+        st, last = j.state(), j.records[-1]
+        j.close()
+        assert last["event"] == "fault" and last["shutter"] == "closed"
+        assert last["during_exposure"] is during
+        assert (st.pending is not None) is during
+        sp.start(sim, faults=[])  # the device is healthy again
+        decision = {}
+        if during:
+            assert run_expose(frames4.path, sp.printer_path, journal=journal, resume=True,
+                              progress=False) == 4
+            # the operator looks: did the shutter open for the interrupted exposure?
+            opened = len(sp.physical_exposures()) > len(st.done)
+            decision = {"assume_exposed": True} if opened else {"redo_last": True}
+        assert run_expose(frames4.path, sp.printer_path, journal=journal, resume=True,
+                          progress=False, **decision) == 0
+        assert_plate_exposed_once(sp, frames4)
+    assert Journal.open(journal).state().complete
+
+
+def test_sigkill_mid_exposure_needs_an_explicit_decision(tmp_path, frames4, capsys):
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.1, 0.1, 0.1)) as sp:
+        job = subprocess.Popen(
+            [sys.executable, "-m", "holostream.hw.cli", "-q", "expose", str(frames4.path),
+             "--printer", str(sp.printer_path), "--journal", str(journal)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                lines = journal.read_text().splitlines() if journal.exists() else []
+                last = json.loads(lines[-1]) if lines else {}
+                opened = shutter_intervals(sp.sims["grbl"].events())
+                if last.get("event") == "start" and last["i"] == 2 and opened \
+                        and opened[-1][1] is None:
+                    break
+                time.sleep(0.005)
+            else:
+                pytest.fail("the job never reached exposure 3")
+            os.kill(job.pid, signal.SIGKILL)
+        finally:
+            job.wait(10)
+        time.sleep(0.3)  # the controller finishes the dwell it was given and closes
+        assert shutter_intervals(sp.sims["grbl"].events())[-1][1] is not None
+        capsys.readouterr()
+        assert run_expose(frames4.path, sp.printer_path, journal=journal, resume=True,
+                          progress=False) == 4
+        err = capsys.readouterr().err
+        assert "exposure 3/12 (red band, view 2) was started but not recorded as " \
+               "finished" in err and "--assume-exposed" in err and "--redo-last" in err
+        assert run_expose(frames4.path, sp.printer_path, journal=journal, resume=True,
+                          assume_exposed=True, progress=False) == 0
+        assert_plate_exposed_once(sp, frames4)
+
+
+def test_sigterm_closes_the_shutter_and_records_the_fault(tmp_path, frames4):
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.2, 0.2, 0.2)) as sp:
+        job = subprocess.Popen(
+            [sys.executable, "-m", "holostream.hw.cli", "-q", "expose", str(frames4.path),
+             "--printer", str(sp.printer_path), "--journal", str(journal)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            opened = shutter_intervals(sp.sims["grbl"].events())
+            if len(opened) >= 2 and opened[-1][1] is None:
+                break
+            time.sleep(0.005)
+        job.send_signal(signal.SIGTERM)
+        _, err = job.communicate(timeout=20)
+        assert job.returncode == 3
+        assert b"terminated by a signal" in err and b"--assume-exposed" in err
+        opened = shutter_intervals(sp.sims["grbl"].events())
+        assert opened[-1][1] is not None and opened[-1][1] - opened[-1][0] < 0.2
+        j = Journal.open(journal)
+        assert j.records[-1]["event"] == "fault" and j.records[-1]["shutter"] == "closed"
+        assert j.state().pending == 1
+        j.close()
+
+
+def test_plan_beyond_travel_is_refused_before_any_motion(tmp_path, frames4, capsys):
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4,
+                          stage_override={"y": {"origin": -240.0}}) as sp:
+        assert run_expose(frames4.path, sp.printer_path, journal=journal,
+                          progress=False) == 2
+        assert "outside the stage travel" in capsys.readouterr().err
+        assert not journal.exists()
+        events = [e["event"] for e in sp.sims["grbl"].events()]
+        assert events == ["port", "ready"]  # never even spoken to
+    # wider printer limits than the controller reports: refused after connecting, unmoved
+    with SimulatedPrinter(tmp_path / "sim2", views=4,
+                          stage_override={"x": {"min": -500.0, "origin": -400.0}}) as sp:
+        assert run_expose(frames4.path, sp.printer_path, journal=tmp_path / "j2.jsonl",
+                          progress=False) == 2
+        assert "as reported by the stage controller" in capsys.readouterr().err
+        assert not sp.sims["grbl"].events("move")
+        assert not sp.sims["grbl"].events("shutter")
