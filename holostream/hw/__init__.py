@@ -1,0 +1,22 @@
+"""The hardware layer: printing the hologram (see ``docs/hardware.md``).
+
+- :mod:`~holostream.hw.printer`: the printer description (TOML), holding the renderer's
+  :class:`~holostream.raycast.camera.PrinterGeometry`; :mod:`~holostream.hw.bands`: the
+  colour bands on H1 from the grating equations (SPEC §8); :mod:`~holostream.hw.show`:
+  the table of ``holostream printer show``.
+- :mod:`~holostream.hw.plan`: the ordered exposures of a plate;
+  :mod:`~holostream.hw.separation`: the image shown for one exposure.
+- :mod:`~holostream.hw.devices`: the stage / shutter / display interfaces and the
+  hardware errors; drivers :mod:`~holostream.hw.grbl`, :mod:`~holostream.hw.sc10`,
+  :mod:`~holostream.hw.smc100` over :mod:`~holostream.hw.serialport`, and
+  :mod:`~holostream.hw.display`; :mod:`~holostream.hw.rig` builds them.
+- :mod:`~holostream.hw.journal` and :mod:`~holostream.hw.job`: resumable, journalled
+  exposure jobs; :mod:`~holostream.hw.cli`: ``printer show`` and ``expose``
+  (:func:`~holostream.hw.cli.add_cli`, :func:`~holostream.hw.cli.printer_show`,
+  :func:`~holostream.hw.cli.run_expose`).
+- :mod:`~holostream.hw.simulators`: the three controllers and a display program, each
+  in its own process on a pseudo-terminal; :mod:`~holostream.hw.demo`: the simulated
+  printer (``run_print_demo``).
+
+Nothing here is imported by ``import holostream``; import the modules you need.
+"""

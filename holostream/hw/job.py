@@ -234,6 +234,8 @@ class ExposureJob:
                 stage = "stopped"
             except Exception as err:  # noqa: BLE001
                 log.error("could not stop the stage: %s", err)
+        if not isinstance(exc, HolostreamError | KeyboardInterrupt | Interrupted):
+            log.error("unexpected error in the exposure job", exc_info=exc)
         e = self.current
         what = _describe(exc)
         during = self.in_exposure
