@@ -143,3 +143,23 @@ def test_dry_run_prints_plan_and_touches_nothing(tmp_path, frames100, capsys):
     code = run_expose(frames100.path, path, dry_run=True)
     err = capsys.readouterr().err
     assert code == 2 and "outside the stage travel" in err
+
+
+def test_cli_hook_registers_printer_show_and_expose(frames100, capsys):
+    import argparse
+
+    from holostream.hw.cli import add_cli
+
+    parser = argparse.ArgumentParser(prog="holostream")
+    add_cli(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["printer", "show"])
+    assert args.func(args) == 0
+    assert "green band" in capsys.readouterr().out
+    args = parser.parse_args(["printer", "show", "--toml"])
+    assert args.func(args) == 0
+    assert "[stage.x]" in capsys.readouterr().out
+    args = parser.parse_args(["expose", str(frames100.path), "--port", "grbl=/dev/null",
+                              "--mode", "achromatic", "--dry-run"])
+    assert args.port == ["grbl=/dev/null"] and args.mode == "achromatic"
+    assert args.func(args) == 0
+    assert "plan: achromatic, 100 exposures" in capsys.readouterr().out
