@@ -488,7 +488,8 @@ def sweep_slab(
     threads = numba.get_num_threads()
     per_row = max(1, (n_views * n_rows) // (8 * threads))
     vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
-    vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (64 * nx)))  # 2 planes × 3 × float64
+    # per view: colours of 2 planes × 3 float64 plus their int64 stamps = 64 bytes a column
+    vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (64 * nx)))
     n_items = n_rows * -(-n_views // vchunk)
     n_blocks = max(1, min(n_items, 8 * threads))
     count = _sweep(
