@@ -148,7 +148,7 @@ class GrblController:
                 deadline = time.monotonic() + self.timeout
                 while True:
                     line = self.link.read_line(max(0.0, deadline - time.monotonic()),
-                                               what="a status report").strip()
+                                               what="status report").strip()
                     if line.startswith("<"):
                         self._last = parse_status(line)
                         return self._last
@@ -169,7 +169,7 @@ class GrblController:
         deadline = time.monotonic() + max(2.0, self.timeout)
         while True:
             line = self.link.read_line(max(0.0, deadline - time.monotonic()),
-                                       what="the welcome after a soft reset").strip()
+                                       what="welcome after a soft reset").strip()
             if line.startswith("Grbl 1.1"):
                 break
             if line.startswith("Grbl "):
@@ -227,7 +227,7 @@ class GrblController:
 
     def move_to(self, target: Mapping[str, float]) -> dict[str, float]:
         here = self._last.mpos if self._last is not None else self.status().mpos
-        words = " ".join(f"{a.upper()}{target[a]:.3f}" for a in self.axes if a in target)
+        words = " ".join(f"{a.upper()}{target[a]:.4f}" for a in self.axes if a in target)
         self.command(f"G90 G0 {words}")
         self.command("G4 P0", timeout=2.0 * self._move_time(target, here) + self.timeout)
         st = self.status()

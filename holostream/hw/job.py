@@ -217,6 +217,9 @@ class ExposureJob:
         timed = rig.shutter.expose(e.seconds)
         self.in_exposure = False
         self.journal.append({"event": "done", "i": e.index, "seconds": timed})
+        if abs(timed - e.seconds) > 1e-6:
+            log.warning("exposure %d: the shutter timed %.4f s for a planned %.4f s (check "
+                        "grbl_dwell_step)", e.index + 1, timed, e.seconds)
 
     # ------------------------------------------------------------ faults
 

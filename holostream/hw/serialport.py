@@ -104,7 +104,7 @@ class SerialLink:
         self._buffer.extend(chunk)
 
     def read_until(self, terminators: tuple[bytes, ...], timeout: float,
-                   what: str = "a reply") -> bytes:
+                   what: str = "reply") -> bytes:
         """Bytes up to and including the first terminator, within ``timeout`` seconds."""
         deadline = time.monotonic() + timeout
         while True:
@@ -120,7 +120,7 @@ class SerialLink:
                                     + (f" (partial: {pending[-40:]!r})" if pending else ""))
             self._fill(min(remaining, 0.05))
 
-    def read_line(self, timeout: float, what: str = "a reply") -> str:
+    def read_line(self, timeout: float, what: str = "reply") -> str:
         """One line (``\\n``-terminated; ``\\r`` stripped), decoded as ASCII."""
         raw = self.read_until((b"\n",), timeout, what)
         return raw.decode("ascii", errors="replace").strip("\r\n")

@@ -81,6 +81,10 @@ class Context:
     garble: bool = False
 
 
+DEFERRED = Context("")
+"""Returned by :meth:`PtyServer.apply_faults` for a line put back to run later."""
+
+
 class EventLog:
     """Append-only JSON-lines log of physical events, flushed line by line."""
 
@@ -269,14 +273,15 @@ class PtyServer:
             try:
                 if ctx is None:
                     ctx = self.apply_faults(line, arrived)
-                    if ctx is None or ctx.line == "\0delay":
+                    if ctx is None or ctx is DEFERRED:
                         continue
                 self.execute(line.strip(), ctx)
             finally:
                 self.model_now = None
 
     def apply_faults(self, line: str, arrived: float) -> Context | None:
-        """Apply the first fault that fires on ``line``; ``None`` if the line is consumed."""
+        """Apply the first fault that fires on ``line``: its context, ``None`` if the line
+        is consumed, or :data:`DEFERRED` if it will run later."""
         key = line.strip()
         for fault in self.faults:
             if not fault.matches(key):
@@ -288,7 +293,7 @@ class PtyServer:
                 delay = float(fault.param or 1.0)
                 self.busy_until = time.monotonic() + delay
                 self.queue.insert(0, (line, Context(key), arrived))
-                return Context("\0delay")
+                return DEFERRED
             if fault.kind == "garble":
                 return Context(key, garble=True)
             if fault.kind == "error":

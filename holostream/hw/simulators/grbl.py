@@ -350,10 +350,7 @@ class GrblSim(PtyServer):
         self.at(done, finish)
 
     def gcode(self, text: str, ctx: Context) -> None:
-        words: list[tuple[str, float]] = []
-        rest = text
-        for m in WORD.finditer(text):
-            words.append((m.group(1), float(m.group(2))))
+        words = [(m.group(1), float(m.group(2))) for m in WORD.finditer(text)]
         rest = WORD.sub("", text)
         if rest:
             self.error(1 if re.search(r"[A-Z]", rest) is None else 2, ctx)
