@@ -130,3 +130,6 @@ def test_select_views() -> None:
     np.testing.assert_array_equal(sub.to_eye, cam.to_eye[[9, 0, 4]])
     with pytest.raises(ParameterError):
         cam.select([10])
+    d = sub.to_dict()
+    assert d["kind"] == "stereogram" and d["width"] == 8 and len(d["shear"]) == 3
+    assert d["shear"][0] == pytest.approx(4.5 * 3.9 / 500)

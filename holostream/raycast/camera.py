@@ -195,6 +195,17 @@ class Camera:
         """Per-view shear ``−dx/dz`` (``s_i`` for a stereogram, ``tan θ`` for a turntable)."""
         return -self.dxdz
 
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON/TOML-friendly description (for frame-store attributes)."""
+        out: dict[str, Any] = {
+            "kind": self.kind, "z_c": self.z_c, "x_c": self.x_c, "width": self.width,
+            "height": self.height, "viewing_distance": self.viewing_distance,
+        }
+        for name in ("x0", "dx", "dxdz", "to_eye", "path", "eye_plane", "angle"):
+            out[name] = getattr(self, name).tolist()
+        out["shear"] = self.shear.tolist()
+        return out
+
     def select(self, views: Sequence[int] | np.ndarray) -> Camera:
         """The camera of a subset of views, in the given order."""
         index = np.asarray(views, dtype=np.int64).reshape(-1)

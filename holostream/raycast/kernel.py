@@ -24,11 +24,17 @@ Compositing is front to back, ``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 �
 is left alone once ``A ≥ a_max``.
 
 Work skipped without changing any result: rows and plane pairs that occupancy shows
-empty, columns whose rays cannot reach an occupied voxel, terminated rays, and samples
-whose four voxels have zero opacity. Voxel colours (:mod:`holostream.raycast.shading`)
-are computed on demand per view and kept only while the view's rays are between the
-two planes; the view-independent part (normal, diffuse terms, reflection vectors) is
-kept per row and plane for all views of an item.
+empty (occupancy must include every column with opacity > 0; wider is safe), columns
+whose rays pass no run of non-empty voxels, terminated rays (a union-find over live
+columns), and samples whose four voxels have zero opacity. Voxel colours
+(:mod:`holostream.raycast.shading`) are computed on demand, per view, for the voxels that
+live rays sample, and kept while the view's rays are near that plane (never as a
+volume); the view-independent part (normal, diffuse sums, reflection vectors) is shared
+by all views of a group. See ``docs/perf-notes.md`` ("Sweep kernel") for measurements.
+
+Parallelism: items are (row, group of views), dealt cyclically to blocks run by numba's
+``prange``. A worker's scratch is about ``COLOUR_CACHE_BYTES`` plus ``O(X + W)`` per
+view; run one call at a time per process (the call itself uses every numba thread).
 """
 
 from __future__ import annotations
