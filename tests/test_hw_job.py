@@ -82,15 +82,15 @@ def test_full_rainbow_job(tmp_path, frames100):
                       progress=False) == 0
 
 
-# (simulator, fault, stage, shutter, fault hits an exposure in progress)
+# (simulator, fault, stage, shutter, fault hits an exposure in progress): every fault
+# kind once at least, on each device (error replies and garbled queries are also
+# covered driver by driver in test_hw_devices)
 FAULTS = {
     "grbl-noreply": ("grbl", "noreply@^M8$#4", "grbl", "grbl", True),
     "grbl-delay": ("grbl", "delay:0.6@^G90 G0#5", "grbl", "grbl", False),
     "grbl-garble": ("grbl", "garble@^M9$#3", "grbl", "grbl", True),
-    "grbl-error": ("grbl", "error:20@^G90 G0#6", "grbl", "grbl", False),
     "grbl-alarm": ("grbl", r"alarm@^G4 P\d*\.\d#5", "grbl", "grbl", True),
     "grbl-disconnect": ("grbl", r"disconnect:0.2@^G4 P\d*\.\d#4", "grbl", "grbl", True),
-    "sc10-noreply": ("sc10", "noreply@^ens$#3", "smc100", "sc10", True),
     "sc10-error": ("sc10", "error@^ens$#2", "smc100", "sc10", True),
     "sc10-disconnect": ("sc10", r"disconnect:0.2@^open\?$#2", "smc100", "sc10", True),
     "smc100-alarm": ("smc100", "alarm@^1PA#4", "smc100", "sc10", False),
@@ -207,3 +207,20 @@ def test_plan_beyond_travel_is_refused_before_any_motion(tmp_path, frames4, caps
         assert "as reported by the stage controller" in capsys.readouterr().err
         assert not sp.sims["grbl"].events("move")
         assert not sp.sims["grbl"].events("shutter")
+
+
+def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys):
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4,
+                          faults={"grbl": [r"disconnect:-1@^G4 P\d*\.\d#2"]}) as sp:
+        assert run_expose(frames4.path, sp.printer_path, journal=journal,
+                          progress=False) == 3
+        err = capsys.readouterr().err
+        assert "shutter unknown (CHECK THE SHUTTER BY HAND)" in err
+        # the controller is still holding the output on: nobody could reach it
+        assert shutter_intervals(sp.sims["grbl"].events())[-1][1] is None
+    j = Journal.open(journal)
+    last = j.records[-1]
+    assert last["event"] == "fault" and last["shutter"] == "unknown"
+    assert last["during_exposure"] and j.state().pending == 1
+    j.close()

@@ -161,9 +161,10 @@ class Devices:
     """Which drivers run the printer and how to reach them.
 
     ``ports`` maps a controller (``grbl``, ``sc10``, ``smc100``) to its serial port;
-    the command line's ``--port NAME=PATH`` overrides it. ``grbl_output`` is the
-    shutter line on a GRBL controller: ``flood`` (the M8/M9 coolant output, a plain
-    digital output) or ``laser`` (M3 S… / M5 with ``$32=1`` laser mode).
+    the command line's ``--port NAME=PATH`` overrides it. ``timeout`` is the reply
+    timeout, ``reconnect`` how long a lost port is retried when closing the shutter.
+    ``grbl_output`` is the shutter line on a GRBL controller: ``flood`` (the M8/M9
+    coolant output, a plain digital output) or ``laser`` (M3 S… / M5 with ``$32=1``).
     ``grbl_dwell_step`` is the controller's dwell resolution (GRBL 1.1 ``DWELL_TIME_STEP``,
     50 ms by default): exposures timed by G4 are multiples of it.
     """
@@ -173,6 +174,7 @@ class Devices:
     display: str = "directory"
     ports: Mapping[str, str] = field(default_factory=dict)
     timeout: float = 1.0
+    reconnect: float = 3.0
     grbl_output: str = "flood"
     grbl_power: float = 1000.0
     grbl_dwell_step: float = 0.05
@@ -193,7 +195,8 @@ class Devices:
         if self.grbl_output not in ("flood", "laser"):
             raise ParameterError(f"devices.grbl_output must be flood or laser, "
                                  f"not {self.grbl_output!r}")
-        for name in ("timeout", "grbl_power", "grbl_dwell_step", "display_timeout"):
+        for name in ("timeout", "reconnect", "grbl_power", "grbl_dwell_step",
+                     "display_timeout"):
             object.__setattr__(self, name, _number(f"devices.{name}", getattr(self, name),
                                                    positive=True))
         object.__setattr__(self, "display_latency",

@@ -58,7 +58,8 @@ def build_rig(printer: Printer, ports: Mapping[str, str], display_dir: str | Pat
     """The (not yet connected) devices."""
     d = printer.devices
     links = {name: SerialLink(path, name.upper(), baudrate=BAUD[name][0],
-                              xonxoff=BAUD[name][1]) for name, path in ports.items()}
+                              xonxoff=BAUD[name][1], reconnect_for=d.reconnect)
+             for name, path in ports.items()}
     made: dict[str, object] = {}
     if "grbl" in links:
         made["grbl"] = GrblController(links["grbl"], output=d.grbl_output, power=d.grbl_power,
