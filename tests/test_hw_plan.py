@@ -163,3 +163,19 @@ def test_cli_hook_registers_printer_show_and_expose(frames100, capsys):
     assert args.port == ["grbl=/dev/null"] and args.mode == "achromatic"
     assert args.func(args) == 0
     assert "plan: achromatic, 100 exposures" in capsys.readouterr().out
+
+
+def test_resume_refuses_a_journal_of_another_plan(tmp_path, frames100, capsys):
+    from holostream.hw.journal import Journal
+
+    journal = tmp_path / "j.jsonl"
+    Journal.create(journal, {"plan_digest": "sha256:other", "exposures": 300}).close()
+    port = ["grbl=/nonexistent/tty"]  # never opened: the refusal comes first
+    assert run_expose(frames100.path, None, port, journal=journal, resume=True) == 2
+    assert "belongs to another plan" in capsys.readouterr().err
+    assert run_expose(frames100.path, None, port, journal=tmp_path / "new.jsonl",
+                      assume_exposed=True) == 2
+    assert "only apply with --resume" in capsys.readouterr().err
+    assert not (tmp_path / "new.jsonl").exists()
+    assert run_expose(frames100.path, None, (), journal=tmp_path / "new.jsonl") == 2
+    assert "no serial port for grbl" in capsys.readouterr().err
