@@ -95,11 +95,17 @@ def test_frames_must_match_the_printer(tmp_path, frames100):
         make_plan(frames100, Printer(geometry=PrinterGeometry(views=50)))
     w = FrameWriter(tmp_path / "f.zarr", 100, 4, 4, 4,
                     attrs={"render_key": "k", "background": [0, 0, 0],
-                           "printer_geometry": PrinterGeometry(slit_width=2.0).to_dict()})
+                           "printer": PrinterGeometry(slit_width=2.0).to_dict()})
     w.write(slice(0, 100), slice(0, 4), np.zeros((100, 4, 4, 3), np.float32),
             np.zeros((100, 4, 4), np.float32))
     with pytest.raises(ParameterError, match="another camera track"):
         make_plan(w.publish(), default_printer())
+    t = FrameWriter(tmp_path / "t.zarr", 100, 4, 4, 4,
+                    attrs={"render_key": "t", "camera": {"kind": "turntable"}})
+    t.write(slice(0, 100), slice(0, 4), np.zeros((100, 4, 4, 3), np.float32),
+            np.zeros((100, 4, 4), np.float32))
+    with pytest.raises(ParameterError, match="turntable sequence"):
+        make_plan(t.publish(), default_printer())
     partial = FrameWriter(tmp_path / "p.zarr", 100, 4, 4, 4, attrs={"render_key": "k"})
     with pytest.raises(StoreError, match="not complete"):
         make_plan(FrameStore(partial.tmp, allow_partial=True), default_printer())

@@ -164,12 +164,15 @@ class SimulatedPrinter:
 
 def run_print_demo(out: str | Path, frames: str | Path | None = None,
                    progress: bool = True) -> int:
-    """Expose ``frames`` (default: a synthetic 100-view store) on simulated GRBL and display
-    processes in ``out``; prints what the simulators recorded. Returns the exit code."""
+    """Expose ``frames`` (default: the demo's ``out/frames.zarr`` if there is one, else a
+    synthetic 100-view store) on simulated GRBL and display processes in ``out``; prints
+    what the simulators recorded. Returns the exit code."""
     from holostream.hw.cli import run_expose
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if frames is None and (out / "frames.zarr").is_dir():
+        frames = out / "frames.zarr"
     if frames is None:
         frames = out / "synthetic-frames.zarr"
         synthetic_frames(frames, views=100)

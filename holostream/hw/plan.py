@@ -191,7 +191,11 @@ def check_frames(store: FrameStore, printer: Printer) -> None:
     if store.views != printer.geometry.views:
         raise ParameterError(f"the frame store has {store.views} views but the printer "
                              f"exposes {printer.geometry.views} slits", store.path)
-    rendered = store.attrs.get("printer_geometry")
+    kind = (store.attrs.get("camera") or {}).get("kind", "stereogram")
+    if kind != "stereogram":
+        raise ParameterError(f"the frames are a {kind} sequence, not stereogram views",
+                             store.path)
+    rendered = store.attrs.get("printer")  # the renderer's PrinterGeometry.to_dict()
     if rendered is not None and dict(rendered) != printer.geometry.to_dict():
         raise ParameterError(
             f"the frames were rendered for another camera track ({rendered}) than the "
