@@ -278,6 +278,13 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init-from", metavar="FRAMES", help="start from an earlier render's "
                    "colour and coverage (the part in front)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    p.add_argument("--restart", action="store_true",
+                   help="discard an interrupted render in the way instead of resuming it")
+    p.add_argument("--workers", type=int, help="run on a local Dask cluster of N processes")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask cluster, e.g. tcp://host:8786")
+    p.add_argument("--view-group", type=int, help="views per sweep (default: the planner's)")
+    p.add_argument("--band-rows", type=int, help="rows per band (default: the planner's)")
     p.set_defaults(func=_cmd_render)
 
 
@@ -316,9 +323,14 @@ def _cmd_render(args: argparse.Namespace) -> int:
 
     params, cparams = render_params_from_args(args)
     limit = parse_size(args.memory_limit) if args.memory_limit else None
+    for flag in ("view_group", "band_rows", "workers"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            raise ParameterError(f"--{flag.replace('_', '-')} must be at least 1, not {value}")
     frames = render(args.store, args.output, params, classify_params=cparams,
                     memory_limit=limit, init_from=args.init_from, overwrite=args.overwrite,
-                    progress=not args.quiet)
+                    restart=args.restart, progress=not args.quiet, group=args.view_group,
+                    band=args.band_rows, workers=args.workers, scheduler=args.scheduler)
     v, h, w = frames.shape
     print(f"rendered {v} views of {w} x {h} into {frames.path}")
     return 0
@@ -331,6 +343,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="holostream-demo", help="output folder")
     p.add_argument("--size", type=int, default=128, help="phantom voxels a side")
     p.add_argument("--views", type=int, default=100, help="views to render")
+    p.add_argument("--print", dest="print_", action="store_true",
+                   help="then expose the frames on the simulated printer")
     p.set_defaults(func=_cmd_demo)
 
 
@@ -340,6 +354,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.size < 8 or args.views < 1:
         raise ParameterError("--size must be at least 8 and --views at least 1")
     run_demo(Path(args.out), size=args.size, views=args.views, progress=not args.quiet)
+    if args.print_:
+        from holostream.hw.demo import run_print_demo
+
+        return run_print_demo(Path(args.out), progress=not args.quiet)
     return 0
 
 
@@ -351,8 +369,15 @@ def _add_outputs(sub: argparse._SubParsersAction) -> None:
     add_cli(sub)
 
 
+def _add_hardware(sub: argparse._SubParsersAction) -> None:
+    from holostream.hw.cli import add_cli
+
+    add_cli(sub)
+
+
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render, _add_outputs]
+    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render, _add_outputs,
+    _add_hardware]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -362,6 +387,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    # -q / -v also after the command ("holostream render ... -q")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)
+    add_parser = sub.add_parser
+
+    def with_common(*args: Any, **kwargs: Any) -> argparse.ArgumentParser:
+        kwargs["parents"] = [common, *kwargs.get("parents", [])]
+        return add_parser(*args, **kwargs)
+
+    sub.add_parser = with_common  # type: ignore[method-assign]
     for add in COMMANDS:
         add(sub)
     return parser
@@ -372,6 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet
                         else logging.INFO, format="%(message)s", stream=sys.stderr)
+    for noisy in ("distributed", "bokeh", "tornado", "asyncio"):
+        logging.getLogger(noisy).setLevel(logging.DEBUG if args.verbose else logging.ERROR)
     try:
         return int(args.func(args) or 0)
     except HolostreamError as exc:

@@ -30,3 +30,9 @@ class StoreError(HolostreamError):
 
 class ParameterError(HolostreamError):
     """A parameter or configuration value that makes no sense."""
+
+
+class Interrupted(HolostreamError):
+    """A stage stopped by Ctrl-C; the message says how to resume."""
+
+    exit_code = 130

@@ -16,6 +16,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,20 +26,21 @@ import dask
 import numpy as np
 
 from holostream import __version__
-from holostream.errors import ParameterError, StoreError
+from holostream.errors import Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera, PrinterGeometry
 from holostream.raycast.derive import ClassifyParams, classify, require_classified
 from holostream.raycast.kernel import sample_count, sweep_slab
 from holostream.raycast.planner import Plan, plan_render
 from holostream.raycast.shading import Shading
-from holostream.store.frames import FrameStore, FrameWriter, open_frames
+from holostream.store.frames import DONE_DIR, FrameStore, FrameWriter, open_frames
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
 #: one sweep kernel call at a time per process: the kernel is itself parallel over the
 #: cores (numba), and loads overlap it on the other Dask thread
 _KERNEL_LOCK = threading.Lock()
+CKPT_DIR = "_checkpoints"
 
 
 @dataclass(frozen=True)
@@ -135,12 +137,65 @@ def _load(store: str, k0: int, k1: int, y0: int, y1: int, with_data: bool,
     import zarr
 
     def rd(name: str) -> np.ndarray:
-        return np.asarray(zarr.open_array(f"{store}/{name}", mode="r")[k0:k1, y0:y1])
+        # one plane at a time: zarr decodes a whole plane chunk to slice a band, and a
+        # slab read in one call would hold every plane of the slab decoded at once
+        arr = zarr.open_array(f"{store}/{name}", mode="r")
+        first = np.asarray(arr[k0, y0:y1])
+        out = np.empty((k1 - k0, *first.shape), first.dtype)
+        out[0] = first
+        for k in range(k0 + 1, k1):
+            out[k - k0] = arr[k, y0:y1]
+        return out
 
     slab = {"opacity": rd("opacity"), "gradient": rd("gradient"), "occupancy": rd("occupancy")}
     if with_data:
         slab["data"] = rd("data")
     return slab
+
+
+def _log_task(kind: str, name: str, k0: int) -> None:
+    """Append to ``$HOLOSTREAM_TASK_LOG`` (tests count recomputed tasks with it)."""
+    path = os.environ.get("HOLOSTREAM_TASK_LOG")
+    if path:
+        with open(path, "a") as f:
+            f.write(f"{kind} {name} {k0}\n")
+
+
+def checkpoint_path(frames: str | Path, name: str) -> Path:
+    return Path(frames) / CKPT_DIR / f"{name}.npz"
+
+
+def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
+                index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Save a chain's state after slab ``index`` (atomically) and pass it on."""
+    path = checkpoint_path(frames, name)
+    path.parent.mkdir(exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, color=state[0], coverage=state[1], index=np.int64(index))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return state
+
+
+def _restore(frames: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+    with np.load(checkpoint_path(frames, name)) as z:
+        return (np.ascontiguousarray(z["color"]), np.ascontiguousarray(z["coverage"]))
+
+
+def latest_checkpoint(frames: str | Path, name: str, shape: tuple[int, int, int]) -> int:
+    """The slab index a chain's checkpoint reached, or -1 (none, or not this chain's)."""
+    path = checkpoint_path(frames, name)
+    if not path.is_file():
+        return -1
+    try:
+        with np.load(path) as z:
+            if z["coverage"].shape != shape or z["color"].shape != (*shape, 3):
+                return -1
+            return int(z["index"])
+    except (OSError, ValueError, KeyError):
+        return -1  # a checkpoint cut short by a kill: start the chain again
 
 
 def _token(state: Any) -> None:
@@ -159,10 +214,18 @@ def _init_state(init: str | None, v0: int, v1: int, y0: int, y1: int, width: int
 
 
 def _step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray] | None, *,
-          k0: int, y0: int, camera: Camera, ctx: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+          k0: int, y0: int, camera: Camera, ctx: dict[str, Any], name: str = ""
+          ) -> tuple[np.ndarray, np.ndarray]:
+    _log_task("step", name, k0)
     if slab is None:
         return state
     color, coverage = state
+    if ctx.get("copy_state"):  # on a cluster a retried task must find its input intact
+        color, coverage = color.copy(), coverage.copy()
+    if ctx.get("numba_threads"):
+        import numba
+
+        numba.set_num_threads(ctx["numba_threads"])
     with _KERNEL_LOCK:
         sweep_slab(color, coverage, slab["opacity"], slab["gradient"], slab["occupancy"],
                    first_plane=k0, first_row=y0, volume_shape=ctx["shape"],
@@ -180,9 +243,11 @@ def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: 
     group = zarr.open_group(frames, mode="r+")
     group["color"][v0:v1, y0:y1] = color
     group["coverage"][v0:v1, y0:y1] = coverage
-    done = Path(frames) / "_done"
+    done = Path(frames) / DONE_DIR
     done.mkdir(exist_ok=True)
     (done / name).write_text("done\n")
+    checkpoint_path(frames, name).unlink(missing_ok=True)
+    _log_task("write", name, 0)
     return name
 
 
@@ -201,8 +266,10 @@ def slabs_for(nz: int, slab: int, planes: tuple[int, int]) -> list[tuple[int, in
 
 
 def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: RenderParams,
-                plan: Plan, init: str | None, done: set[str]) -> tuple[list[Any], list[dict]]:
-    """The delayed write tasks of every unfinished chain, and the task table."""
+                plan: Plan, init: str | None, done: set[str], *, checkpoint_every: int = 4,
+                cluster: bool = False) -> tuple[list[Any], list[dict]]:
+    """The delayed write tasks of every unfinished chain (resuming each from its last
+    checkpoint), and the table of all chains."""
     nz, ny, nx = store.shape
     spv = int(params.samples_per_voxel)
     k_lo, k_hi = params.planes or (0, nz - 1)
@@ -212,7 +279,8 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
     with_data = bool(params.shading.tissue_colours)
     ctx = {"shape": store.shape, "spacing": store.spacing, "shading": params.shading,
            "spv": spv, "correction": bool(params.opacity_correction),
-           "a_max": float(params.a_max), "samples": (k_lo * spv, j_hi)}
+           "a_max": float(params.a_max), "samples": (k_lo * spv, j_hi),
+           "copy_state": cluster}
     pmax = np.asarray(store.array("plane_max")[:])
     slabs = slabs_for(nz, params.slab, (k_lo, k_hi))
     src = str(store.path)
@@ -226,23 +294,34 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
             tasks.append({"name": name, "v0": v0, "v1": v1, "y0": y0, "y1": y1})
             if name in done:
                 continue
-            state = dask.delayed(_init_state, pure=True)(init, v0, v1, y0, y1, camera.width,
-                                                         dask_key_name=f"init-{name}")
-            tokens: list[Any] = []
+            resume_at = latest_checkpoint(frames_path, name, (v1 - v0, y1 - y0, camera.width))
+            if resume_at >= 0:
+                state = dask.delayed(_restore, pure=True)(str(frames_path), name,
+                                                          dask_key_name=f"restore-{name}")
+            else:
+                state = dask.delayed(_init_state, pure=True)(
+                    init, v0, v1, y0, y1, camera.width, dask_key_name=f"init-{name}")
+            tokens: list[Any] = [None] * len(slabs)
             for i, (k0, k1) in enumerate(slabs):
+                if i <= resume_at:
+                    continue
                 if pmax[k0:k1].max() <= 0:
                     slab = None
                 else:
-                    after = tokens[i - 1 - params.prefetch] if i - 1 - params.prefetch >= 0 \
-                        else None
+                    j = i - 1 - params.prefetch
+                    after = tokens[j] if j > resume_at else None
                     slab = dask.delayed(_load, pure=True)(
                         src, k0, k1, y0, y1, with_data, after,
                         dask_key_name=f"load-{name}-{k0}")
                 state = dask.delayed(_step, pure=True)(
-                    state, slab, k0=k0, y0=y0, camera=cam, ctx=ctx,
+                    state, slab, k0=k0, y0=y0, camera=cam, ctx=ctx, name=name,
                     dask_key_name=f"step-{name}-{k0}")
-                tokens.append(dask.delayed(_token, pure=True)(
-                    state, dask_key_name=f"token-{name}-{k0}"))
+                if checkpoint_every and (i + 1) % checkpoint_every == 0 and i < len(slabs) - 1:
+                    state = dask.delayed(_checkpoint, pure=True)(
+                        state, frames=str(frames_path), name=name, index=i,
+                        dask_key_name=f"checkpoint-{name}-{k0}")
+                tokens[i] = dask.delayed(_token, pure=True)(
+                    state, dask_key_name=f"token-{name}-{k0}")
             writes.append(dask.delayed(_write, pure=True)(
                 state, frames=str(frames_path), name=name, v0=v0, v1=v1, y0=y0, y1=y1,
                 dask_key_name=f"write-{name}"))
@@ -263,11 +342,19 @@ def render_key(store: VolumeStore, camera: Camera, params: RenderParams,
 def render(store_path: str | Path, out: str | Path, params: RenderParams | None = None, *,
            classify_params: ClassifyParams | None = None, memory_limit: int | None = None,
            init_from: str | Path | None = None, overwrite: bool = False,
-           progress: bool = True, group: int | None = None, band: int | None = None,
-           threads: int = 2) -> FrameStore:
+           restart: bool = False, progress: bool = True, group: int | None = None,
+           band: int | None = None, threads: int = 2, workers: int | None = None,
+           scheduler: str | None = None, checkpoint_every: int = 4) -> FrameStore:
     """Render every view of a stereogram (or turntable) in one streaming sweep per view
-    group, into the frame store ``out``. Opacity (and gradient) are computed first when
-    missing or stale, or when ``classify_params`` asks for another mapping."""
+    group, into the frame store ``out``.
+
+    Opacity (and gradient) are computed first when missing or stale, or when
+    ``classify_params`` asks for another mapping. An interrupted render of the same
+    inputs and parameters resumes: finished chains are kept, unfinished ones continue
+    from their last checkpoint; a different one in the way is refused unless
+    ``restart``. ``workers`` starts a local cluster of that many processes;
+    ``scheduler`` is the address of a running Dask scheduler.
+    """
     params = params or RenderParams()
     out = Path(out)
     _ensure_classified(store_path, classify_params, progress)
@@ -279,8 +366,10 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     init = None if init_from is None else str(init_from)
     if init is not None:
         _check_init(init, camera)
+    cluster = workers is not None or scheduler is not None
     plan = plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
-                       prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
+                       prefetch=params.prefetch, threads=workers or threads,
+                       memory_limit=memory_limit,
                        with_data=bool(params.shading.tissue_colours), group=group, band=band)
     key = render_key(store, camera, params, init)
     attrs = {"render_key": key, "camera": camera_attrs(camera),
@@ -291,32 +380,58 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
                         "gradient_key": store.key_of("gradient"),
                         "shape": list(store.shape), "spacing": list(store.spacing)},
              "init_from": init, "software": __version__}
+    if restart:
+        FrameWriter.discard_partial(out)
     writer = FrameWriter(out, camera.views, ny, camera.width, plan.band, attrs,
-                         overwrite=overwrite)
-    try:
-        writes, tasks = build_graph(store, writer.tmp, camera, params, plan, init, set())
+                         overwrite=overwrite, resume=True)
+    if writer.resumed:
+        plan = Plan(**writer.group.attrs["plan"])  # the split the store was made with
+    done = writer.done
+    writes, tasks = build_graph(store, writer.tmp, camera, params, plan, init, done,
+                                checkpoint_every=checkpoint_every, cluster=cluster)
+    if writer.resumed:
+        log.info("resuming %s: %d of %d chains already finished", out, len(done), len(tasks))
+    else:
         writer.group.attrs["tasks"] = tasks
-        _run_graph(writes, tasks, plan, nz, progress)
-        return writer.publish()
-    except BaseException:
-        writer.discard()
-        raise
+    try:
+        _run_graph(writes, tasks, done, plan, progress, workers=workers, scheduler=scheduler)
+    except KeyboardInterrupt:
+        finished = len(writer.done)
+        raise Interrupted(f"render interrupted with {finished} of {len(tasks)} chains "
+                          "finished; run the same command again to resume (or add "
+                          "--restart to start over)", out) from None
+    return writer.publish()
 
 
-def _run_graph(writes: list[Any], tasks: list[dict], plan: Plan, nz: int,
-               progress: bool) -> None:
+def _run_graph(writes: list[Any], tasks: list[dict], done: set[str], plan: Plan,
+               progress: bool, *, workers: int | None = None,
+               scheduler: str | None = None) -> None:
     from dask.callbacks import Callback
 
-    total = sum((t["v1"] - t["v0"]) * (t["y1"] - t["y0"]) for t in tasks)
+    sizes = {f"write-{t['name']}": (t["v1"] - t["v0"]) * (t["y1"] - t["y0"]) for t in tasks}
+    total = sum(sizes.values())
+    already = sum(sizes[f"write-{name}"] for name in done if f"write-{name}" in sizes)
+    with Progress("render", total, unit="view-rows", enabled=progress) as bar:
+        bar.update(already)
+        if workers is None and scheduler is None:
+            class Bar(Callback):
+                def _posttask(self, key: Any, result: Any, dsk: Any, state: Any,
+                              id: Any) -> None:
+                    if key in sizes:
+                        bar.update(sizes[key])
 
-    class Bar(Callback):
-        def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
-            if isinstance(key, str) and key.startswith("write-"):
-                t = next(t for t in tasks if f"write-{t['name']}" == key)
-                bar.update((t["v1"] - t["v0"]) * (t["y1"] - t["y0"]))
+            with Bar():
+                dask.compute(writes, scheduler="threads", num_workers=plan.threads)
+            return
+        from holostream.cluster import cluster_client
 
-    with Progress("render", total, unit="view-rows", enabled=progress) as bar, Bar():
-        dask.compute(writes, scheduler="threads", num_workers=plan.threads)
+        with cluster_client(workers=workers, scheduler=scheduler) as client:
+            from distributed import as_completed
+
+            futures = client.compute(writes)
+            for fut in as_completed(futures):
+                fut.result()
+                bar.update(sizes.get(f"write-{fut.result()}", 0))
 
 
 def _ensure_classified(path: str | Path, params: ClassifyParams | None, progress: bool) -> None:

@@ -60,7 +60,7 @@ class FrameWriter:
             group = zarr.open_group(self.tmp, mode="r+")
             old = group.attrs.get("render_key")
             if old != self.attrs.get("render_key"):
-                raise StoreError("an interrupted render with different inputs or parameters "
+                raise StoreError("an interrupted render of different inputs or parameters "
                                  "is in the way (use --restart to discard it)", self.tmp)
             self.group, self.resumed = group, True
         else:
@@ -104,6 +104,7 @@ class FrameWriter:
         self.group.attrs.update({**(extra or {}), "done": sorted(self.done),
                                  "holostream": _marker(KIND, True)})
         shutil.rmtree(self.tmp / DONE_DIR, ignore_errors=True)
+        shutil.rmtree(self.tmp / "_checkpoints", ignore_errors=True)
         if self.final.exists():
             check_output(self.final, overwrite=True)
         publish(self.tmp, self.final)
@@ -111,6 +112,11 @@ class FrameWriter:
 
     def discard(self) -> None:
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+    @staticmethod
+    def discard_partial(final: str | Path) -> None:
+        """Delete an interrupted render's partial store (``--restart``)."""
+        shutil.rmtree(partial_frames_path(final), ignore_errors=True)
 
 
 class FrameStore:

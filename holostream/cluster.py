@@ -1,0 +1,48 @@
+"""Dask distributed for holostream's stages: a local cluster of worker processes, or a
+running scheduler given by address."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Iterator
+from typing import Any
+
+from holostream.errors import ParameterError
+
+log = logging.getLogger("holostream")
+
+
+@contextlib.contextmanager
+def cluster_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
+    """A ``distributed.Client``: on a new ``LocalCluster`` of ``workers`` processes (one
+    thread each; the sweep kernel uses the cores it is given), or on ``scheduler``."""
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - a dependency, but say so plainly
+        raise ParameterError("Dask distributed is not installed (pip install distributed)") \
+            from None
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except OSError as exc:
+            raise ParameterError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") \
+                from None
+        cluster = None
+    else:
+        if workers is None or workers < 1:
+            raise ParameterError(f"--workers must be at least 1, not {workers}")
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR,
+                               env={"NUMBA_NUM_THREADS": str(threads),
+                                    "OMP_NUM_THREADS": str(threads)})
+        client = Client(cluster)
+    print(f"Dask dashboard: {client.dashboard_link}", flush=True)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
