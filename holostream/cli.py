@@ -192,7 +192,25 @@ def _add_gradient(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--smooth", type=int, choices=[3, 5], help="3-D box smoothing")
     p.add_argument("--gradient-dtype", dest="dtype", choices=["float32", "float16"])
     p.add_argument("--force", action="store_true", help="recompute even if current")
+    _add_execution(p)
     p.set_defaults(func=_cmd_gradient)
+
+
+def _add_execution(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--memory-limit", help="bound for the whole process, e.g. 1GiB")
+    p.add_argument("--workers", type=int, help="run on a local Dask cluster of N processes")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask cluster, e.g. tcp://host:8786")
+
+
+def _execution(args: argparse.Namespace) -> Any:
+    from holostream.raycast.derive import Execution
+    from holostream.store.limits import parse_size
+
+    if args.workers is not None and args.workers < 1:
+        raise ParameterError(f"--workers must be at least 1, not {args.workers}")
+    return Execution(workers=args.workers, scheduler=args.scheduler,
+                     memory_limit=parse_size(args.memory_limit) if args.memory_limit else None)
 
 
 def _gradient_params(args: argparse.Namespace) -> Any:
@@ -208,8 +226,8 @@ def _gradient_params(args: argparse.Namespace) -> Any:
 def _cmd_gradient(args: argparse.Namespace) -> int:
     from holostream.raycast.derive import compute_gradient
 
-    done = compute_gradient(args.store, _gradient_params(args), force=args.force,
-                            progress=not args.quiet)
+    done, _ = compute_gradient(args.store, _gradient_params(args), force=args.force,
+                               progress=not args.quiet, execution=_execution(args))
     print("gradient computed" if done else "gradient is current; nothing to do")
     return 0
 
@@ -229,6 +247,7 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
     p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
     p.add_argument("--force", action="store_true", help="recompute even if current")
+    _add_execution(p)
     p.set_defaults(func=_cmd_classify)
 
 
@@ -244,7 +263,8 @@ def _cmd_classify(args: argparse.Namespace) -> int:
         if getattr(args, key) is not None:
             cfg[key] = getattr(args, key)
     params = ClassifyParams.from_dict(cfg)
-    result = classify(args.store, params, force=args.force, progress=not args.quiet)
+    result = classify(args.store, params, force=args.force, progress=not args.quiet,
+                      execution=_execution(args))
     g = "off" if result.g_ref is None else f"{result.g_ref:.6g} per mm"
     state = "computed" if result.opacity_computed else "current; nothing to do"
     print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")

@@ -23,6 +23,9 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None) -> 
     except ImportError:  # pragma: no cover - a dependency, but say so plainly
         raise ParameterError("Dask distributed is not installed (pip install distributed)") \
             from None
+    quiet = logging.ERROR if logging.getLogger().level > logging.DEBUG else logging.DEBUG
+    for name in ("distributed", "bokeh", "tornado"):  # distributed configures its own
+        logging.getLogger(name).setLevel(quiet)
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="10s")
@@ -35,7 +38,7 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None) -> 
             raise ParameterError(f"--workers must be at least 1, not {workers}")
         threads = max(1, (os.cpu_count() or 1) // workers)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR,
+                               dashboard_address=":0", silence_logs=logging.CRITICAL,
                                env={"NUMBA_NUM_THREADS": str(threads),
                                     "OMP_NUM_THREADS": str(threads)})
         client = Client(cluster)

@@ -10,7 +10,10 @@ of the stored float32 gradient.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,8 +22,9 @@ import dask
 import dask.array as da
 import numpy as np
 from dask.callbacks import Callback
+from dask.delayed import Delayed
 
-from holostream.errors import ParameterError, StoreError
+from holostream.errors import Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
 from holostream.raycast.gradient import METHODS, box_plane, gradient_plane, magnitude
 from holostream.raycast.transfer import (
@@ -30,7 +34,8 @@ from holostream.raycast.transfer import (
     opacity_plane,
     percentile_from_histogram,
 )
-from holostream.store.derived import DerivedWriter, derive_key
+from holostream.store.derived import DerivedWriter, derive_key, done_payload, mark_done
+from holostream.store.limits import human_size
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
@@ -106,11 +111,35 @@ def _known(cls: type, d: dict[str, Any], section: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- kernels on windows
 
-def plan_slabs(nz: int, plane_voxels: int, budget: int = 32 << 20) -> list[tuple[int, int]]:
-    """Split ``nz`` planes into slabs of consecutive planes, one task each, so that one
-    task's working set (data, gradients, opacities of its planes; ~28 bytes a voxel)
-    stays near ``budget`` bytes."""
-    size = int(np.clip(budget // max(plane_voxels * 28, 1), 1, 32))
+#: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
+SLAB_BYTES_PER_VOXEL = 28
+
+
+def slab_size(plane_voxels: int, budget: int = 32 << 20, memory_limit: int | None = None,
+              threads: int = 2, halo: int = 1) -> int:
+    """Planes per slab task so one task's working set stays near ``budget`` bytes (and
+    ``threads`` of them, with their halos, within ``memory_limit``)."""
+    per_plane = max(plane_voxels * SLAB_BYTES_PER_VOXEL, 1)
+    if memory_limit is not None:
+        import psutil
+
+        from holostream.raycast.planner import BASE_OVERHEAD
+
+        base = max(BASE_OVERHEAD, psutil.Process().memory_info().rss + (64 << 20))
+        room = (memory_limit - base) // threads
+        if room < per_plane * (1 + 2 * halo):
+            need = base + threads * per_plane * (1 + 2 * halo)
+            raise ParameterError(f"memory limit {human_size(memory_limit)} is too small for "
+                                 f"one plane of this volume; the minimum is {human_size(need)}")
+        budget = min(budget, room - 2 * halo * per_plane)
+    return int(np.clip(budget // per_plane, 1, 32))
+
+
+def plan_slabs(nz: int, plane_voxels: int, budget: int = 32 << 20, *,
+               size: int | None = None) -> list[tuple[int, int]]:
+    """Split ``nz`` planes into slabs of consecutive planes, one task each (``size``
+    planes, or as many as fit ``budget`` at ~28 bytes a voxel)."""
+    size = size or slab_size(plane_voxels, budget)
     return [(k0, min(k0 + size, nz)) for k0 in range(0, nz, size)]
 
 
@@ -167,15 +196,15 @@ def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, i
 
 def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
                    spacing: tuple[float, float, float], gparams: GradientParams,
-                   tf: TransferFunction | None) -> np.ndarray | None:
+                   tf: TransferFunction | None, marker: str) -> np.ndarray | None:
     import zarr
 
     window, a = _read_window(store, k0, k1, _halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
     zarr.open_array(f"{store}/{target}", mode="r+")[k0:k1] = grads.astype(gparams.dtype, copy=False)
-    if tf is None:
-        return None
-    return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+    hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+    mark_done(marker, str(k0), hist)
+    return hist
 
 
 def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, float, float],
@@ -187,7 +216,7 @@ def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, floa
 
 def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int,
                   spacing: tuple[float, float, float], gparams: GradientParams,
-                  params: ClassifyParams, g_ref: float | None) -> None:
+                  params: ClassifyParams, g_ref: float | None, marker: str) -> None:
     import zarr
 
     window, a = _read_window(store, k0, k1, _halo(gparams, params))
@@ -197,6 +226,7 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
         [occupancy_rows(p) for p in ops])
     zarr.open_array(f"{store}/{targets['plane_max']}", mode="r+")[k0:k1] = ops.reshape(
         ops.shape[0], -1).max(axis=1)
+    mark_done(marker, str(k0))
 
 
 def _tree_sum(parts: list[Any]) -> Any:
@@ -222,11 +252,57 @@ class _DaskProgress(Callback):
             self.progress.update(1)
 
 
-def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, obj: Any,
-             progress: bool) -> Any:
-    nz = slabs[-1][1]
-    with Progress(label, nz, enabled=progress) as bar, _Planes(bar, prefix, slabs):
-        return dask.compute(obj, scheduler="threads")[0]
+@contextlib.contextmanager
+def local_pool(threads: int = 2) -> Iterator[ThreadPoolExecutor]:
+    """A thread pool for Dask's local scheduler that, on the way out (also on an error
+    or Ctrl-C), waits for the tasks still running: nothing writes after a stage ends."""
+    pool = ThreadPoolExecutor(threads)
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where and within what a stage runs: the local threads (default), a local cluster
+    of ``workers`` processes, or the scheduler at ``scheduler``; ``memory_limit`` bytes
+    for the whole process (slab sizes are planned to fit)."""
+
+    workers: int | None = None
+    scheduler: str | None = None
+    memory_limit: int | None = None
+
+
+def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, parts: list[Any],
+             progress: bool, execution: Execution | None = None, already: int = 0,
+             reduce: bool = False) -> Any:
+    """Run the slab tasks ``parts`` (named ``prefix-k0``), locally or on a cluster, with
+    progress in planes; ``reduce`` sums their results (histograms)."""
+    nz = sum(k1 - k0 for k0, k1 in slabs) + already
+    ex = execution or Execution()
+    try:
+        with Progress(label, nz, enabled=progress) as bar:
+            bar.update(already)
+            if ex.workers is None and ex.scheduler is None:
+                obj = _tree_sum(parts) if reduce else parts
+                with _Planes(bar, prefix, slabs), local_pool() as pool:
+                    return dask.compute(obj, scheduler="threads", pool=pool)[0]
+            from distributed import as_completed
+
+            from holostream.cluster import cluster_client
+
+            sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
+            with cluster_client(workers=ex.workers, scheduler=ex.scheduler) as client:
+                futures = client.compute([p for p in parts if isinstance(p, Delayed)])
+                for fut in as_completed(futures):
+                    bar.update(sizes.get(str(fut.key), 0))
+                results = client.gather(futures)
+            results += [p for p in parts if not isinstance(p, Delayed)]
+            return sum(results[1:], results[0]) if reduce else results
+    except KeyboardInterrupt:
+        raise Interrupted(f"{label} interrupted; finished slabs are kept: run the same "
+                          "command again to resume") from None
 
 
 class _Planes(_DaskProgress):
@@ -258,11 +334,14 @@ def _gradient_spec(store: VolumeStore, params: GradientParams, key: str) -> dict
 
 def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
                      force: bool = False, progress: bool = True,
-                     tf: TransferFunction | None = None) -> tuple[bool, np.ndarray | None]:
+                     tf: TransferFunction | None = None,
+                     execution: Execution | None = None) -> tuple[bool, np.ndarray | None]:
     """Write the gradient volume unless a current one with these parameters exists.
 
     Returns ``(computed, histogram)``: with ``tf`` given and the gradient computed, the
-    histogram of ``|∇d|`` where ``α_tf > 0`` is accumulated in the same pass."""
+    histogram of ``|∇d|`` where ``α_tf > 0`` is accumulated in the same pass. An
+    interrupted pass with the same inputs and parameters resumes where it stopped."""
+    ex = execution or Execution()
     params = params or GradientParams()
     store = open_volume(path, mode="r+")
     key = gradient_key(store, params)
@@ -270,15 +349,40 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
         log.info("gradient is current (key %s); not recomputed", key[:12])
         return False, None
     nz, ny, nx = store.shape
-    slabs = plan_slabs(nz, ny * nx)
-    with DerivedWriter(store, _gradient_spec(store, params, key)) as arrays:
-        target = arrays["gradient"].basename
-        parts = [dask.delayed(_gradient_task, pure=False)(
-            str(store.path), target, k0, k1, nz, tuple(store.spacing), params, tf,
-            dask_key_name=f"gradient-{k0}") for k0, k1 in slabs]
-        hist = _compute("gradient", slabs, "gradient", _tree_sum(parts) if tf else parts,
-                        progress)
+    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.workers or 2,
+                     halo=_halo(params))
+    writer = DerivedWriter(store, _gradient_spec(store, params, key))
+    with writer as arrays:
+        target = writer.path_of("gradient")
+        slabs = _slabs_of(writer, arrays["gradient"], nz, size)
+        done = writer.done
+        marker = str(writer.marker_dir)
+        todo = [(k0, k1) for k0, k1 in slabs if str(k0) not in done]
+        payloads = [done_payload(marker, str(k0)) for k0, _ in slabs if str(k0) in done]
+        if any(p is None for p in payloads):
+            tf = None  # resumed from a pass without the histogram: classify makes its own
+        parts: list[Any] = [dask.delayed(_gradient_task, pure=False)(
+            str(store.path), target, k0, k1, nz, tuple(store.spacing), params, tf, marker,
+            dask_key_name=f"gradient-{k0}") for k0, k1 in todo]
+        if tf is not None:
+            parts += payloads
+        if writer.resumed:
+            log.info("resuming the gradient: %d of %d slabs already written", len(done),
+                     len(slabs))
+        already = sum(k1 - k0 for k0, k1 in slabs if str(k0) in done)
+        hist = _compute("gradient", todo, "gradient", parts, progress, ex, already,
+                        reduce=tf is not None) if parts else None
     return True, (hist if tf is not None else None)
+
+
+def _slabs_of(writer: DerivedWriter, first: Any, nz: int, size: int) -> list[tuple[int, int]]:
+    """The slabs of a derived pass: those an interrupted pass planned, when resuming
+    (so markers and shared chunks line up), else slabs of ``size`` planes."""
+    if writer.resumed and first.attrs.get("slab"):
+        size = int(first.attrs["slab"])
+    else:
+        first.attrs["slab"] = size
+    return plan_slabs(nz, 0, size=size)
 
 
 def gradient_graph(data: da.Array, spacing: tuple[float, float, float],
@@ -314,11 +418,12 @@ class ClassifyResult:
 
 def classify(path: str | Path, params: ClassifyParams | None = None,
              gradient: GradientParams | None = None, *, force: bool = False,
-             progress: bool = True) -> ClassifyResult:
+             progress: bool = True, execution: Execution | None = None) -> ClassifyResult:
     """Write ``opacity``, ``occupancy`` and ``plane_max`` for a transfer function,
     computing the gradient first if it is missing or stale (in the same pass as the
     g_ref histogram)."""
     params = params or ClassifyParams()
+    ex = execution or Execution()
     gparams = gradient or _stored_gradient_params(path)
     store = open_volume(path, mode="r+")
     gkey = gradient_key(store, gparams)
@@ -330,10 +435,12 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         return ClassifyResult(store.array("opacity").attrs.get("g_ref"), False, False, key)
     auto = params.gradient_scale == "auto"
     grad_done, hist = compute_gradient(path, gparams, progress=progress,
-                                       tf=params.tf if auto else None)
+                                       tf=params.tf if auto else None, execution=ex)
     store = open_volume(path, mode="r+")
     nz, ny, nx = store.shape
-    slabs = plan_slabs(nz, ny * nx)
+    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.workers or 2,
+                     halo=_halo(gparams, params))
+    slabs = plan_slabs(nz, 0, size=size)
     spacing = tuple(store.spacing)
     if params.gradient_scale == "off":
         g_ref = None
@@ -344,14 +451,15 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
             parts = [dask.delayed(_hist_task, pure=False)(
                 str(store.path), k0, k1, nz, spacing, gparams, params.tf,
                 dask_key_name=f"histogram-{k0}") for k0, k1 in slabs]
-            hist = _compute("gradient histogram", slabs, "histogram", _tree_sum(parts),
-                            progress)
+            hist = _compute("gradient histogram", slabs, "histogram", parts, progress, ex,
+                            reduce=True)
         g_ref = percentile_from_histogram(np.asarray(hist), params.percentile)
         if g_ref is None:
             log.warning("no voxel has a non-zero mapped opacity; the opacity volume is empty")
     inputs = {"data": store.content_key, "gradient": gkey}
     attrs = {"g_ref": g_ref, "tf": params.tf.text(), "colors": params.tf.to_attrs()["colors"]}
-    occ_chunk = slabs[0][1] - slabs[0][0]
+    occ_chunk = _resumed_slab(store, key) or size
+    slabs = plan_slabs(nz, 0, size=occ_chunk)
     spec = {
         "opacity": {"shape": (nz, ny, nx), "chunks": (1, ny, nx), "dtype": "float32",
                     "key": key, "inputs": inputs, "params": params.key_params(),
@@ -362,13 +470,33 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         "plane_max": {"shape": (nz,), "chunks": (occ_chunk,), "dtype": "float32",
                       "key": key, "inputs": {"opacity": key}, "dims": ("z",)},
     }
-    with DerivedWriter(store, spec) as arrays:
-        targets = {name: arr.basename for name, arr in arrays.items()}
+    writer = DerivedWriter(store, spec)
+    with writer as arrays:
+        targets = {name: writer.path_of(name) for name in arrays}
+        arrays["opacity"].attrs["slab"] = occ_chunk
+        done, marker = writer.done, str(writer.marker_dir)
+        todo = [(k0, k1) for k0, k1 in slabs if str(k0) not in done]
+        if writer.resumed:
+            log.info("resuming the opacity: %d of %d slabs already written", len(done),
+                     len(slabs))
         parts = [dask.delayed(_opacity_task, pure=False)(
-            str(store.path), targets, k0, k1, nz, spacing, gparams, params, g_ref,
-            dask_key_name=f"opacity-{k0}") for k0, k1 in slabs]
-        _compute("classify", slabs, "opacity", parts, progress)
+            str(store.path), targets, k0, k1, nz, spacing, gparams, params, g_ref, marker,
+            dask_key_name=f"opacity-{k0}") for k0, k1 in todo]
+        already = sum(k1 - k0 for k0, k1 in slabs if str(k0) in done)
+        if parts:
+            _compute("classify", todo, "opacity", parts, progress, ex, already)
     return ClassifyResult(g_ref, grad_done, True, key)
+
+
+def _resumed_slab(store: VolumeStore, key: str) -> int | None:
+    """The slab size of an interrupted opacity pass of this key (its chunks depend on it)."""
+    meta = store.path / f"_partial_opacity_{key[:16]}" / "zarr.json"
+    if not meta.is_file():
+        return None
+    import json
+
+    slab = json.loads(meta.read_text()).get("attributes", {}).get("slab")
+    return int(slab) if slab else None
 
 
 def _stored_gradient_params(path: str | Path) -> GradientParams:

@@ -420,8 +420,10 @@ def _run_graph(writes: list[Any], tasks: list[dict], done: set[str], plan: Plan,
                     if key in sizes:
                         bar.update(sizes[key])
 
-            with Bar():
-                dask.compute(writes, scheduler="threads", num_workers=plan.threads)
+            from holostream.raycast.derive import local_pool
+
+            with Bar(), local_pool(plan.threads) as pool:
+                dask.compute(writes, scheduler="threads", pool=pool)
             return
         from holostream.cluster import cluster_client
 
