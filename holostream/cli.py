@@ -37,23 +37,11 @@ def _ints(text: str, n: tuple[int, ...], what: str) -> tuple[int, ...]:
     return tuple(int(v) for v in vals)
 
 
-def load_config(path: str | None, section: str) -> dict[str, Any]:
+def load_config(path: str | None, section_name: str) -> dict[str, Any]:
     """The ``[section]`` table of a TOML parameter file (empty without a file)."""
-    if not path:
-        return {}
-    import tomllib
+    from holostream.config import load_toml, section
 
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ParameterError(f"cannot read config: {exc.strerror}", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"malformed TOML: {exc}", path) from None
-    table = doc.get(section, {})
-    if not isinstance(table, dict):
-        raise ParameterError(f"[{section}] must be a table", path)
-    return table
+    return section(load_toml(path), section_name, path) if path else {}
 
 
 # ---------------------------------------------------------------- ingest

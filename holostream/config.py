@@ -17,13 +17,13 @@ from holostream.errors import ParameterError
 PRESET_NAMES = ("ct-bone", "mri-opaque-heart", "mri-transparent-heart")
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
+def load_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
     """Read a TOML parameter file; one-line errors naming the file."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except OSError as exc:
-        raise ParameterError(f"cannot read config: {exc.strerror}", path) from None
+        raise ParameterError(f"cannot read {what}: {exc.strerror}", path) from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"malformed TOML: {exc}", path) from None
 

@@ -133,7 +133,7 @@ def test_sigkill_mid_exposure_needs_an_explicit_decision(tmp_path, frames4, caps
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.1, 0.1, 0.1)) as sp:
         job = subprocess.Popen(
-            [sys.executable, "-m", "holostream.hw.cli", "-q", "expose", str(frames4.path),
+            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames4.path),
              "--printer", str(sp.printer_path), "--journal", str(journal)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
@@ -168,7 +168,7 @@ def test_sigterm_closes_the_shutter_and_records_the_fault(tmp_path, frames4):
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.2, 0.2, 0.2)) as sp:
         job = subprocess.Popen(
-            [sys.executable, "-m", "holostream.hw.cli", "-q", "expose", str(frames4.path),
+            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames4.path),
              "--printer", str(sp.printer_path), "--journal", str(journal)],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         deadline = time.monotonic() + 30

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from test_outputs_common import make_frames
 
-from holostream.outputs import cli
+from holostream import cli
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +134,7 @@ def test_failure_midway_leaves_nothing(store: Path, tmp_path: Path,
 
 
 def test_cli_in_a_subprocess(store: Path, tmp_path: Path) -> None:
-    res = subprocess.run([sys.executable, "-m", "holostream.outputs.cli", "export", str(store),
+    res = subprocess.run([sys.executable, "-m", "holostream.cli", "export", str(store),
                           "--format", "tiff", "--resize", "0x0", "-o", str(tmp_path / "o")],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2

@@ -190,21 +190,3 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--no-serpentine", action="store_true",
                    help="every band left to right (default: alternate directions)")
     e.set_defaults(func=_cmd_expose)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="holostream-hw")
-    parser.add_argument("-q", "--quiet", action="store_true")
-    add_cli(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
-                        format="%(message)s", stream=sys.stderr)
-    try:
-        return int(args.func(args) or 0)
-    except HolostreamError as exc:
-        print(f"holostream: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -32,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from holostream.config import load_toml
 from holostream.errors import ParameterError
 from holostream.hw.bands import CHANNELS, Band, BandGeometry, band_geometry
 from holostream.raycast.camera import PrinterGeometry
@@ -363,13 +363,7 @@ def load_printer(path: str | Path | None) -> Printer:
     """Read a printer description (TOML); ``None`` gives :func:`default_printer`."""
     if path is None:
         return default_printer()
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ParameterError(f"cannot read printer description: {exc.strerror}", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"malformed TOML: {exc}", path) from None
+    doc = load_toml(path, "printer description")
     try:
         return Printer.from_dict(doc, source=str(path))
     except ParameterError as exc:
@@ -378,13 +372,7 @@ def load_printer(path: str | Path | None) -> Printer:
 
 def load_calibration(path: str | Path) -> Calibration:
     """A calibration file: a ``[calibration]`` table, or the keys at top level."""
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ParameterError(f"cannot read calibration: {exc.strerror}", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"malformed TOML: {exc}", path) from None
+    doc = load_toml(path, "calibration")
     try:
         return Calibration.from_dict(doc.get("calibration", doc))
     except ParameterError as exc:

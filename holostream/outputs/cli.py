@@ -8,32 +8,18 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
-from collections.abc import Sequence
 from typing import Any
 
-from holostream.errors import HolostreamError, ParameterError
+from holostream.errors import ParameterError
 from holostream.outputs.postprocess import FILTERS, TONES, PostParams, parse_size
 
 log = logging.getLogger("holostream")
 
 
 def _load_post_table(path: str | None) -> dict[str, Any]:
-    if not path:
-        return {}
-    import tomllib
+    from holostream.cli import load_config
 
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ParameterError(f"cannot read config: {exc.strerror}", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"malformed TOML: {exc}", path) from None
-    table = doc.get("post", {})
-    if not isinstance(table, dict):
-        raise ParameterError("[post] must be a table", path)
-    return table
+    return load_config(path, "post")
 
 
 def _add_common(p: argparse.ArgumentParser, background: bool = True) -> None:
@@ -216,26 +202,3 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     _add_export(subparsers)
     _add_composite(subparsers)
     _add_view(subparsers)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """These three commands alone, with the main CLI's error handling."""
-    parser = argparse.ArgumentParser(prog="holostream")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    add_cli(sub)
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
-                        format="%(message)s", stream=sys.stderr)
-    try:
-        return int(args.func(args) or 0)
-    except HolostreamError as exc:
-        print(f"holostream: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("holostream: interrupted; nothing incomplete was left behind", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
