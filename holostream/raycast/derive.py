@@ -111,6 +111,7 @@ def _known(cls: type, d: dict[str, Any], section: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------- kernels on windows
 
+F16_MAX = float(np.finfo(np.float16).max)
 #: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
 SLAB_BYTES_PER_VOXEL = 28
 
@@ -201,6 +202,9 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
 
     window, a = _read_window(store, k0, k1, _halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
+    if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
+        raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
+                             f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
     zarr.open_array(f"{store}/{target}", mode="r+")[k0:k1] = grads.astype(gparams.dtype, copy=False)
     hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
     mark_done(marker, str(k0), hist)
