@@ -271,6 +271,8 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", required=True, help="frame store to write")
     p.add_argument("--preset", choices=PRESET_NAMES, help="the thesis's mapping and shading")
     p.add_argument("--config", help="TOML parameter file ([classify], [render] tables)")
+    p.add_argument("--printer", metavar="PRINTER.toml", help="take the camera geometry from "
+                   "the printer description that will expose the frames")
     p.add_argument("--views", type=int, help="number of views (printer geometry)")
     p.add_argument("--width", type=int, help="image columns (default: the H2 width)")
     p.add_argument("--samples-per-voxel", type=int)
@@ -307,6 +309,10 @@ def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
         doc = merge(doc, load_toml(args.config))
     rd = section(doc, "render", args.config)
     cd = section(doc, "classify", args.config)
+    if getattr(args, "printer", None):
+        from holostream.hw.printer import load_printer
+
+        rd["printer"] = load_printer(args.printer).geometry.to_dict()
     if args.views is not None:
         if args.views < 1:
             raise ParameterError(f"--views must be at least 1, not {args.views}")

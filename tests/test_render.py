@@ -220,3 +220,20 @@ def test_demo_runs_the_whole_pipeline(tmp_path: Path) -> None:
     assert (tmp_path / "demo" / "views.png").stat().st_size > 0
     doc = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
     assert "holostream" in doc["project"]["scripts"]
+
+
+def test_render_takes_its_cameras_from_the_printer_description(store: Path,
+                                                               tmp_path: Path) -> None:
+    from holostream.hw.printer import load_printer
+
+    printer = tmp_path / "printer.toml"
+    r = _cli("printer", "show", "--toml")
+    assert r.returncode == 0, r.stderr
+    printer.write_text(r.stdout.replace("views = 100", "views = 7")
+                       .replace("viewing_distance = 500.0", "viewing_distance = 90.0"))
+    out = tmp_path / "f.zarr"
+    r = _cli("render", str(store), "-o", str(out), "--printer", str(printer), "--width", "12")
+    assert r.returncode == 0, r.stderr
+    frames = open_frames(out)
+    assert frames.attrs["printer"] == load_printer(printer).geometry.to_dict()
+    assert frames.views == 7 and frames.attrs["printer"]["viewing_distance"] == 90.0
