@@ -7,13 +7,27 @@ calls the Python API. ``python -m holostream.outputs.cli`` runs these commands a
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
+from collections.abc import Callable
 from typing import Any
 
 from holostream.errors import ParameterError
+from holostream.outputs.output import sigterm_as_interrupt
 from holostream.outputs.postprocess import FILTERS, TONES, PostParams, parse_size
 
 log = logging.getLogger("holostream")
+
+
+def _terminable(command: Callable[[argparse.Namespace], int]
+                ) -> Callable[[argparse.Namespace], int]:
+    """Run ``command`` with SIGTERM raised as an interrupt, so partial outputs are removed
+    (the main CLI reports it like Ctrl-C)."""
+    @functools.wraps(command)
+    def run(args: argparse.Namespace) -> int:
+        with sigterm_as_interrupt():
+            return command(args)
+    return run
 
 
 def _load_post_table(path: str | None) -> dict[str, Any]:
@@ -101,6 +115,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_export)
 
 
+@_terminable
 def cmd_export(args: argparse.Namespace) -> int:
     from holostream.outputs.export import export
 
@@ -135,6 +150,7 @@ def _add_composite(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_composite)
 
 
+@_terminable
 def cmd_composite(args: argparse.Namespace) -> int:
     from holostream.outputs.composite import composite_background, composite_over
     from holostream.outputs.source import open_source, parse_views
@@ -179,6 +195,7 @@ def _add_view(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_view)
 
 
+@_terminable
 def cmd_view(args: argparse.Namespace) -> int:
     from holostream.outputs.source import open_source, parse_views
     from holostream.outputs.viewer import write_viewer

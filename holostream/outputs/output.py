@@ -4,17 +4,29 @@ An export writes into a hidden sibling (``.NAME.partial-XXXX``) and renames it i
 place on success, so nothing half-written is ever left looking complete; on failure the
 sibling is removed. An existing output is refused unless ``overwrite``, and even then a
 folder is replaced only if holostream wrote it (it holds ``export.json``) or it is empty.
+
+A partial is locked (``flock``) while it is written, so an export that was killed outright
+(SIGKILL, a power cut) is recognisable: the next export to the same output removes such
+unlocked ``.NAME.partial-*`` leftovers and keeps the partials of exports still running.
+:func:`sigterm_as_interrupt` turns SIGTERM into :class:`Terminated` (a
+``KeyboardInterrupt``), so a terminated export cleans up like a Ctrl-C.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+import re
 import shutil
+import signal
+import threading
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 from typing import Any
 
 from holostream import __version__
@@ -44,8 +56,79 @@ def check_new(path: Path, overwrite: bool, folder: bool) -> None:
         raise StoreError("output folder is not writable", parent)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so exports clean up as after Ctrl-C."""
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, the first SIGTERM raises :class:`Terminated`; later ones are ignored
+    (the clean-up runs undisturbed). Outside the main thread this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = []
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if not fired:
+            fired.append(signum)
+            raise Terminated(f"terminated by signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _hidden(path: Path) -> Path:
     return path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
+
+
+def _lock(path: Path) -> int | None:
+    """An open descriptor of ``path`` holding an exclusive ``flock``; ``None`` if another
+    process holds it (or ``path`` is gone)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def remove_stale_partials(final: Path, folder: bool) -> list[Path]:
+    """Remove the unlocked partials of output ``final`` left by killed exports; return them.
+
+    A folder's partials are ``.NAME.partial-XXXXXXXX``, a file's
+    ``.STEM.partial-XXXXXXXX.SUFFIX``; partials locked by running exports are kept.
+    """
+    if folder:
+        pattern = re.compile(rf"\.{re.escape(final.name)}\.partial-[0-9a-f]{{8}}")
+    else:
+        pattern = re.compile(rf"\.{re.escape(final.stem)}\.partial-[0-9a-f]{{8}}"
+                             rf"{re.escape(final.suffix)}")
+    removed = []
+    try:
+        candidates = [p for p in final.parent.iterdir() if pattern.fullmatch(p.name)]
+    except OSError:
+        return removed
+    for path in candidates:
+        fd = _lock(path)
+        if fd is None:
+            continue
+        try:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            removed.append(path)
+        finally:
+            os.close(fd)
+    return removed
 
 
 class OutputDir:
@@ -55,17 +138,28 @@ class OutputDir:
         self.final = Path(path)
         check_new(self.final, overwrite, folder=True)
         self.tmp = _hidden(self.final)
+        self.fd: int | None = None
 
     def __enter__(self) -> Path:
+        remove_stale_partials(self.final, folder=True)
         try:
             self.tmp.mkdir()
         except OSError as exc:
             raise StoreError(f"cannot create output: {exc.strerror}", self.final) from None
+        self.fd = _lock(self.tmp)
         return self.tmp
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if exc_type is not None:
+        try:
+            self._finish(exc_type is not None)
+        finally:
+            if self.fd is not None:
+                os.close(self.fd)
+                self.fd = None
+
+    def _finish(self, failed: bool) -> None:
+        if failed:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return
         trash = None
@@ -85,16 +179,28 @@ class OutputFile:
         check_new(self.final, overwrite, folder=False)
         self.tmp = self.final.parent / f".{self.final.stem}.partial-{uuid.uuid4().hex[:8]}" \
             f"{self.final.suffix}"
+        self.fd: int | None = None
 
     def __enter__(self) -> Path:
+        remove_stale_partials(self.final, folder=False)
+        try:
+            os.close(os.open(self.tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+        except OSError as exc:
+            raise StoreError(f"cannot create output: {exc.strerror}", self.final) from None
+        self.fd = _lock(self.tmp)  # writers reopen the path: same inode, lock kept
         return self.tmp
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if exc_type is not None:
-            self.tmp.unlink(missing_ok=True)
-            return
-        os.replace(self.tmp, self.final)
+        try:
+            if exc_type is not None:
+                self.tmp.unlink(missing_ok=True)
+            else:
+                os.replace(self.tmp, self.final)
+        finally:
+            if self.fd is not None:
+                os.close(self.fd)
+                self.fd = None
 
 
 def manifest(kind: str, source: Any, **facts: Any) -> dict[str, Any]:
@@ -111,4 +217,11 @@ def manifest(kind: str, source: Any, **facts: Any) -> dict[str, Any]:
 
 
 def write_manifest(path: Path, record: dict[str, Any]) -> None:
-    path.write_text(json.dumps(record, indent=2, default=str) + "\n")
+    """Write ``record`` as JSON to ``path`` atomically (a partial file, then a rename)."""
+    tmp = path.parent / f".{path.stem}.partial-{uuid.uuid4().hex[:8]}{path.suffix}"
+    try:
+        tmp.write_text(json.dumps(record, indent=2, default=str) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
