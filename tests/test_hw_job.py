@@ -20,9 +20,11 @@ from holostream.hw.printer import load_printer
 from holostream.hw.separation import image_digest, separation_image
 from holostream.hw.simulators.analysis import shutter_intervals
 
-TIMING = 0.002
-"""Simulator timing tolerance (s): device-timed events are stamped with the device's own
-timer (``tm``), so only the pty's delivery of a batch of lines can add to it."""
+TIMING = 0.005
+"""How much longer than planned an exposure may last (s). Device-timed events are
+stamped with the simulator's own timer (``tm``, exact to the microsecond), so only the
+delivery of a batch of lines over the pty can lengthen one: a read split by a loaded
+machine's scheduler (a few ms at worst). An exposure is never shorter than planned."""
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +63,7 @@ def test_full_rainbow_job(tmp_path, frames100):
     assert len(plan) == 300 and len(physical) == 300
     digests = {}
     for e, p in zip(plan.exposures, physical, strict=True):
-        assert p.duration == pytest.approx(e.seconds, abs=TIMING)
+        assert e.seconds - 1e-6 <= p.duration <= e.seconds + TIMING, (e.index, p.duration)
         assert p.position["x"] == pytest.approx(e.target["x"], abs=1e-6)
         assert p.position["y"] == pytest.approx(e.target["y"], abs=1e-6)
         assert not p.moved
@@ -224,3 +226,91 @@ def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys):
     assert last["event"] == "fault" and last["shutter"] == "unknown"
     assert last["during_exposure"] and j.state().pending == 1
     j.close()
+
+
+def _offline_printer(tmp_path, **kw) -> SimulatedPrinter:
+    """A printer description wired to simulator ports that do not exist (none started)."""
+    sp = SimulatedPrinter(tmp_path / "offline", views=4, **kw)
+    sp.workdir.mkdir(parents=True, exist_ok=True)
+    sp.write_printer()
+    return sp
+
+
+def test_a_second_job_on_a_held_journal_is_refused_and_writes_nothing(tmp_path, frames4,
+                                                                      capsys):
+    from holostream.hw.job import plan_header
+
+    sp = _offline_printer(tmp_path)
+    journal = tmp_path / "plate.jsonl"
+    plan = make_plan(frames4, load_printer(sp.printer_path))
+    held = Journal.create(journal, plan_header(plan))  # "the other job"
+    held.append({"event": "session", "session": 1, "pid": os.getpid(), "resume": False})
+    held.append({"event": "start", "i": 0})
+    before = journal.read_bytes()
+    try:
+        for kw in ({}, {"resume": True}, {"resume": True, "assume_exposed": True},
+                   {"resume": True, "redo_last": True}, {"dry_run": True}):
+            capsys.readouterr()
+            assert run_expose(frames4.path, sp.printer_path, journal=journal,
+                              progress=False, **kw) == 2, kw
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1, err
+            assert f"another job holds this journal (pid {os.getpid()})" in err, (kw, err)
+            assert journal.read_bytes() == before
+    finally:
+        held.close()
+    # released: the resume now gets as far as the decision it needs
+    assert run_expose(frames4.path, sp.printer_path, journal=journal, resume=True,
+                      progress=False) == 4
+
+
+def test_a_wrong_port_fails_fast_and_leaves_no_journal(tmp_path, frames4, capsys):
+    sp = _offline_printer(tmp_path)
+    journal = tmp_path / "plate.jsonl"
+    not_a_tty = tmp_path / "regular-file"
+    not_a_tty.write_text("")
+    for port, why in ((tmp_path / "no-such-port", "does not exist"),
+                      (not_a_tty, "is not a serial port")):
+        t0 = time.monotonic()
+        assert run_expose(frames4.path, sp.printer_path, [f"grbl={port}"], journal=journal,
+                          progress=False) == 2
+        assert time.monotonic() - t0 < 2.0
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and why in err and str(port) in err, err
+        assert "CHECK THE SHUTTER" not in err
+        assert not journal.exists()
+
+
+def test_two_quick_ctrl_c_still_close_the_shutter_and_record_the_fault(tmp_path, frames4):
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.3, 0.3, 0.3)) as sp:
+        job = subprocess.Popen(
+            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames4.path),
+             "--printer", str(sp.printer_path), "--journal", str(journal)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                opened = shutter_intervals(sp.sims["grbl"].events())
+                if len(opened) >= 2 and opened[-1][1] is None:
+                    break
+                time.sleep(0.005)
+            else:
+                pytest.fail("the job never reached exposure 2")
+            job.send_signal(signal.SIGINT)
+            time.sleep(0.003)  # the second lands while the shutter is being closed
+            job.send_signal(signal.SIGINT)
+            _, err = job.communicate(timeout=20)
+        finally:
+            if job.poll() is None:
+                job.kill()
+                job.wait(10)
+        assert job.returncode == 3, err
+        assert b"interrupted (Ctrl-C)" in err and b"before the job started" not in err
+        assert b"shutter closed" in err
+        opened = shutter_intervals(sp.sims["grbl"].events())
+        assert opened[-1][1] is not None and opened[-1][1] - opened[-1][0] < 0.25
+        with Journal.open(journal) as j:
+            last = j.records[-1]
+            assert last["event"] == "fault" and last["shutter"] == "closed"
+            assert last["during_exposure"] and j.state().pending == 1

@@ -10,11 +10,9 @@ from __future__ import annotations
 import argparse
 import logging
 import shlex
-import signal
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 from holostream.errors import HolostreamError
 
@@ -60,12 +58,13 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     printed as one line on stderr.
     """
     from holostream.hw.job import ExposureJob, Interrupted
-    from holostream.hw.journal import Journal, JournalError
+    from holostream.hw.journal import Journal, JournalError, JournalLocked
     from holostream.hw.plan import make_plan
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
     from holostream.store.frames import FrameStore
 
+    job: ExposureJob | None = None
     try:
         printer = load_printer(printer_toml)
         cal = load_calibration(calibration) if calibration else None
@@ -78,14 +77,15 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
             print(plan.summary())
             if journal_path.exists():
                 try:
-                    j = Journal.open(journal_path)
-                    st = j.state()
-                    j.close()
+                    with Journal.open(journal_path, repair=False) as j:  # locked: exit 2
+                        st = j.state()
                     same = "this plan" if st.plan_digest == plan.digest else "ANOTHER plan"
                     print(f"  journal {journal_path}: {len(st.done)} of {st.exposures} "
                           f"exposures done for {same}"
                           + (f"; exposure {st.pending + 1} awaits a decision"
                              if st.pending is not None else ""))
+                except JournalLocked:
+                    raise
                 except JournalError as exc:
                     print(f"  journal: {exc}")
             print("dry run: the plan fits the stage travel; no device was touched")
@@ -104,19 +104,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                           progress=progress,
                           resume_command=_resume_command(frames, printer_toml, chosen,
                                                          journal_path, extra))
-        previous = None
-
-        def terminate(signum: int, frame: Any) -> None:
-            raise Interrupted()
-        try:
-            previous = signal.signal(signal.SIGTERM, terminate)
-        except ValueError:  # not the main thread
-            previous = None
-        try:
-            result = job.run()
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+        result = job.run()  # handles SIGINT and SIGTERM itself while it runs
         if result.exposed:
             print(f"exposed {result.exposed} of {len(plan)}; the plate is complete "
                   f"(journal {result.journal})")
@@ -126,9 +114,15 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     except HolostreamError as exc:
         print(f"holostream: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
-        print("holostream: interrupted before the job started; no device was touched",
-              file=sys.stderr)
+    except (KeyboardInterrupt, Interrupted):
+        if job is not None and job.touched:
+            what = ("interrupted while the job was stopping; CHECK THE SHUTTER BY HAND and "
+                    f"the journal {job.journal_path}")
+        elif job is not None and job.journal is not None:
+            what = "interrupted before any device was driven; nothing was exposed"
+        else:
+            what = "interrupted before the job started; no device was touched"
+        print(f"holostream: {what}", file=sys.stderr)
         return 130
 
 

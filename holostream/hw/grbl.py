@@ -179,6 +179,12 @@ class GrblController:
 
     # ------------------------------------------------------------ stage
 
+    def open(self) -> None:
+        """Open the port (checked first: a missing path or a non-tty fails at once)."""
+        if not self.link.is_open:
+            self.link.check()
+            self.link.open()
+
     def connect(self) -> None:
         if not self.link.is_open:
             self.link.open()

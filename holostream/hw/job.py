@@ -1,14 +1,20 @@
 """The exposure job: runs a plan on the devices, journalled, resumable, safe on faults.
 
-For each exposure, in plan order: move the stage to the target (the driver waits until
-it has stopped there), show the separation and wait for the display's confirmation,
-wait out the settle time, record ``start`` (flushed), let the shutter controller time
-the exposure, record ``done`` (flushed).
+The journal is locked for the whole job; the serial ports are opened before its first
+record is written (a port that cannot be opened leaves no journal behind). For each
+exposure, in plan order: move the stage to the target (the driver waits until it has
+stopped there), show the separation and wait for the display's confirmation, set the
+shutter up for the exposure time (``prepare``), wait out the settle time, record
+``start`` (flushed) immediately before the shutter opens, let the shutter controller
+time the exposure, record ``done`` (flushed).
 
 On any fault (a device error, a timeout, a lost port, Ctrl-C or SIGTERM, a journal
 that cannot be written): close the shutter first, then stop motion, then record a
 ``fault`` and raise :class:`JobFault`, whose message says what happened and how to
-resume. A resumed job continues after the last completed exposure; an exposure
+resume. While the job runs (in the main thread) it handles SIGINT and SIGTERM itself:
+the first stops the job, any later one is deferred until the shutter is closed, motion
+stopped and the fault recorded, so a second Ctrl-C cannot cut the safety path short.
+A resumed job continues after the last completed exposure; an exposure
 recorded as started but not finished stops it with :class:`DecisionRequired` until
 the operator says ``assume_exposed`` or ``redo_last``: it is never repeated silently.
 """
@@ -17,6 +23,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +65,22 @@ class Rig:
     display: Display
     extra: Sequence[Any] = field(default_factory=tuple)
 
+    def devices(self) -> list[Any]:
+        """The distinct devices (stage, shutter, display)."""
+        return list({id(d): d for d in (self.stage, self.shutter, self.display)}.values())
+
+    def open(self) -> None:
+        """Open the devices' ports (nothing is sent yet), so a wrong port fails at once."""
+        for device in self.devices():
+            opener = getattr(device, "open", None)
+            if opener is not None:
+                opener()
+
+    def is_open(self, device: Any) -> bool:
+        """Whether ``device``'s port was ever opened (a device without a port: True)."""
+        link = getattr(device, "link", None)
+        return link is None or bool(getattr(link, "was_opened", True))
+
     def connect(self) -> None:
         self.stage.connect()
         if self.shutter is not self.stage:
@@ -64,7 +88,7 @@ class Rig:
         self.display.connect()
 
     def close(self) -> None:
-        for device in {id(d): d for d in (self.stage, self.shutter, self.display)}.values():
+        for device in self.devices():
             try:
                 device.close()
             except Exception as exc:  # noqa: BLE001 - closing must not mask the real error
@@ -108,10 +132,17 @@ class ExposureJob:
         self.journal: Journal | None = None
         self.current: Exposure | None = None
         self.in_exposure = False
+        self.touched = False
+        """True once a command was sent to a device (the safety path applies)."""
+        self.stopping = False
+        self.deferred: list[str] = []
+        """Signals that arrived while the job was stopping (handled after it stopped)."""
+        self.faulted = False
 
     # ------------------------------------------------------------ journal
 
-    def _open_journal(self) -> tuple[Journal, JournalState]:
+    def _open_journal(self) -> tuple[Journal, JournalState | None]:
+        """The locked journal and its state (``None``: a new journal, no record yet)."""
         if self.resume:
             journal = Journal.open(self.journal_path)
             st = journal.state()
@@ -124,8 +155,7 @@ class ExposureJob:
             return journal, st
         if self.assume_exposed or self.redo_last:
             raise ParameterError("--assume-exposed and --redo-last only apply with --resume")
-        journal = Journal.create(self.journal_path, plan_header(self.plan))
-        return journal, journal.state()
+        return Journal.create(self.journal_path), None
 
     def _decide(self, journal: Journal, st: JournalState) -> JournalState:
         if st.pending is None:
@@ -149,22 +179,59 @@ class ExposureJob:
 
     def run(self) -> JobResult:
         self.plan.check_travel()
+        previous = self._handle_signals()
+        try:
+            return self._run()
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+            if self.deferred:
+                log.warning("deferred until the job had stopped safely: %s",
+                            ", ".join(self.deferred))
+
+    def _handle_signals(self) -> dict[int, Any]:
+        """SIGINT / SIGTERM: the first stops the job, later ones wait for the safety path."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+
+        def handler(signum: int, frame: Any) -> None:
+            name = signal.Signals(signum).name
+            if self.stopping:
+                self.deferred.append(name)
+                return
+            self.stopping = True
+            raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted()
+        return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _run(self) -> JobResult:
         journal, st = self._open_journal()
         self.journal = journal
         try:
-            if st.complete:
+            if st is not None and st.complete:
                 log.info("the journal records the plate as complete; nothing to do")
                 return JobResult(0, 0, True, self.journal_path)
-            st = self._decide(journal, st)
+            if st is not None:
+                st = self._decide(journal, st)
+            try:
+                self.rig = self.rig_factory()
+                self.rig.open()
+            except BaseException:
+                if st is None:
+                    journal.discard()
+                raise
+            if st is None:
+                journal.begin(plan_header(self.plan))
+                st = journal.state()
             journal.append({"event": "session", "session": st.sessions + 1,
                             "pid": os.getpid(), "resume": self.resume})
             start = st.next_index
-            try:
-                exposed = self._run_from(start)
-            except (HolostreamError, Exception, KeyboardInterrupt, Interrupted) as exc:
-                raise self._fault(exc) from exc
+            exposed = self._run_from(start)
             journal.append({"event": "complete"})
             return JobResult(exposed, 0, True, self.journal_path)
+        except BaseException as exc:
+            if self.touched and not self.faulted:
+                raise self._fault(exc) from exc
+            raise
         finally:
             if self.rig is not None:
                 self.rig.close()
@@ -172,7 +239,8 @@ class ExposureJob:
 
     def _run_from(self, start: int) -> int:
         plan = self.plan
-        self.rig = self.rig_factory()
+        assert self.rig is not None
+        self.touched = True
         self.rig.connect()
         self._check_device_travel()
         if not self.rig.shutter.is_closed():
@@ -206,6 +274,9 @@ class ExposureJob:
         image = separation_image(self.frames, e.view, e.separation, self.plan.display_size)
         digest = rig.display.show(image, {"i": e.index, "band": e.band, "view": e.view,
                                           "separation": e.separation})
+        prepare = getattr(rig.shutter, "prepare", None)
+        if prepare is not None:  # set-up faults happen before the shutter could open
+            prepare(e.seconds)
         rest = e.settle - (time.monotonic() - moved)
         if rest > 0:
             time.sleep(rest)
@@ -224,16 +295,24 @@ class ExposureJob:
     # ------------------------------------------------------------ faults
 
     def _fault(self, exc: BaseException) -> HardwareError:
-        """Close the shutter, stop motion, record, and build the message."""
+        """Close the shutter, stop motion, record, and build the message. Signals that
+        arrive meanwhile are deferred (see :meth:`_handle_signals`)."""
+        self.stopping = self.faulted = True
         shutter = stage = "unknown"
-        if self.rig is not None:
+        rig = self.rig
+        if rig is not None and not rig.is_open(rig.shutter):
+            shutter = "not opened"
+        elif rig is not None:
             try:
-                self.rig.shutter.close_shutter()
+                rig.shutter.close_shutter()
                 shutter = "closed"
             except Exception as err:  # noqa: BLE001 - report, keep going to stop motion
                 log.error("could not confirm the shutter closed: %s", err)
+        if rig is not None and not rig.is_open(rig.stage):
+            stage = "not opened"
+        elif rig is not None:
             try:
-                self.rig.stage.stop()
+                rig.stage.stop()
                 stage = "stopped"
             except Exception as err:  # noqa: BLE001
                 log.error("could not stop the stage: %s", err)
@@ -241,9 +320,15 @@ class ExposureJob:
             log.error("unexpected error in the exposure job", exc_info=exc)
         e = self.current
         what = _describe(exc)
+        if isinstance(exc, KeyboardInterrupt | Interrupted) and isinstance(
+                exc.__context__, Exception) and not isinstance(
+                exc.__context__, KeyboardInterrupt):
+            what = f"{_describe(exc.__context__)}, then {what}"
         during = self.in_exposure
         record = {"event": "fault", "i": e.index if e else None, "during_exposure": during,
                   "message": what, "shutter": shutter, "stage": stage}
+        if self.deferred:
+            record["deferred"] = list(self.deferred)
         if self.journal is not None and not isinstance(exc, JournalError):
             try:
                 self.journal.append(record)
@@ -251,7 +336,7 @@ class ExposureJob:
                 log.error("%s", err)
         where = (f"at exposure {e.index + 1}/{len(self.plan)} ({e.label()})" if e
                  else "before the first exposure of this session")
-        safety = (f"shutter {shutter}" + ("" if shutter == "closed"
+        safety = (f"shutter {shutter}" + ("" if shutter in ("closed", "not opened")
                                           else " (CHECK THE SHUTTER BY HAND)")
                   + f", stage {stage}")
         if during:
@@ -260,6 +345,9 @@ class ExposureJob:
                       f"`{self.resume_command} --redo-last` (expose it again)")
         else:
             advice = f"resume with `{self.resume_command}`"
+        if self.deferred:
+            safety += (f" ({' and '.join(self.deferred)} arrived meanwhile: deferred until "
+                       "the shutter was closed)")
         message = f"the job stopped {where}: {what}; {safety}; {advice}"
         if isinstance(exc, HolostreamError) and not isinstance(exc, HardwareError):
             err: HardwareError = JobFault(message)

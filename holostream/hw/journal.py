@@ -17,6 +17,10 @@ One record per line, each a JSON object with ``event``, ``time`` (Unix seconds) 
   ``assume-exposed`` (counts as done) or ``redo`` (it will be exposed again);
 - ``complete``: every exposure is done.
 
+The file is locked (``flock``, exclusive, non-blocking) for as long as it is open, by a
+job, a resume, a dry run or a decision: a second job on the same journal is refused
+(:class:`JournalLocked`) and writes nothing to it.
+
 Reading checks the story is consistent (each ``done`` follows its ``start``, exposures
 in plan order, none done twice). A torn last line (the process died mid-write) is
 dropped: its fsync never completed, so nothing it announced happened. A ``start``
@@ -26,6 +30,8 @@ must not decide on its own.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import time
@@ -40,6 +46,43 @@ VERSION = 1
 
 class JournalError(HolostreamError):
     """A journal that is missing, foreign, inconsistent or for another plan."""
+
+
+class JournalLocked(JournalError):
+    """Another process holds the journal's lock (a job is running on this plate)."""
+
+
+def _lock(fd: int, path: Path) -> None:
+    """Take the exclusive lock on ``fd`` or raise :class:`JournalLocked` (closing ``fd``)."""
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = lock_holder(fd)
+        os.close(fd)
+        raise JournalLocked(f"another job holds this journal (pid {holder or 'unknown'})",
+                            path) from None
+    except OSError as exc:
+        os.close(fd)
+        raise JournalError(f"cannot lock the journal: {exc.strerror}", path) from None
+
+
+def lock_holder(fd: int) -> int | None:
+    """The pid holding a ``flock`` on the file of ``fd`` (Linux ``/proc/locks``), if known."""
+    st = os.fstat(fd)
+    want = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
+        text = Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        parts = line.split()
+        if "FLOCK" in parts and len(parts) >= 6 and parts[5].lower() == want \
+                and "->" not in parts:
+            try:
+                return int(parts[4])
+            except ValueError:
+                return None
+    return None
 
 
 @dataclass
@@ -69,28 +112,72 @@ class Journal:
         self._fd = fd
 
     @classmethod
-    def create(cls, path: str | Path, header: dict[str, Any]) -> Journal:
+    def create(cls, path: str | Path, header: dict[str, Any] | None = None) -> Journal:
+        """Create and lock a new journal; write ``header`` as its plan record (or later,
+        with :meth:`begin`; :meth:`discard` removes a journal that never got one)."""
         path = Path(path)
         try:
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
         except FileExistsError:
-            raise JournalError("a journal already exists for this plate: resume it with "
-                               "--resume, or give another --journal to start a new plate",
-                               path) from None
+            fd = -1
         except OSError as exc:
             raise JournalError(f"cannot create the journal: {exc.strerror}", path) from None
+        if fd < 0:
+            try:  # a running job's journal says so, rather than "resume it"
+                probe = os.open(path, os.O_RDONLY)
+            except OSError:
+                probe = -1
+            if probe >= 0:
+                _lock(probe, path)
+                os.close(probe)
+            raise JournalError("a journal already exists for this plate: resume it with "
+                               "--resume, or give another --journal to start a new plate",
+                               path)
+        _lock(fd, path)
         journal = cls(path, [], fd)
-        journal.append({"event": "plan", "v": VERSION, **header})
-        _fsync_dir(path.parent)
+        if header is not None:
+            journal.begin(header)
         return journal
 
+    def begin(self, header: dict[str, Any]) -> None:
+        """Write the plan record of a journal made by :meth:`create`."""
+        if self.records:
+            raise JournalError("the journal already has its plan record", self.path)
+        self.append({"event": "plan", "v": VERSION, **header})
+        _fsync_dir(self.path.parent)
+
+    def discard(self) -> None:
+        """Close and remove a journal that has no record yet (the job never started)."""
+        if not self.records and self._fd >= 0:
+            with contextlib.suppress(OSError):
+                self.path.unlink()
+        self.close()
+
     @classmethod
-    def open(cls, path: str | Path) -> Journal:
+    def open(cls, path: str | Path, repair: bool = True) -> Journal:
+        """Open and lock an existing journal; a torn last line is cut off (and the cut
+        recorded) unless ``repair`` is off (then it is only left out of ``records``)."""
         path = Path(path)
         try:
-            raw = path.read_bytes()
+            fd = os.open(path, os.O_RDWR | os.O_APPEND)
         except FileNotFoundError:
             raise JournalError("no journal to resume (start without --resume)", path) from None
+        except OSError as exc:
+            raise JournalError(f"cannot open the journal: {exc.strerror}", path) from None
+        _lock(fd, path)
+        try:
+            return cls._read(path, fd, repair)
+        except BaseException:
+            os.close(fd)
+            raise
+
+    @classmethod
+    def _read(cls, path: Path, fd: int, repair: bool) -> Journal:
+        try:
+            chunks = []
+            while chunk := os.pread(fd, 1 << 20, sum(len(c) for c in chunks)):
+                chunks.append(chunk)
+            raw = b"".join(chunks)
         except OSError as exc:
             raise JournalError(f"cannot read the journal: {exc.strerror}", path) from None
         lines = raw.split(b"\n")
@@ -116,17 +203,15 @@ class Journal:
             records.append(record)
         if not records or records[0].get("event") != "plan":
             raise JournalError("not an exposure journal (no plan record)", path)
-        if torn:
-            with open(path, "r+b") as f:
-                f.truncate(len(raw) - len(torn))
-                f.flush()
-                os.fsync(f.fileno())
-        try:
-            fd = os.open(path, os.O_WRONLY | os.O_APPEND)
-        except OSError as exc:
-            raise JournalError(f"cannot append to the journal: {exc.strerror}", path) from None
+        if torn and repair:
+            try:
+                os.ftruncate(fd, len(raw) - len(torn))
+                os.fsync(fd)
+            except OSError as exc:
+                raise JournalError(f"cannot repair the journal: {exc.strerror}",
+                                   path) from None
         journal = cls(path, records, fd)
-        if torn:
+        if torn and repair:
             journal.append({"event": "repair", "dropped": torn.decode("utf-8", "replace")})
         journal.state()  # validate
         return journal
@@ -145,8 +230,21 @@ class Journal:
         return record
 
     def close(self) -> None:
+        """Release the lock and the file."""
         if self._fd >= 0:
             os.close(self._fd)
+            self._fd = -1
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:  # an unclosed journal must not keep its lock
+        if getattr(self, "_fd", -1) >= 0:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
             self._fd = -1
 
     @property

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import select
+import stat
 import time
 
 import serial
 
+from holostream.errors import ParameterError
 from holostream.hw.devices import DeviceDisconnected, DeviceTimeout
 
 log = logging.getLogger("holostream.hw")
@@ -31,6 +34,8 @@ class SerialLink:
         self.reconnect_for = reconnect_for
         self._serial: serial.Serial | None = None
         self._buffer = bytearray()
+        self.was_opened = False
+        """Whether the port was ever opened (a device never reached was never driven)."""
 
     # ------------------------------------------------------------ open / close
 
@@ -49,6 +54,12 @@ class SerialLink:
             raise DeviceDisconnected(f"{self.name}: cannot open serial port {self.port}: "
                                      f"{exc}") from None
         self._buffer.clear()
+        self.was_opened = True
+
+    def check(self) -> None:
+        """Refuse at once (:class:`~holostream.errors.ParameterError`) a port path that
+        does not exist or is not a terminal device."""
+        check_port(self.port, self.name)
 
     def close(self) -> None:
         if self._serial is not None:
@@ -141,6 +152,21 @@ class SerialLink:
             elif time.monotonic() - last >= quiet:
                 break
         return bytes(got)
+
+
+def check_port(port: str, name: str) -> None:
+    """Raise :class:`~holostream.errors.ParameterError` unless ``port`` exists and is a
+    character device (a tty): a wrong ``--port`` fails in one line, not after retries."""
+    try:
+        mode = os.stat(port).st_mode
+    except FileNotFoundError:
+        raise ParameterError(f"{name}: serial port {port} does not exist (is the device "
+                             "plugged in, or the simulator running?)") from None
+    except OSError as exc:
+        raise ParameterError(f"{name}: serial port {port}: {exc.strerror}") from None
+    if not stat.S_ISCHR(mode):
+        raise ParameterError(f"{name}: {port} is not a serial port (not a tty)")
+    # not opened here: opening a USB adapter's port may reset the controller behind it
 
 
 def _first(buffer: bytearray, terminators: tuple[bytes, ...]) -> int | None:

@@ -247,7 +247,10 @@ class PtyServer:
     # ------------------------------------------------------------ input
 
     def receive(self, data: bytes) -> None:
-        """Split input into realtime bytes and command lines."""
+        """Split input into realtime bytes and command lines. Every line of one read
+        arrived together (stamped with the read's time, as a controller's receive buffer
+        would have them), so the simulator's own scheduling does not delay later ones."""
+        now = time.monotonic()
         for b in data:
             byte = bytes((b,))
             if self.realtime(byte):
@@ -256,7 +259,7 @@ class PtyServer:
                 line = self._rx.decode("latin-1")
                 self._rx.clear()
                 if self.accept_line(line):
-                    self.queue.append((line, None, time.monotonic()))
+                    self.queue.append((line, None, now))
             else:
                 self._rx.extend(byte)
         self.pump()
