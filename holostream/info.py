@@ -67,7 +67,7 @@ def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
     d = info_dict(store)
     z, y, x = d["shape"]
     sz, sy, sx = d["spacing_mm"]
-    lo, hi = d["value_range"]
+    lo, hi = _value_range(d["value_range"])
     lines = [
         f"volume store  {d['path']}",
         f"  shape       {z} planes x {y} rows x {x} columns (z, y, x)",
@@ -89,7 +89,7 @@ def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
         shape = " x ".join(str(n) for n in arr["shape"])
         lines.append(f"    {arr['name']:<10} {shape:<22} {arr['dtype']:<8} {state}")
     lines.append("  histogram (log counts)")
-    lines.extend("    " + row for row in text_histogram(store.attrs["histogram"], width, rows))
+    lines.extend("    " + row for row in text_histogram(store.attrs.get("histogram"), width, rows))
     return "\n".join(lines)
 
 
@@ -97,9 +97,31 @@ def _vec(v: Any) -> str:
     return "(" + ", ".join(f"{c:.2f}" for c in v) + ")" if v else "unknown"
 
 
-def _regroup(hist: dict[str, Any], rows: int) -> tuple[np.ndarray, np.ndarray]:
-    edges = np.asarray(hist["edges"], float)
-    counts = np.asarray(hist["counts"], float)
+def _value_range(value: Any) -> tuple[float, float]:
+    """``(lo, hi)`` from the stored value range, NaN for anything missing or malformed."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        return math.nan, math.nan
+    return lo, hi
+
+
+def _clean_histogram(hist: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Edges and counts of a stored histogram, made safe to show: counts that are
+    negative, NaN or Inf become 0; missing or mismatched edges become bin numbers."""
+    try:
+        counts = np.asarray(hist.get("counts", []), float).ravel()
+        edges = np.asarray(hist.get("edges", []), float).ravel()
+    except (AttributeError, TypeError, ValueError):
+        counts, edges = np.zeros(0), np.zeros(0)
+    counts = np.where(np.isfinite(counts) & (counts > 0), counts, 0.0)
+    if edges.size != counts.size + 1:
+        edges = np.arange(counts.size + 1, dtype=float)
+    return edges, counts
+
+
+def _regroup(hist: Any, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    edges, counts = _clean_histogram(hist)
     n = len(counts)
     if n <= rows:
         return edges, counts
@@ -108,13 +130,17 @@ def _regroup(hist: dict[str, Any], rows: int) -> tuple[np.ndarray, np.ndarray]:
             np.array([counts[g].sum() for g in groups]))
 
 
-def text_histogram(hist: dict[str, Any], width: int = 50, rows: int = 16) -> list[str]:
-    """One line per bin group: value range, a bar of log-scaled length, the count."""
-    edges, counts = _regroup(hist, rows)
-    top = math.log10(max(counts.max(), 1) + 1)
+def text_histogram(hist: Any, width: int = 50, rows: int = 16) -> list[str]:
+    """One line per bin group: value range, a bar of log-scaled length, the count.
+
+    Never fails on a malformed histogram (NaN/Inf edges, negative or zero counts)."""
+    edges, counts = _regroup(hist, max(int(rows), 1))
+    if counts.size == 0:
+        return ["(no histogram)"]
+    top = math.log10(float(counts.max()) + 1)
     out = []
     for i, c in enumerate(counts):
-        bar = "#" * int(round(width * math.log10(c + 1) / top)) if top else ""
+        bar = "#" * int(round(width * math.log10(c + 1) / top)) if top > 0 else ""
         out.append(f"{edges[i]:>9.6g} .. {edges[i + 1]:<9.6g} {bar:<{width}} {int(c)}")
     return out
 
@@ -124,15 +150,15 @@ def plot_histogram(store: VolumeStore, png: str | Path, size: tuple[int, int] = 
     """Write the histogram as a PNG bar chart (log counts) with Pillow."""
     from PIL import Image, ImageDraw
 
-    hist = store.attrs["histogram"]
-    counts = np.asarray(hist["counts"], float)
-    edges = np.asarray(hist["edges"], float)
+    edges, counts = _clean_histogram(store.attrs.get("histogram"))
+    if counts.size == 0:
+        counts, edges = np.zeros(1), np.zeros(2)
     w, h = size
     margin = 30
     img = Image.new("RGB", size, "white")
     draw = ImageDraw.Draw(img)
     logc = np.log10(counts + 1)
-    top = logc.max() or 1.0
+    top = float(logc.max()) or 1.0
     bw = (w - 2 * margin) / len(counts)
     for i, c in enumerate(logc):
         x0 = margin + i * bw

@@ -550,6 +550,41 @@ def test_nan_inf_float_volume(float_mr: tuple[np.ndarray, Path], dirs: tuple[Pat
     np.testing.assert_array_equal(store_data(store), np.where(np.isfinite(vol), vol, -1))
 
 
+def test_nan_to_out_of_range_refused(float_mr: tuple[np.ndarray, Path],
+                                     dirs: tuple[Path, Path],
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    _, path = float_mr
+    _, out = dirs
+    rc, _, err = run_cli(capsys, "ingest", path, "--nan-to", "1e40", "-o", out / "x.zarr")
+    assert_refused(rc, err, out, str(path), "--nan-to", "1e+40", "float32")
+
+
+def test_info_survives_any_histogram(float_mr: tuple[np.ndarray, Path],
+                                     dirs: tuple[Path, Path],
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from holostream.info import text_histogram
+
+    _, path = float_mr
+    _, out = dirs
+    store = out / "s.zarr"
+    rc, _, err = run_cli(capsys, "-q", "ingest", path, "--nan-to", "0", "-o", store)
+    assert rc == 0, err
+    group = zarr.open_group(store, mode="r+")
+    bad = [{"edges": [float("nan")] + [float("inf")] * 256, "counts": [-1] + [0] * 255},
+           {"edges": [0.0, 1.0], "counts": [0]}, {"edges": [], "counts": []},
+           {"edges": [0.0, 1.0, 2.0], "counts": [float("nan"), 5]}, {}]
+    for hist in bad:
+        lines = text_histogram(hist)
+        assert lines and all(isinstance(line, str) for line in lines)
+        group.attrs["histogram"] = hist
+        group.attrs["value_range"] = [float("nan"), float("inf")]
+        rc, text, err = run_cli(capsys, "info", store)
+        assert rc == 0 and "Traceback" not in err, err
+        assert "histogram" in text
+        rc, _, err = run_cli(capsys, "info", "--plot", out / "h.png", store)
+        assert rc == 0 and (out / "h.png").is_file(), err
+
+
 def _unwritable(folder: Path) -> Path | None:
     """``folder`` made read-only, or ``None`` where that does not stop us (root)."""
     folder.chmod(0o555)

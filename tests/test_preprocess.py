@@ -350,6 +350,27 @@ def test_nan_rejection_and_replacement(tmp_path):
     assert out.provenance.params["preprocess"]["nan_to"] == -1.0
 
 
+def test_nan_to_must_fit_working_and_output_dtype(tmp_path):
+    vol = np.ones((3, 4, 4), np.float32)
+    vol[1, 2, 2] = np.nan
+    src = ArraySource(vol)
+    with pytest.raises(ParameterError, match=r"nan_to \(--nan-to\) 1e\+40 is outside the "
+                                             r"range of float32"):
+        build_pipeline(src, PreprocessParams(nan_to=1e40), tmp_path)
+    with pytest.raises(ParameterError, match=r"outside the range of uint8 \(0 \.\. 255\)"):
+        build_pipeline(src, PreprocessParams(nan_to=300, dtype="uint8"), tmp_path)
+    with pytest.raises(ParameterError, match="finite"):
+        PreprocessParams(nan_to=float("inf"))
+    # a window that brings the value into the output's range makes it fine
+    _, got = run(vol, PreprocessParams(nan_to=300, window=(0, 255), dtype="uint8"), tmp_path)
+    assert got[1, 2, 2] == 255 and np.isfinite(got).all()
+    # float16 input: the replacement is done in float16
+    with pytest.raises(ParameterError, match="outside the range of float16"):
+        build_pipeline(ArraySource(vol.astype(np.float16)), PreprocessParams(nan_to=1e5,
+                                                                            dtype="float32"),
+                       tmp_path)
+
+
 # ---------------------------------------------------------------- pipeline, memory, params
 
 

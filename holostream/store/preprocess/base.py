@@ -13,6 +13,7 @@ axes were the LPS axes (x along columns, y along rows, z along planes); its outp
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,34 @@ def voxel_lps(geometry: Geometry, index: tuple[float, float, float],
     ax = frame_axes(geometry)
     offset = zmm * ax[0] + j * geometry.spacing[1] * ax[1] + i * geometry.spacing[2] * ax[2]
     return np.asarray(geometry.origin, float) + offset
+
+
+def input_name(source: PlaneSource) -> str | None:
+    """What a message names for the input under a chain of stages: the reader's path
+    (its one file, or the folder of its files) when it has one, else its description.
+
+    Never computes file digests."""
+    base = source
+    while isinstance(base, Stage):
+        base = base.source
+    path = getattr(base, "path", None)
+    if path:
+        return str(path)
+    args = getattr(base, "_prov_args", None)  # ReaderSource: (fmt, files, dirs, ...)
+    if args:
+        files, dirs = list(args[1]), list(args[2])
+        if dirs:
+            return str(dirs[0])
+        if len(files) == 1:
+            return str(files[0])
+        if files:
+            return str(Path(files[0]).parent)
+    prov = getattr(base, "_provenance", None) or (
+        None if args else getattr(base, "provenance", None))
+    files = getattr(prov, "files", None) or []
+    if len(files) == 1 and isinstance(files[0], dict) and files[0].get("path"):
+        return str(files[0]["path"])
+    return " ".join(str(base.description or "").split()) or None
 
 
 def as_vec3(v: np.ndarray | tuple[float, ...]) -> Vec3:

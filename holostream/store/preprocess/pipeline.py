@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import ParameterError
-from holostream.store.preprocess.base import Passthrough
+from holostream.store.preprocess.base import Passthrough, input_name
 from holostream.store.preprocess.crop import Crop, parse_crop, resolve_box
 from holostream.store.preprocess.filters import BOX_SIZES, BoxFilter, GaussianLowpass
 from holostream.store.preprocess.reorient import (
@@ -34,7 +34,7 @@ from holostream.store.preprocess.reorient import (
     plan_for_view,
 )
 from holostream.store.preprocess.resample import InplaneResample, ZResample
-from holostream.store.preprocess.values import Cast, NanCheck, Window
+from holostream.store.preprocess.values import Cast, NanCheck, Window, check_fill_value
 from holostream.store.source import PlaneSource
 
 _REL = 1e-6  # spacings closer than this (relative) are taken as equal: no resampling
@@ -227,6 +227,12 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
 
     # 1. NaN / Inf
     if in_dtype.kind == "f":
+        if params.nan_to is not None:  # the value must survive to the output dtype
+            out = np.dtype(params.dtype) if params.dtype is not None else in_dtype
+            fill = params.nan_to
+            if params.window is not None:
+                fill = min(max(fill, params.window[0]), params.window[1])
+            check_fill_value(fill, out, input_name(source))
         s = NanCheck(s, params.nan_to)
 
     # 2. z resampling by position

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from holostream.errors import InputError, ParameterError
-from holostream.store.preprocess.base import Stage, derive_provenance, work_dtype
+from holostream.store.preprocess.base import Stage, derive_provenance, input_name, work_dtype
 from holostream.store.source import PlaneSource
 
 # ---------------------------------------------------------------- kernels
@@ -51,6 +51,26 @@ def clip_plane(plane: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.clip(plane, plane.dtype.type(lo), plane.dtype.type(hi))
 
 
+def check_fill_value(value: float, dtype: np.dtype | str | None,
+                     where: str | None = None, option: str = "nan_to (--nan-to)") -> float:
+    """``value`` as a float if it is finite and (when ``dtype`` is given) within the
+    range of ``dtype``, else :class:`ParameterError` naming ``where``."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{option} must be a number, not {value!r}", where) from None
+    if not math.isfinite(v):
+        raise ParameterError(f"{option} must be a finite number, not {value!r}", where)
+    if dtype is None:
+        return v
+    dt = np.dtype(dtype)
+    info = np.finfo(dt) if dt.kind == "f" else np.iinfo(dt) if dt.kind in "iu" else None
+    if info is not None and not float(info.min) <= v <= float(info.max):
+        raise ParameterError(f"{option} {v:g} is outside the range of {dt.name} "
+                             f"({float(info.min):g} .. {float(info.max):g})", where)
+    return v
+
+
 # ---------------------------------------------------------------- stages
 
 
@@ -64,10 +84,10 @@ class NanCheck(Stage):
 
     def __init__(self, source: PlaneSource, nan_to: float | None = None) -> None:
         super().__init__(source)
-        if nan_to is not None and not math.isfinite(nan_to):
-            raise ParameterError(f"nan_to must be a finite number, not {nan_to!r}")
-        self.nan_to = None if nan_to is None else float(nan_to)
         self.active = self.dtype.kind in "fc"
+        if nan_to is not None:
+            check_fill_value(nan_to, self.dtype if self.active else None, input_name(source))
+        self.nan_to = None if nan_to is None else float(nan_to)
         action = ("rejected" if self.nan_to is None
                   else f"replaced by {self.nan_to:g}")
         self.provenance = derive_provenance(
