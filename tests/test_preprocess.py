@@ -371,6 +371,24 @@ def test_nan_to_must_fit_working_and_output_dtype(tmp_path):
                        tmp_path)
 
 
+def test_resample_errors_name_the_input(tmp_path):
+    from holostream.store.readers import ReaderOptions, open_source
+
+    raw = tmp_path / "scan.raw"
+    np.zeros((10, 4, 4), np.uint8).tofile(raw)
+    src = open_source(raw, ReaderOptions(shape=(10, 4, 4), dtype="uint8"))
+    with pytest.raises(ParameterError) as info:
+        build_pipeline(src, PreprocessParams(spacing=1e-5), tmp_path)
+    text = str(info.value)
+    assert text.startswith(f"{raw}: resampling 9 mm in steps of 1e-05 mm would make")
+    assert "\n" not in text
+    with pytest.raises(ParameterError, match=rf"^{raw}: resampling 3 mm in steps"):
+        build_pipeline(src, PreprocessParams(inplane_spacing=1e-6), tmp_path)
+    with pytest.raises(ParameterError, match=r"^in-memory array \(10, 4, 4\): resampling"):
+        build_pipeline(ArraySource(np.zeros((10, 4, 4), np.uint8)),
+                       PreprocessParams(isotropic=1e-5), tmp_path)
+
+
 # ---------------------------------------------------------------- pipeline, memory, params
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from holostream.errors import InputError, ParameterError
 from holostream.store.limits import MAX_EXTENT
-from holostream.store.preprocess.base import Stage, derive_provenance, work_dtype
+from holostream.store.preprocess.base import Stage, derive_provenance, input_name, work_dtype
 from holostream.store.source import PlaneCache, PlaneSource
 
 _EPS = 1e-9
@@ -23,16 +23,18 @@ _EPS = 1e-9
 # ---------------------------------------------------------------- kernels
 
 
-def sample_count(extent: float, step: float) -> int:
+def sample_count(extent: float, step: float, where: str | None = None) -> int:
     """Samples at ``0, step, 2 step ...`` not beyond ``extent`` (with rounding slack);
     refuses more than :data:`~holostream.store.limits.MAX_EXTENT` before anything is
-    allocated for them."""
+    allocated for them. ``where`` (the input's name) prefixes the messages."""
     if step <= 0 or not math.isfinite(step):
-        raise ParameterError(f"resampling step must be a positive number of mm, not {step}")
+        raise ParameterError(f"resampling step must be a positive number of mm, not {step}",
+                             where)
     n = extent / step * (1 + _EPS) + _EPS
     if n >= MAX_EXTENT:
         raise ParameterError(f"resampling {extent:g} mm in steps of {step:g} mm would make "
-                             f"{math.floor(n) + 1:.0f} samples, more than {MAX_EXTENT} a side")
+                             f"{math.floor(n) + 1:.0f} samples, more than {MAX_EXTENT} a side",
+                             where)
     return int(math.floor(n)) + 1
 
 
@@ -112,7 +114,8 @@ class ZResample(Stage):
         if spacing is None:
             spacing = float(steps.min()) if len(steps) else float(source.geometry.spacing[0])
         self.spacing = float(spacing)
-        n_out = sample_count(float(self.input_positions[-1]), self.spacing)
+        n_out = sample_count(float(self.input_positions[-1]), self.spacing,
+                             input_name(source))
         targets = np.arange(n_out) * self.spacing
         self.i0, self.i1, self.w = linear_weights(self.input_positions, targets)
         self.dtype = work_dtype(source.dtype)
@@ -163,7 +166,9 @@ class InplaneResample(Stage):
         sz, sy, sx = source.geometry.spacing
         if spacing is not None:
             ty, tx = (float(s) for s in spacing)
-            oy, ox = sample_count((ny - 1) * sy, ty), sample_count((nx - 1) * sx, tx)
+            where = input_name(source)
+            oy = sample_count((ny - 1) * sy, ty, where)
+            ox = sample_count((nx - 1) * sx, tx, where)
             self.ys = np.minimum(np.arange(oy) * (ty / sy), ny - 1.0)
             self.xs = np.minimum(np.arange(ox) * (tx / sx), nx - 1.0)
         else:
@@ -172,7 +177,7 @@ class InplaneResample(Stage):
                 raise ParameterError(f"in-plane size must be positive, not {size}")
             if max(oy, ox) > MAX_EXTENT:
                 raise ParameterError(f"in-plane size {oy} x {ox} is more than {MAX_EXTENT} "
-                                     "a side")
+                                     "a side", input_name(source))
             ty = (ny - 1) * sy / (oy - 1) if oy > 1 else sy
             tx = (nx - 1) * sx / (ox - 1) if ox > 1 else sx
             # endpoints exactly on the input's first and last samples
