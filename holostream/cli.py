@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -164,7 +165,13 @@ def _cmd_info(args: argparse.Namespace) -> int:
     store = open_volume(args.store)
     print(json.dumps(info_dict(store), indent=2) if args.json else format_info(store))
     if args.plot:
-        print(f"histogram written to {plot_histogram(store, args.plot)}")
+        if Path(args.plot).suffix.lower() != ".png":
+            raise ParameterError("--plot must name a .png file", args.plot)
+        try:
+            print(f"histogram written to {plot_histogram(store, args.plot)}")
+        except OSError as exc:
+            raise ParameterError(f"cannot write the plot: {exc.strerror or exc}",
+                                 args.plot) from None
     return 0
 
 
@@ -216,7 +223,8 @@ def _cmd_gradient(args: argparse.Namespace) -> int:
 
     done, _ = compute_gradient(args.store, _gradient_params(args), force=args.force,
                                progress=not args.quiet, execution=_execution(args))
-    print("gradient computed" if done else "gradient is current; nothing to do")
+    if not args.quiet:
+        print("gradient computed" if done else "gradient is current; nothing to do")
     return 0
 
 
@@ -243,19 +251,30 @@ def _cmd_classify(args: argparse.Namespace) -> int:
     from holostream.raycast.derive import ClassifyParams, classify
 
     cfg = load_config(args.config, "classify")
-    if args.preset and args.tf:
+    if args.preset and args.tf is not None:
         raise ParameterError("give --tf or --preset, not both")
-    if args.preset or args.tf:
-        cfg["tf"] = args.preset or args.tf
+    if args.tf is not None:
+        cfg["tf"] = args.tf  # an empty mapping is refused by the transfer function
+    elif args.preset:
+        cfg["tf"] = args.preset
+    if "tf" not in cfg and "transfer_function" not in cfg:
+        raise ParameterError("give a mapping: --tf \"value:opacity,...\", --preset NAME, or "
+                             "tf in the [classify] table of --config")
     for key in ("gradient_scale", "percentile", "smooth_opacity"):
         if getattr(args, key) is not None:
             cfg[key] = getattr(args, key)
     params = ClassifyParams.from_dict(cfg)
     result = classify(args.store, params, force=args.force, progress=not args.quiet,
                       execution=_execution(args))
-    g = "off" if result.g_ref is None else f"{result.g_ref:.6g} per mm"
+    if params.gradient_scale == "off":
+        g = "off"
+    elif result.g_ref is None:
+        g = "none: no voxel has a non-zero mapped opacity"
+    else:
+        g = f"{result.g_ref:.6g} per mm"
     state = "computed" if result.opacity_computed else "current; nothing to do"
-    print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")
+    if not args.quiet:
+        print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")
     return 0
 
 
@@ -346,7 +365,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
                     restart=args.restart, progress=not args.quiet, group=args.view_group,
                     band=args.band_rows, workers=args.workers, scheduler=args.scheduler)
     v, h, w = frames.shape
-    print(f"rendered {v} views of {w} x {h} into {frames.path}")
+    if not args.quiet:
+        print(f"rendered {v} views of {w} x {h} into {frames.path}")
     return 0
 
 
@@ -367,6 +387,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     if args.size < 8 or args.views < 1:
         raise ParameterError("--size must be at least 8 and --views at least 1")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise ParameterError("--out must be a folder; a file of that name exists", args.out)
     run_demo(Path(args.out), size=args.size, views=args.views, progress=not args.quiet)
     if args.print_:
         from holostream.hw.demo import run_print_demo
@@ -417,6 +439,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -424,6 +450,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         else logging.INFO, format="%(message)s", stream=sys.stderr)
     for noisy in ("distributed", "bokeh", "tornado", "asyncio"):
         logging.getLogger(noisy).setLevel(logging.DEBUG if args.verbose else logging.ERROR)
+    signal.signal(signal.SIGTERM, _terminate)  # stop as cleanly as on Ctrl-C
     try:
         return int(args.func(args) or 0)
     except HolostreamError as exc:

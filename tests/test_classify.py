@@ -275,3 +275,89 @@ def test_full_disk_mid_write_keeps_previous_opacity(tmp_path: Path, root_mounts)
     require_classified(path)
     assert not [p for p in path.iterdir() if p.name.startswith("_")], "temporary arrays left"
     json.loads((path / "opacity" / "zarr.json").read_text())
+
+
+def test_store_pass_does_not_depend_on_slab_size(tmp_path: Path, vol: np.ndarray,
+                                                 monkeypatch) -> None:
+    from holostream.raycast import derive
+
+    big = np.concatenate([vol, vol[::-1], vol])  # 36 planes: several slabs
+    results = []
+    for size in (1, 5, 36):
+        monkeypatch.setattr(derive, "slab_size", lambda *a, size=size, **k: size)
+        path = _store(tmp_path, big, name=f"s{size}.zarr")
+        classify(path, ClassifyParams(tf=TransferFunction.parse("0:0,1800:0,2200:0.7,4095:1"),
+                                      smooth_opacity=3), GradientParams(smooth=3),
+                 progress=False)
+        s = open_volume(path)
+        results.append({n: s.array(n)[:] for n in ("gradient", "opacity", "occupancy",
+                                                   "plane_max")})
+    for other in results[1:]:
+        for name, arr in results[0].items():
+            assert np.array_equal(arr, other[name]), name
+
+
+def test_opacity_of_the_real_ct_head_matches_numpy(tmp_path: Path, shared_data: Path) -> None:
+    ct = np.stack([np.fromfile(shared_data / "ct-head-quarter" / f"quarter.{i}", "<u2")
+                   .reshape(64, 64) for i in range(1, 94)])
+    spacing = (1.5, 3.2, 3.2)
+    path = _store(tmp_path, ct, spacing=spacing)
+    tf = TransferFunction.parse("ct-bone")
+    r = classify(path, ClassifyParams(tf=tf), progress=False)
+    got = open_volume(path).array("opacity")[:]
+    np.testing.assert_allclose(got, _numpy_opacity(ct, tf, r.g_ref, spacing), atol=2e-6)
+    assert 0 < (got > 0).mean() < 0.5
+
+
+@pytest.mark.parametrize("value, ok", [(500, True), (500.5, True), ("500", True),
+                                       ("auto", True), ("off", True), (-5, False),
+                                       (True, False), (float("inf"), False), ("x", False)])
+def test_gradient_scale_values(value, ok: bool) -> None:
+    if ok:
+        p = ClassifyParams(gradient_scale=value)
+        assert p.gradient_scale in ("auto", "off") or p.gradient_scale == float(value)
+    else:
+        with pytest.raises(ParameterError, match="gradient scale"):
+            ClassifyParams(gradient_scale=value)
+
+
+def test_integer_gradient_scale_in_toml_is_used(tmp_path: Path, vol: np.ndarray) -> None:
+    path = _store(tmp_path, vol)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[classify]\ntf = "0:0,1800:0,2200:0.7,4095:1"\ngradient_scale = 500\n')
+    r = _cli("classify", str(path), "--config", str(cfg))
+    assert r.returncode == 0, r.stderr
+    assert open_volume(path).array("opacity").attrs["g_ref"] == 500.0
+
+
+def test_cli_needs_a_mapping(tmp_path: Path, vol: np.ndarray) -> None:
+    path = _store(tmp_path, vol)
+    r = _cli("classify", str(path), "--tf", "")
+    assert r.returncode == 2 and "empty" in r.stderr
+    r = _cli("classify", str(path))
+    assert r.returncode == 2 and "give a mapping" in r.stderr
+    assert not open_volume(path).has("opacity")
+
+
+def test_corrupt_chunk_and_damaged_store_are_one_line_errors(tmp_path: Path,
+                                                             vol: np.ndarray) -> None:
+    path = _store(tmp_path, vol)
+    chunk = path / "data" / "c" / "3" / "0" / "0"
+    chunk.write_bytes(b"garbage" * 10)
+    r = _cli("classify", str(path), "--preset", "ct-bone")
+    assert r.returncode == 2 and "cannot read data planes" in r.stderr
+    assert "Traceback" not in r.stderr
+    meta = json.loads((path / "zarr.json").read_text())
+    del meta["attributes"]["spacing"]
+    (path / "zarr.json").write_text(json.dumps(meta))
+    r = _cli("info", str(path))
+    assert r.returncode == 2 and "damaged volume store" in r.stderr
+
+
+def test_read_band_bounds(tmp_path: Path, vol: np.ndarray) -> None:
+    s = open_volume(_store(tmp_path, vol))
+    with pytest.raises(StoreError, match="outside"):
+        s.read_band(-1, 0, 3)
+    with pytest.raises(StoreError, match="not a band"):
+        s.read_band(0, 5, 2)
+    assert s.read_band(2, 1, 4).shape == (3, vol.shape[2])

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import dask
-import dask.array as da
 import numpy as np
 from dask.callbacks import Callback
 from dask.delayed import Delayed
@@ -75,14 +74,20 @@ class ClassifyParams:
 
     def __post_init__(self) -> None:
         gs = self.gradient_scale
-        if isinstance(gs, str) and gs not in ("auto", "off"):
+        if isinstance(gs, bool):
+            raise ParameterError(f"gradient scale must be auto, off or a number, not {gs!r}")
+        if not (isinstance(gs, int | float) or gs in ("auto", "off")):
             try:
-                object.__setattr__(self, "gradient_scale", float(gs))
-            except ValueError:
+                gs = float(gs)  # a number given as text
+            except (TypeError, ValueError):
                 raise ParameterError(f"gradient scale must be auto, off or a number, not "
                                      f"{gs!r}") from None
-        if isinstance(self.gradient_scale, float) and not self.gradient_scale > 0:
-            raise ParameterError("gradient scale must be positive")
+        if not isinstance(gs, str):
+            gs = float(gs)
+            if not (np.isfinite(gs) and gs > 0):
+                raise ParameterError(f"gradient scale must be a positive finite number "
+                                     f"(value per mm), not {gs!r}")
+        object.__setattr__(self, "gradient_scale", gs)
         if not 0 < self.percentile <= 100:
             raise ParameterError("gradient percentile must be in (0, 100]")
         if self.smooth_opacity not in (None, 3, 5):
@@ -116,7 +121,7 @@ F16_MAX = float(np.finfo(np.float16).max)
 SLAB_BYTES_PER_VOXEL = 28
 
 
-def slab_size(plane_voxels: int, budget: int = 32 << 20, memory_limit: int | None = None,
+def slab_size(plane_voxels: int, budget: int = 16 << 20, memory_limit: int | None = None,
               threads: int = 2, halo: int = 1) -> int:
     """Planes per slab task so one task's working set stays near ``budget`` bytes (and
     ``threads`` of them, with their halos, within ``memory_limit``)."""
@@ -136,7 +141,7 @@ def slab_size(plane_voxels: int, budget: int = 32 << 20, memory_limit: int | Non
     return int(np.clip(budget // per_plane, 1, 32))
 
 
-def plan_slabs(nz: int, plane_voxels: int, budget: int = 32 << 20, *,
+def plan_slabs(nz: int, plane_voxels: int, budget: int = 16 << 20, *,
                size: int | None = None) -> list[tuple[int, int]]:
     """Split ``nz`` planes into slabs of consecutive planes, one task each (``size``
     planes, or as many as fit ``budget`` at ~28 bytes a voxel)."""
@@ -190,7 +195,10 @@ def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, i
     data = zarr.open_array(f"{store}/data", mode="r")
     nz = data.shape[0]
     a, b = max(k0 - halo, 0), min(k1 + halo, nz)
-    return np.asarray(data[a:b]), a
+    try:
+        return np.asarray(data[a:b]), a
+    except (RuntimeError, ValueError, OSError) as exc:  # a corrupt or missing chunk
+        raise StoreError(f"cannot read data planes {a}..{b - 1}: {exc}", store) from None
 
 
 # ---------------------------------------------------------------- tasks: paths in, small out
@@ -205,7 +213,9 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
     if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
-    zarr.open_array(f"{store}/{target}", mode="r+")[k0:k1] = grads.astype(gparams.dtype, copy=False)
+    out = zarr.open_array(f"{store}/{target}", mode="r+")
+    for i in range(k1 - k0):  # one chunk at a time: zarr holds a few copies of what it encodes
+        out[k0 + i] = grads[i].astype(gparams.dtype, copy=False)
     hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
     mark_done(marker, str(k0), hist)
     return hist
@@ -225,7 +235,9 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
 
     window, a = _read_window(store, k0, k1, _halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
-    zarr.open_array(f"{store}/{targets['opacity']}", mode="r+")[k0:k1] = ops
+    out = zarr.open_array(f"{store}/{targets['opacity']}", mode="r+")
+    for i in range(k1 - k0):
+        out[k0 + i] = ops[i]
     zarr.open_array(f"{store}/{targets['occupancy']}", mode="r+")[k0:k1] = np.stack(
         [occupancy_rows(p) for p in ops])
     zarr.open_array(f"{store}/{targets['plane_max']}", mode="r+")[k0:k1] = ops.reshape(
@@ -389,8 +401,8 @@ def _slabs_of(writer: DerivedWriter, first: Any, nz: int, size: int) -> list[tup
     return plan_slabs(nz, 0, size=size)
 
 
-def gradient_graph(data: da.Array, spacing: tuple[float, float, float],
-                   params: GradientParams) -> da.Array:
+def gradient_graph(data: Any, spacing: tuple[float, float, float],
+                   params: GradientParams) -> Any:
     """The lazy gradient volume (Z, Y, X, 3) of an in-memory or Dask array, for tests and
     small volumes: the same window kernels as the store pass, one task per chunk."""
     nz = data.shape[0]
@@ -401,6 +413,8 @@ def gradient_graph(data: da.Array, spacing: tuple[float, float, float],
         a, e = max(k0 - halo, 0), min(k1 + halo, nz)
         window = np.asarray(data[a:e])
         return gradient_window(window, a, k0, k1, nz, spacing, params)
+
+    import dask.array as da  # tests and small volumes only (~35 MiB of imports)
 
     return da.map_blocks(block, data, dtype=np.float32, new_axis=3,
                          chunks=(data.chunks[0], (data.shape[1],), (data.shape[2],), (3,)))

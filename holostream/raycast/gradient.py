@@ -11,7 +11,6 @@ from collections.abc import Sequence
 
 import numba
 import numpy as np
-from scipy import ndimage
 
 METHODS = ("central", "forward")
 
@@ -89,6 +88,8 @@ def box_plane(window: Sequence[np.ndarray], size: int) -> np.ndarray:
     for p in window:  # fixed order: independent of chunking
         acc += p
     acc /= size
+    from scipy import ndimage  # only smoothing needs it (~25 MiB of imports)
+
     sizes = (size, size) + (1,) * (acc.ndim - 2)
     return ndimage.uniform_filter(acc, size=sizes, mode="nearest").astype(np.float32)
 

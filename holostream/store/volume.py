@@ -217,7 +217,15 @@ class VolumeStore:
         self.path = Path(path)
         self.group = _open_checked(self.path, "volume", mode)
         self.attrs: dict[str, Any] = dict(self.group.attrs)
-        self.geometry = Geometry.from_attrs(self.attrs)
+        missing = [k for k in ("spacing", "content_key", "histogram", "value_range")
+                   if k not in self.attrs]
+        if missing:
+            raise StoreError(f"damaged volume store: attribute(s) {', '.join(missing)} missing",
+                             self.path)
+        try:
+            self.geometry = Geometry.from_attrs(self.attrs)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StoreError(f"damaged volume store: bad geometry ({exc})", self.path) from None
         self.data = self.array("data")
 
     @property
@@ -259,6 +267,10 @@ class VolumeStore:
     def read_band(self, k: int, y0: int, y1: int, name: str = "data") -> np.ndarray:
         """Rows ``y0:y1`` of plane ``k``."""
         arr = self.data if name == "data" else self.array(name)
+        if not 0 <= k < arr.shape[0]:
+            raise StoreError(f"plane {k} is outside 0..{arr.shape[0] - 1}", self.path)
+        if not 0 <= y0 < y1 <= arr.shape[1]:
+            raise StoreError(f"rows {y0}:{y1} are not a band of 0..{arr.shape[1]}", self.path)
         return np.asarray(arr[k, y0:y1])
 
     def key_of(self, name: str) -> str | None:
