@@ -654,3 +654,19 @@ def test_bad_input_in_a_real_process(shared_data: Path, dirs: tuple[Path, Path],
     proc = run_subprocess("ingest", src, "-o", out / "x.zarr")
     line = assert_refused(proc.returncode, proc.stderr, out, needle)
     assert proc.stderr == line + "\n" and proc.stdout == ""
+
+
+def test_input_spacing_wording(dirs: tuple[Path, Path],
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    src, out = dirs
+    raw = src / "v.raw"
+    np.zeros((2, 3, 4), np.uint8).tofile(raw)
+    rc, _, err = run_cli(capsys, "ingest", raw, "--shape", "2,3,4", "--dtype", "uint8",
+                         "--input-spacing", "1,-2,1", "-o", out / "x.zarr")
+    line = assert_refused(rc, err, out, "--input-spacing 1,-2,1 must be three positive")
+    assert "--spacing" not in line
+    store = out / "ok.zarr"
+    rc, text, err = run_cli(capsys, "ingest", raw, "--shape", "2,3,4", "--dtype", "uint8",
+                            "-o", store)
+    assert rc == 0, err
+    assert "assumed 1 mm (give it with --input-spacing)" in info_json(capsys, store)["notes"][0]

@@ -596,3 +596,18 @@ def test_spacing_option_overrides_the_file(shared_data: Path) -> None:
         assert any("overrides" in n for n in src.provenance.notes)
         with pytest.raises(IndexError):
             src.read_plane(91)
+
+
+def test_spacing_messages_name_input_spacing(tmp_path: Path, shared_data: Path) -> None:
+    """A reader's spacing is --input-spacing (--spacing is the resampling target)."""
+    path = tmp_path / "v.raw"
+    volume((2, 3, 4), "uint8").tofile(path)
+    with open_source(path, ReaderOptions(shape=(2, 3, 4), dtype="uint8")) as src:
+        note = next(n for n in src.notes if "assumed 1 mm" in n)
+        assert "--input-spacing" in note and "--spacing)" not in note
+    bad = (1.0, -2.0, 1.0)
+    with pytest.raises(ParameterError,
+                       match=r"^--input-spacing 1,-2,1 must be three positive numbers"):
+        open_source(path, ReaderOptions(shape=(2, 3, 4), dtype="uint8", spacing=bad))
+    with pytest.raises(ParameterError, match=r"^--input-spacing 1,-2,1 must be three positive"):
+        open_source(shared_data / "dicom-pacsman", ReaderOptions(spacing=bad))

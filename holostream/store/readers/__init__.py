@@ -39,7 +39,7 @@ class ReaderOptions:
     dtype: str | None = None
     #: raw / raw-slices: ``"little"`` or ``"big"``
     byte_order: str = "little"
-    #: override of the voxel spacing ``(sz, sy, sx)`` in mm
+    #: override of the voxel spacing ``(sz, sy, sx)`` in mm (``--input-spacing``)
     spacing: tuple[float, float, float] | None = None
     #: raw / raw-slices: bytes to skip at the start of each file
     header_bytes: int = 0

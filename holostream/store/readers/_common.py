@@ -118,14 +118,20 @@ def with_byte_order(dt: np.dtype, byte_order: str) -> np.dtype:
     return dt if dt.itemsize == 1 else dt.newbyteorder(order)
 
 
-def check_spacing(spacing: Sequence[float], where: str) -> Vec3:
-    """Three positive finite floats, else :class:`ParameterError`."""
+#: the option that gives a reader the voxel spacing (``--spacing`` is the resampling target)
+SPACING_OPTION = "--input-spacing"
+
+
+def check_spacing(spacing: Sequence[float], option: str = SPACING_OPTION) -> Vec3:
+    """Three positive finite floats, else :class:`ParameterError` naming ``option``."""
     try:
         s = tuple(float(v) for v in spacing)
     except (TypeError, ValueError):
-        raise ParameterError(f"{where}: spacing {spacing!r} is not three numbers") from None
+        raise ParameterError(f"{option} {spacing!r} is not three numbers (SZ,SY,SX mm)"
+                             ) from None
     if len(s) != 3 or not all(math.isfinite(v) and v > 0 for v in s):
-        raise ParameterError(f"{where}: spacing {spacing!r} must be three positive numbers (mm)")
+        shown = ",".join(f"{v:g}" for v in s)
+        raise ParameterError(f"{option} {shown} must be three positive numbers (SZ,SY,SX mm)")
     return s  # type: ignore[return-value]
 
 
@@ -133,7 +139,7 @@ def resolve_spacing(options: ReaderOptions, from_file: Sequence[float] | None,
                     notes: list[str], what: str = "the file") -> Vec3:
     """``options.spacing`` if given, else the file's spacing if valid, else 1 mm (noted)."""
     if options.spacing is not None:
-        s = check_spacing(options.spacing, "--spacing")
+        s = check_spacing(options.spacing)
         if from_file is not None and not np.allclose(s, from_file):
             notes.append(f"spacing {list(s)} mm given by the user overrides "
                          f"{[float(v) for v in from_file]} mm from {what}")
@@ -142,9 +148,10 @@ def resolve_spacing(options: ReaderOptions, from_file: Sequence[float] | None,
         vals = [abs(float(v)) for v in from_file]
         if len(vals) == 3 and all(math.isfinite(v) and v > 0 for v in vals):
             return tuple(vals)  # type: ignore[return-value]
-        notes.append(f"spacing {list(from_file)} in {what} is not usable; assumed 1 mm")
+        notes.append(f"spacing {list(from_file)} in {what} is not usable; assumed 1 mm "
+                     f"(give it with {SPACING_OPTION})")
         return DEFAULT_SPACING
-    notes.append(f"voxel spacing not in {what}; assumed 1 mm (give it with --spacing)")
+    notes.append(f"voxel spacing not in {what}; assumed 1 mm (give it with {SPACING_OPTION})")
     return DEFAULT_SPACING
 
 

@@ -40,6 +40,7 @@ from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
 from holostream.store.positions import check_positions
 from holostream.store.readers import ReaderOptions
+from holostream.store.readers._common import check_spacing
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
 
 #: elements larger than this stay on disk while headers are read
@@ -141,11 +142,11 @@ class DicomSource(PlaneSource):
             sy, sx = first.pixel_spacing
         else:
             sy = sx = 1.0
-            notes.append("no PixelSpacing: pixels taken as 1 mm")
+            notes.append("no PixelSpacing: pixels taken as 1 mm (give it with --input-spacing)")
         spacing: Vec3 = (sz, sy, sx)
         geo_positions: tuple[float, ...] | None = rel
         if opts.spacing is not None:
-            spacing = tuple(float(s) for s in opts.spacing)  # type: ignore[assignment]
+            spacing = check_spacing(opts.spacing)
             geo_positions = None
             notes.append(f"spacing {list(spacing)} mm given by the user replaces the header's")
         axes = None
@@ -498,7 +499,8 @@ def _single_step(f: _File, notes: list[str]) -> float:
     step = f.between or f.thickness
     if step and step > 0:
         return float(step)
-    notes.append("one slice without SliceThickness: slice spacing taken as 1 mm")
+    notes.append("one slice without SliceThickness: slice spacing taken as 1 mm "
+                 "(give it with --input-spacing)")
     return 1.0
 
 

@@ -3,7 +3,7 @@ in natural numeric order, read with tifffile one page at a time.
 
 Spacing comes from ImageJ metadata (``spacing`` and ``unit``) and the XResolution /
 YResolution tags (with ResolutionUnit centimetre or inch, or ImageJ's unit), else from
-``--spacing``, else 1 mm (noted).
+``--input-spacing``, else 1 mm (noted).
 """
 
 from __future__ import annotations
@@ -162,7 +162,7 @@ def open_tiff(path: str, options: ReaderOptions) -> TiffStackSource:
     if tags.pop("inch", None) and "sx" in tags and options.spacing is None:
         notes.append(f"pixel size {tags['sx']:.4g} mm from the TIFF resolution tags "
                      f"({25.4 / tags['sx']:.0f} dpi); if that is a writer's default, "
-                     "give --spacing")
+                     "give --input-spacing")
     if "sx" in tags or "sy" in tags:
         sx = tags.get("sx", tags.get("sy"))
         sy = tags.get("sy", sx)
@@ -170,10 +170,12 @@ def open_tiff(path: str, options: ReaderOptions) -> TiffStackSource:
         if sz is None:
             sz = sx
             if options.spacing is None:
-                notes.append("slice spacing not in the TIFF; assumed equal to the pixel width")
+                notes.append("slice spacing not in the TIFF; assumed equal to the pixel width "
+                             "(give it with --input-spacing)")
         from_file = (sz, sy, sx)
     elif "sz" in tags:
-        notes.append("only the slice spacing is in the TIFF; pixel size assumed 1 mm")
+        notes.append("only the slice spacing is in the TIFF; pixel size assumed 1 mm "
+                     "(give it with --input-spacing)")
         from_file = (tags["sz"], 1.0, 1.0)
     spacing = resolve_spacing(options, from_file, notes, "the TIFF tags")
     src = TiffStackSource(src_files, tif_open)
