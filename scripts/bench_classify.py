@@ -3,10 +3,12 @@ volume, against a pure-I/O floor measured in the same run.
 
     python scripts/bench_classify.py [--size 512] [--workdir DIR]
 
-Each job runs in its own process and reports its own peak RSS (``ru_maxrss`` from the
-kernel). The I/O floor reads every ``data`` plane and writes the same number of output
-bytes (a real gradient plane and a real opacity plane, stored Z times with the same
-chunks and codec, in the same slab tasks on the same Dask scheduler) with no computation.
+Each job runs in its own process and reports its own peak RSS (``VmHWM`` from
+``/proc/self/status``: the kernel's high-water mark of that process alone; ``ru_maxrss``
+would include the memory of the process it was started from). The I/O floor reads every
+``data`` plane and writes the same number of output bytes (a real gradient plane and a
+real opacity plane, stored Z times with the same chunks and codec, in the same slab
+tasks on the same Dask scheduler) with no computation.
 """
 
 from __future__ import annotations
@@ -20,18 +22,24 @@ import tempfile
 import time
 from pathlib import Path
 
-JOB_CLASSIFY = """
-import json, resource, sys, time
+PEAK = """
+def peak_kib():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1])
+"""
+
+JOB_CLASSIFY = PEAK + """
+import json, sys, time
 from holostream.raycast.derive import classify, ClassifyParams
 t = time.perf_counter()
 r = classify(sys.argv[1], ClassifyParams(), progress=False)
 dt = time.perf_counter() - t
-print(json.dumps({"seconds": dt, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                  / 1024, "g_ref": r.g_ref}))
+print(json.dumps({"seconds": dt, "peak_mib": peak_kib() / 1024, "g_ref": r.g_ref}))
 """
 
-JOB_IO = """
-import json, resource, sys, time
+JOB_IO = PEAK + """
+import json, sys, time
 import dask, numpy as np, zarr
 from holostream.raycast.derive import plan_slabs
 from holostream.store.volume import open_volume, blosc
@@ -59,8 +67,7 @@ t = time.perf_counter()
 dask.compute([dask.delayed(task)(k0, k1) for k0, k1 in plan_slabs(nz, ny * nx)],
              scheduler="threads")
 dt = time.perf_counter() - t
-print(json.dumps({"seconds": dt, "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                  / 1024}))
+print(json.dumps({"seconds": dt, "peak_mib": peak_kib() / 1024}))
 """
 
 

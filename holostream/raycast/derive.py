@@ -121,7 +121,7 @@ F16_MAX = float(np.finfo(np.float16).max)
 SLAB_BYTES_PER_VOXEL = 28
 
 
-def slab_size(plane_voxels: int, budget: int = 16 << 20, memory_limit: int | None = None,
+def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None = None,
               threads: int = 2, halo: int = 1) -> int:
     """Planes per slab task so one task's working set stays near ``budget`` bytes (and
     ``threads`` of them, with their halos, within ``memory_limit``)."""
@@ -141,7 +141,7 @@ def slab_size(plane_voxels: int, budget: int = 16 << 20, memory_limit: int | Non
     return int(np.clip(budget // per_plane, 1, 32))
 
 
-def plan_slabs(nz: int, plane_voxels: int, budget: int = 16 << 20, *,
+def plan_slabs(nz: int, plane_voxels: int, budget: int = 8 << 20, *,
                size: int | None = None) -> list[tuple[int, int]]:
     """Split ``nz`` planes into slabs of consecutive planes, one task each (``size``
     planes, or as many as fit ``budget`` at ~28 bytes a voxel)."""
