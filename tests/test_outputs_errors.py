@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -167,3 +168,39 @@ def test_hooks_into_the_main_cli(store: Path, tmp_path: Path,
     assert main_cli.main(["export", str(store), "--format", "png", "-o", str(tmp_path / "v")]) \
         == 2
     assert "output exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("fmt, out, flags, message", [
+    ("png", "o", ["--resize", "16384x16384"],
+     "--resize 16384x16384 is 268435456 pixels, over the limit of 67108864 (2^26)"),
+    ("png", "o", ["--pad", "16384x8192"], "over the limit of 67108864 (2^26)"),
+    ("gif", "o.gif", ["--pad", "8192x8192", "--resize", "8192x8191"],
+     "needs about 2.4 GiB to process one view, over the limit of 2 GiB"),
+    ("quilt", "q.png", ["--resize", "8000x4000", "--columns", "2", "--rows", "2"],
+     "the quilt (16000x8000) is 128000000 pixels, over the limit of 67108864 (2^26)"),
+    ("sheet", "s.png", ["--tile-width", "5000", "--columns", "3"],
+     "the contact sheet (15024x7192) is 108052608 pixels, over the limit of 67108864"),
+    ("hogel", "h", ["--resize", "16384x16384"], "over the limit of 67108864 (2^26)"),
+])
+def test_total_size_is_bounded(store: Path, tmp_path: Path, fmt: str, out: str,
+                               flags: list[str], message: str,
+                               capsys: pytest.CaptureFixture) -> None:
+    start = time.monotonic()
+    code, err = run(["export", str(store), "--format", fmt, "-o", str(tmp_path / out), *flags],
+                    capsys)
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert message in err
+    assert time.monotonic() - start < 5  # refused before any work
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_padding_to_an_aspect_is_bounded() -> None:
+    from holostream.errors import ParameterError
+    from holostream.outputs.postprocess import PostParams, output_size, view_memory
+
+    with pytest.raises(ParameterError, match=r"gives 16384x8192, which is 134217728 pixels, "
+                       r"over the limit of 67108864 \(2\^26\)"):
+        output_size(PostParams(pad_aspect=2.0), 8192, 8192)
+    # the estimate counts what is kept at once: the read frame, padded, resized, output
+    post = PostParams(pad_size=(200, 100), resize=(50, 40))
+    assert view_memory(post, 80, 100) == 32 * 8000 + 12 * 20000 + 12 * 2000 + 15 * 2000

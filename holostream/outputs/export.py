@@ -20,7 +20,7 @@ from typing import Any
 from holostream.errors import ParameterError
 from holostream.outputs.animate import write_gif, write_mp4
 from holostream.outputs.hogel import DEFAULT_MEMORY, write_hogels
-from holostream.outputs.postprocess import PostParams
+from holostream.outputs.postprocess import PostParams, output_size
 from holostream.outputs.quilt import write_quilt
 from holostream.outputs.sequence import write_separations, write_sequence
 from holostream.outputs.sheet import write_sheet
@@ -48,6 +48,7 @@ def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams 
         post = PostParams(bits=16 if fmt == "tiff" else 8)
     frames, available = open_source(frames_path, allow_partial)
     chosen = parse_views(views, available, frames.views)
+    output_size(post, *frames.shape[1:])  # size and memory bounds before any output
     common: dict[str, Any] = {"overwrite": overwrite, "progress": progress}
     if fmt == "png":
         return write_sequence(frames, chosen, out, post, "png", **common)

@@ -32,7 +32,13 @@ import numpy as np
 from holostream.errors import ParameterError
 from holostream.outputs.images import write_image
 from holostream.outputs.output import MANIFEST, OutputDir, manifest, write_manifest
-from holostream.outputs.postprocess import MAX_SIDE, PostParams, output_size, render_view
+from holostream.outputs.postprocess import (
+    MAX_SIDE,
+    PostParams,
+    check_area,
+    output_size,
+    render_view,
+)
 from holostream.outputs.sequence import image_suffix
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
@@ -61,6 +67,7 @@ def write_hogels(frames: FrameStore, views: list[int], out: str | Path, post: Po
         raise ParameterError(f"hogel memory must be a positive number of bytes, not {memory!r}")
     _, h, w = frames.shape
     oh, ow = output_size(post, h, w)
+    check_area(n, oh, f"a hogel image ({n}x{oh})")
     dtype = post.dtype
     per_block = min(n, views_per_block(oh, ow, dtype.itemsize, memory))
     blocks = [(i0, min(n, i0 + per_block)) for i0 in range(0, n, per_block)]

@@ -33,6 +33,11 @@ from holostream.store.frames import FrameStore
 
 MAX_SIDE = 16384
 """Largest width or height (pixels) of any output image: beyond it a size is a mistake."""
+MAX_AREA = 2**26
+"""Most pixels of any image made (a view, a padded view, a quilt, a sheet, a hogel image)."""
+MAX_VIEW_BYTES = 2**31
+"""Most working memory (bytes, estimated by :func:`view_memory`) to process one view."""
+_CHUNK = 2**20
 
 FILTERS = {
     "nearest": Image.Resampling.NEAREST,
@@ -63,7 +68,15 @@ def check_size(size: Sequence[Any], what: str) -> tuple[int, int]:
             raise ParameterError(f"{what} {int(values[0])}x{int(values[1])} is outside "
                                  f"1..{MAX_SIDE} pixels a side")
         out.append(int(v))
+    check_area(out[0], out[1], f"{what} {out[0]}x{out[1]}")
     return out[0], out[1]
+
+
+def check_area(width: int, height: int, what: str) -> None:
+    """Refuse an image of more than :data:`MAX_AREA` pixels (``what`` names it)."""
+    if width * height > MAX_AREA:
+        raise ParameterError(f"{what} is {width * height} pixels, over the limit of "
+                             f"{MAX_AREA} (2^{MAX_AREA.bit_length() - 1})")
 
 
 def parse_size(text: str, what: str) -> tuple[int, int]:
@@ -210,11 +223,32 @@ def background_of(frames: FrameStore, post: PostParams) -> tuple[float, float, f
 
 
 def output_size(post: PostParams, height: int, width: int) -> tuple[int, int]:
-    """``(H, W)`` of an output image made from an ``height × width`` frame."""
+    """``(H, W)`` of an output image made from an ``height × width`` frame, checked against
+    :data:`MAX_AREA` and :data:`MAX_VIEW_BYTES`."""
     h, w = padded_size(post, height, width)
     if post.resize is not None:
         w, h = post.resize
+    need = view_memory(post, height, width)
+    if need > MAX_VIEW_BYTES:
+        raise ParameterError(f"making {w}x{h} images from {width}x{height} frames needs about "
+                             f"{need / 2**30:.1f} GiB to process one view, over the limit of "
+                             f"{MAX_VIEW_BYTES / 2**30:g} GiB; choose a smaller --pad or "
+                             "--resize")
     return h, w
+
+
+def view_memory(post: PostParams, height: int, width: int) -> int:
+    """Estimated peak bytes to post-process one ``height × width`` view (a bound: the
+    frame read and flattened, the padded and resized float images, the tone-mapped copy
+    and the quantised output)."""
+    ph, pw = padded_size(post, height, width)
+    oh, ow = (ph, pw) if post.resize is None else post.resize[::-1]
+    need = 32 * height * width + 12 * oh * ow + 3 * post.dtype.itemsize * oh * ow
+    if (ph, pw) != (height, width):
+        need += 12 * ph * pw
+    if (oh, ow) != (ph, pw):
+        need += 12 * oh * ow
+    return need
 
 
 def padded_size(post: PostParams, height: int, width: int) -> tuple[int, int]:
@@ -233,6 +267,8 @@ def padded_size(post: PostParams, height: int, width: int) -> tuple[int, int]:
         if max(h, w) > MAX_SIDE:
             raise ParameterError(f"padding {width}x{height} to aspect {post.pad_aspect:g} "
                                  f"gives {w}x{h}, over {MAX_SIDE} pixels a side")
+        check_area(w, h, f"padding {width}x{height} to aspect {post.pad_aspect:g} gives "
+                   f"{w}x{h}, which")
         return h, w
     return height, width
 
@@ -265,32 +301,44 @@ def resize(image: np.ndarray, size: tuple[int, int], filter: str = "bicubic") ->
 
 
 def tone_map(image: np.ndarray, post: PostParams) -> np.ndarray:
-    """Exposure, tone mapping and gamma: linear values → display values in [0, 1]."""
-    x = image.astype(np.float32, copy=True)
-    if post.exposure != 1.0:
-        x *= np.float32(post.exposure)
-    np.maximum(x, 0.0, out=x)
-    if post.tone == "reinhard":
-        x = x / (1.0 + x)
-    else:
-        np.minimum(x, 1.0, out=x)
-    if post.gamma == "srgb":
-        x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    elif post.gamma != 1.0:
-        x = np.power(x, np.float32(1.0 / float(post.gamma)))
-    return np.clip(x, 0.0, 1.0).astype(np.float32, copy=False)
+    """Exposure, tone mapping and gamma: linear values → display values in [0, 1].
+
+    One float32 copy of ``image``, transformed in place a chunk at a time (so temporaries
+    stay small however large the image)."""
+    x = np.array(image, dtype=np.float32, order="C", copy=True)
+    flat = x.reshape(-1)
+    for i in range(0, flat.size, _CHUNK):
+        c = flat[i:i + _CHUNK]
+        if post.exposure != 1.0:
+            c *= np.float32(post.exposure)
+        np.maximum(c, 0.0, out=c)
+        if post.tone == "reinhard":
+            c[...] = c / (1.0 + c)
+        else:
+            np.minimum(c, 1.0, out=c)
+        if post.gamma == "srgb":
+            c[...] = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
+        elif post.gamma != 1.0:
+            np.power(c, np.float32(1.0 / float(post.gamma)), out=c)
+        np.clip(c, 0.0, 1.0, out=c)
+    return x
 
 
 def quantise(image: np.ndarray, bits: int = 8) -> np.ndarray:
-    """Display values in [0, 1] → ``uint8`` or ``uint16`` (rounded, clipped)."""
+    """Display values in [0, 1] → ``uint8`` or ``uint16`` (rounded, clipped), by chunks."""
     top = (1 << bits) - 1
-    q = np.rint(np.clip(image, 0.0, 1.0) * top)
-    return q.astype(np.uint8 if bits == 8 else np.uint16)
+    image = np.ascontiguousarray(image)
+    out = np.empty(image.shape, np.uint8 if bits == 8 else np.uint16)
+    src, dst = image.reshape(-1), out.reshape(-1)
+    for i in range(0, src.size, _CHUNK):
+        dst[i:i + _CHUNK] = np.rint(np.clip(src[i:i + _CHUNK], 0.0, 1.0) * top)
+    return out
 
 
 def finish(flat: np.ndarray, post: PostParams, background: Sequence[float]) -> np.ndarray:
     """Steps 2–5 on a flattened frame (H, W, 3): display values in [0, 1], float32."""
     h, w = flat.shape[:2]
+    output_size(post, h, w)  # the size and memory bounds, before any allocation
     image = pad(flat.astype(np.float32, copy=False), padded_size(post, h, w), background)
     if post.resize is not None:
         image = resize(image, post.resize, post.filter)

@@ -23,7 +23,13 @@ import numpy as np
 from holostream.errors import ParameterError
 from holostream.outputs.images import check_suffix, write_image
 from holostream.outputs.output import OutputFile, manifest, write_manifest
-from holostream.outputs.postprocess import MAX_SIDE, PostParams, output_size, render_view
+from holostream.outputs.postprocess import (
+    MAX_SIDE,
+    PostParams,
+    check_area,
+    output_size,
+    render_view,
+)
 from holostream.outputs.source import evenly
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
@@ -89,6 +95,7 @@ def write_quilt(frames: FrameStore, views: list[int], out: str | Path, post: Pos
     if th * rows > MAX_SIDE or tw * columns > MAX_SIDE:
         raise ParameterError(f"the quilt would be {tw * columns}x{th * rows} pixels "
                              f"(over {MAX_SIDE}); resize the tiles (--resize)")
+    check_area(tw * columns, th * rows, f"the quilt ({tw * columns}x{th * rows})")
     out = check_suffix(out, (".png", ".tif", ".tiff"), "quilt")
     if out.suffix.lower() == ".png" and post.bits == 16:
         raise ParameterError("a 16-bit quilt needs a .tif output (or --bits 8)")

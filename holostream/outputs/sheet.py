@@ -16,7 +16,13 @@ from PIL import Image, ImageDraw, ImageFont
 from holostream.errors import ParameterError
 from holostream.outputs.images import check_suffix, write_image
 from holostream.outputs.output import OutputFile, manifest, write_manifest
-from holostream.outputs.postprocess import MAX_SIDE, PostParams, output_size, render_view
+from holostream.outputs.postprocess import (
+    MAX_SIDE,
+    PostParams,
+    check_area,
+    output_size,
+    render_view,
+)
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
 
@@ -45,6 +51,7 @@ def write_sheet(frames: FrameStore, views: list[int], out: str | Path, post: Pos
     if max(sw, sh) > MAX_SIDE:
         raise ParameterError(f"the contact sheet would be {sw}x{sh} pixels (over {MAX_SIDE}); "
                              "choose fewer views or a smaller --tile-width")
+    check_area(sw, sh, f"the contact sheet ({sw}x{sh})")
     target = OutputFile(out, overwrite)
     sheet = Image.new("RGB", (sw, sh), SHEET_BG)
     draw = ImageDraw.Draw(sheet)
