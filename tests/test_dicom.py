@@ -10,8 +10,11 @@ import pydicom
 import pytest
 from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.uid import (
+    DeflatedExplicitVRLittleEndian,
     ExplicitVRLittleEndian,
     JPEG2000Lossless,
+    JPEGBaseline8Bit,
+    JPEGLSLossless,
     MRImageStorage,
     RLELossless,
     generate_uid,
@@ -269,6 +272,82 @@ def test_compressed_copy_decodes_identically(tmp_path: Path, syntax: str) -> Non
         ds.save_as(tmp_path / "packed" / f.name)
     a, b = opened(tmp_path / "plain"), opened(tmp_path / "packed")
     assert b.provenance.params["transfer_syntax"] == [str(syntax)]
+    for k in range(3):
+        np.testing.assert_array_equal(a.read_plane(k), b.read_plane(k))
+
+
+def test_deflated_pacsman_slices(shared_data: Path, tmp_path: Path) -> None:
+    """Deflated Explicit VR Little Endian: offsets lie inside the deflated stream, so the
+    pixels are decoded from the whole dataset; they equal the uncompressed originals."""
+    src = shared_data / "dicom-pacsman"
+    for k in range(4):
+        ds = pydicom.dcmread(src / f"slice{k}.dcm")
+        ds.file_meta.TransferSyntaxUID = DeflatedExplicitVRLittleEndian
+        ds.save_as(tmp_path / f"slice{k}.dcm", enforce_file_format=True)
+    with opened(tmp_path) as packed:
+        assert packed.provenance.params["transfer_syntax"] == [
+            str(DeflatedExplicitVRLittleEndian)]
+        assert packed.shape == (4, 128, 128)
+        for k in range(4):
+            want = pydicom.dcmread(src / f"slice{k}.dcm").pixel_array
+            np.testing.assert_array_equal(packed.read_plane(k), want)
+
+
+def _pacsman_8bit(shared_data: Path, tmp_path: Path, n: int = 3) -> list[Path]:
+    """Three pacsman slices as 8-bit MONOCHROME2 (0, 100, 200) with smooth edges."""
+    out = []
+    for k in range(n):
+        ds = pydicom.dcmread(shared_data / "dicom-pacsman" / f"slice{k + 60}.dcm")
+        arr = (ds.pixel_array.astype(np.int32) * 100).clip(0, 255).astype(np.uint8)
+        ds.set_pixel_data(arr, "MONOCHROME2", 8)
+        ds.RescaleSlope, ds.RescaleIntercept = 1, 0
+        path = tmp_path / "plain" / f"slice{k}.dcm"
+        path.parent.mkdir(exist_ok=True)
+        ds.save_as(path, enforce_file_format=True)
+        out.append(path)
+    return out
+
+
+def test_jpeg_baseline_round_trip(shared_data: Path, tmp_path: Path) -> None:
+    """JPEG Baseline (Process 1), encoded here with Pillow and decoded by the reader
+    (pylibjpeg-libjpeg): equal to Pillow's own decoding within 1 and near the input."""
+    import io
+
+    from PIL import Image
+    from pydicom.encaps import encapsulate
+
+    plain = _pacsman_8bit(shared_data, tmp_path)
+    (tmp_path / "jpeg").mkdir()
+    pillow = []
+    for f in plain:
+        ds = pydicom.dcmread(f)
+        buf = io.BytesIO()
+        Image.fromarray(ds.pixel_array).save(buf, "JPEG", quality=95)
+        pillow.append(np.asarray(Image.open(io.BytesIO(buf.getvalue()))).astype(int))
+        ds.PixelData = encapsulate([buf.getvalue()])
+        ds["PixelData"].VR = "OB"
+        ds.file_meta.TransferSyntaxUID = JPEGBaseline8Bit
+        ds.save_as(tmp_path / "jpeg" / f.name, enforce_file_format=True)
+    a, b = opened(tmp_path / "plain"), opened(tmp_path / "jpeg")
+    assert b.provenance.params["transfer_syntax"] == [str(JPEGBaseline8Bit)]
+    assert b.dtype == np.uint8
+    for k in range(3):
+        got = b.read_plane(k).astype(int)
+        assert np.abs(got - pillow[k]).max() <= 1
+        assert np.abs(got - a.read_plane(k).astype(int)).mean() < 2
+
+
+def test_jpeg_ls_lossless_round_trip(shared_data: Path, tmp_path: Path) -> None:
+    """JPEG-LS Lossless decodes to the input exactly (pydicom's encoder needs pyjpegls)."""
+    pytest.importorskip("jpeg_ls", reason="no JPEG-LS encoder (pyjpegls) installed")
+    plain = _pacsman_8bit(shared_data, tmp_path)
+    (tmp_path / "jls").mkdir()
+    for f in plain:
+        ds = pydicom.dcmread(f)
+        ds.compress(JPEGLSLossless)
+        ds.save_as(tmp_path / "jls" / f.name)
+    a, b = opened(tmp_path / "plain"), opened(tmp_path / "jls")
+    assert b.provenance.params["transfer_syntax"] == [str(JPEGLSLossless)]
     for k in range(3):
         np.testing.assert_array_equal(a.read_plane(k), b.read_plane(k))
 

@@ -27,7 +27,7 @@ import numpy as np
 import pydicom
 from pydicom.dataset import Dataset
 from pydicom.errors import InvalidDicomError
-from pydicom.pixels import apply_modality_lut, as_pixel_options, get_decoder, pixel_array
+from pydicom.pixels import apply_modality_lut, as_pixel_options, get_decoder
 from pydicom.uid import (
     UID,
     DeflatedExplicitVRLittleEndian,
@@ -537,20 +537,35 @@ def _output_dtype(planes: list[_Plane]) -> np.dtype:
 
 
 def _decode(f: _File, frame: int | None) -> np.ndarray:
-    """One frame of ``f``'s pixel data, decoded by pydicom from the file on disk."""
-    try:
-        if f.ts == DeflatedExplicitVRLittleEndian:
-            arr = pixel_array(f.path, index=frame)
-        else:
+    """One frame of ``f``'s pixel data, decoded by pydicom from the file on disk.
+
+    The pixel data is decoded straight from its offset in the file; a deflated file
+    (whose offsets are inside the compressed stream), or one that the direct path
+    cannot decode, is read whole as a dataset and decoded from that."""
+    first: Exception | None = None
+    if f.ts != DeflatedExplicitVRLittleEndian:
+        try:
             with f.path.open("rb") as fh:
                 fh.seek(f.value_tell)
                 arr, _ = get_decoder(f.ts).as_array(fh, index=frame, **f.opts)
+            return arr
+        except Exception as exc:
+            first = exc
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ds = pydicom.dcmread(f.path)
+            arr, _ = get_decoder(f.ts).as_array(ds, index=frame, raw=True)
+        return arr
     except Exception as exc:
-        text = " ".join(str(exc).split())
-        text = text if len(text) <= 200 else text[:199] + "…"
-        raise InputError(f"cannot decode pixel data ({f.ts.name}): {type(exc).__name__}: "
-                         f"{text}", f.path) from None
-    return arr
+        raise _decode_error(f, first or exc) from None
+
+
+def _decode_error(f: _File, exc: Exception) -> InputError:
+    text = " ".join(str(exc).split())
+    text = text if len(text) <= 200 else text[:199] + "…"
+    return InputError(f"cannot decode pixel data ({f.ts.name}): {type(exc).__name__}: "
+                      f"{text}", f.path)
 
 
 def _params(series: list[_File], planes: list[_Plane], dtype: np.dtype, ordering: str,
