@@ -135,3 +135,23 @@ def test_smc100_home_move_errors_and_following_error(sims):
     st.close()
     homes = [e["address"] for e in sim.events("home")]
     assert sorted(homes) == [1, 2]
+
+
+def test_grbl_homes_at_every_connect_and_refuses_an_unreferenced_stage(sims, caplog):
+    sim = sims("grbl", *GRBL_FAST)
+    c = grbl(sim)
+    c.move_to({"x": -10.0, "y": -10.0})
+    c.close()
+    c = grbl(sim)  # the controller is Idle, not in Alarm: it is homed all the same
+    assert [e["event"] for e in sim.events() if e["event"] in ("home", "move")] == \
+        ["home", "move", "home"]
+    c.close()
+    no_homing = sims("grbl", *GRBL_FAST, "--set", "22=0")
+    with pytest.raises(HardwareError, match=r"homing is disabled \(\$22=0\).*"
+                       r"grbl_home = \"never\""):
+        grbl(no_homing)
+    c = grbl(no_homing, home="never")  # the operator referenced it by hand
+    assert "taken as referenced by hand" in caplog.text
+    assert c.position() == {"x": 0.0, "y": 0.0}
+    assert not no_homing.events("home")
+    c.close()

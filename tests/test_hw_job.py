@@ -85,8 +85,9 @@ def test_full_rainbow_job(tmp_path, frames100):
 
 
 # (simulator, fault, stage, shutter, fault hits an exposure in progress): every fault
-# kind once at least, on each device (error replies and garbled queries are also
-# covered driver by driver in test_hw_devices)
+# kind on every device (a garbled or lost *query* is asked again, so those faults hit
+# commands or the never-repeated SMC100 TE); a fault in the SC10's set-up (open=,
+# open?, ens?) comes before the shutter could open: an ordinary fault, no decision
 FAULTS = {
     "grbl-noreply": ("grbl", "noreply@^M8$#4", "grbl", "grbl", True),
     "grbl-delay": ("grbl", "delay:0.6@^G90 G0#5", "grbl", "grbl", False),
@@ -94,9 +95,20 @@ FAULTS = {
     "grbl-alarm": ("grbl", r"alarm@^G4 P\d*\.\d#5", "grbl", "grbl", True),
     "grbl-disconnect": ("grbl", r"disconnect:0.2@^G4 P\d*\.\d#4", "grbl", "grbl", True),
     "sc10-error": ("sc10", "error@^ens$#2", "smc100", "sc10", True),
-    "sc10-disconnect": ("sc10", r"disconnect:0.2@^open\?$#2", "smc100", "sc10", True),
+    "sc10-disconnect": ("sc10", "disconnect:0.2@^ens$#2", "smc100", "sc10", True),
+    "sc10-setup-disconnect": ("sc10", r"disconnect:0.2@^open\?$#2", "smc100", "sc10", False),
     "smc100-alarm": ("smc100", "alarm@^1PA#4", "smc100", "sc10", False),
     "smc100-delay": ("smc100", r"delay:0.6@^2TE$#3", "smc100", "sc10", False),
+    "grbl-error": ("grbl", "error@^G90 G0#3", "grbl", "grbl", False),
+    "sc10-noreply": ("sc10", "noreply@^ens$#2", "smc100", "sc10", True),
+    "sc10-delay": ("sc10", "delay:0.6@^open=#2", "smc100", "sc10", False),  # set-up
+    "sc10-setup-noreply": ("sc10", "noreply@^open=#2", "smc100", "sc10", False),
+    "sc10-garble": ("sc10", "garble@^ens$#2", "smc100", "sc10", True),
+    "sc10-alarm": ("sc10", "alarm:0.3@^ens$#3", "smc100", "sc10", True),
+    "smc100-noreply": ("smc100", "noreply@^1PA#3", "smc100", "sc10", False),
+    "smc100-garble": ("smc100", "garble@^2TE$#4", "smc100", "sc10", False),
+    "smc100-error": ("smc100", "error:G@^2PA#2", "smc100", "sc10", False),
+    "smc100-disconnect": ("smc100", "disconnect:0.2@^1PA#3", "smc100", "sc10", False),
 }
 
 
@@ -128,6 +140,11 @@ def test_fault_stops_safely_and_resume_completes(tmp_path, frames4, case):
         assert run_expose(frames4.path, sp.printer_path, journal=journal, resume=True,
                           progress=False, **decision) == 0
         assert_plate_exposed_once(sp, frames4)
+        if sim == stage:  # restarted = power-cycled: the resumed job referenced it again
+            events = sp.sims[sim].events()
+            ready = max(i for i, e in enumerate(events) if e["event"] == "ready")
+            kinds = [e["event"] for e in events[ready:] if e["event"] in ("home", "move")]
+            assert kinds and kinds[0] == "home", kinds
     assert Journal.open(journal).state().complete
 
 

@@ -185,3 +185,60 @@ def test_resume_refuses_a_journal_of_another_plan(tmp_path, frames100, capsys):
     assert not (tmp_path / "new.jsonl").exists()
     assert run_expose(frames100.path, None, (), journal=tmp_path / "new.jsonl") == 2
     assert "no serial port for grbl" in capsys.readouterr().err
+
+
+def test_shutter_limits_are_checked_when_planning(tmp_path, frames100, capsys):
+    doc = default_printer().to_dict()
+    doc["devices"].update(stage="smc100", shutter="sc10")
+    doc["calibration"]["exposure"]["green"] = 1000.0  # the SC10 opens for 999.999 s at most
+    path = tmp_path / "sc10.toml"
+    path.write_text(to_toml(doc))
+    from holostream.hw.printer import load_printer
+
+    with pytest.raises(ParameterError, match=r"exposure 101 \(green band, view 99\) is "
+                       r"1000 s, outside what the sc10 shutter can time \(0.001..999.999 s\)"):
+        make_plan(frames100, load_printer(path))
+    assert run_expose(frames100.path, path, dry_run=True) == 2
+    assert "outside what the sc10 shutter can time" in capsys.readouterr().err
+
+
+def test_a_calibration_file_is_merged_over_the_printers(tmp_path, frames100, capsys):
+    doc = default_printer().to_dict()
+    doc["calibration"] = {"exposure": {"red": 0.5, "green": 0.6, "blue": 0.7},
+                          "settle": 0.25, "view_scale": [2.0] * 100}
+    printer = tmp_path / "p.toml"
+    printer.write_text(to_toml(doc))
+    cal = tmp_path / "cal.toml"
+    cal.write_text("[calibration]\nexposure = {green = 0.8}\n")
+    from holostream.hw.printer import load_calibration, load_printer
+
+    merged = load_calibration(cal, load_printer(printer).calibration)
+    assert merged.exposure == {"red": 0.5, "green": 0.8, "blue": 0.7}
+    assert merged.settle == 0.25 and merged.view_scale == (2.0,) * 100
+    assert run_expose(frames100.path, printer, calibration=cal, dry_run=True) == 0
+    out = capsys.readouterr().out
+    assert "1.6 s" in out and "1 s" in out and "1.4 s" in out  # × view_scale 2
+
+
+def test_separation_is_refused_in_rainbow_mode(frames100, capsys):
+    assert run_expose(frames100.path, None, dry_run=True, separation="green") == 2
+    assert "--separation only applies to --mode achromatic" in capsys.readouterr().err
+    assert run_expose(frames100.path, None, dry_run=True, mode="achromatic",
+                      separation="green") == 0
+
+
+def test_an_interrupted_render_is_named_incomplete(tmp_path, capsys):
+    from holostream.store.frames import partial_frames_path
+
+    final = tmp_path / "frames.zarr"
+    tasks = [{"name": f"t{v}", "v0": v, "v1": v + 1, "y0": 0, "y1": 8} for v in range(4)]
+    writer = FrameWriter(final, 4, 8, 8, band=8, attrs={"render_key": "k", "tasks": tasks})
+    colour = np.zeros((1, 8, 8, 3), np.float32)
+    for v in (0, 2):
+        writer.write(slice(v, v + 1), slice(0, 8), colour, colour[..., 0])
+    writer.mark_done(["t0", "t2"])
+    assert not final.exists() and partial_frames_path(final).exists()
+    assert run_expose(final, None, dry_run=True) == 2
+    err = capsys.readouterr().err
+    assert "the render is incomplete: views 1, 3 (2 of 4) are missing" in err, err
+    assert "no such" not in err

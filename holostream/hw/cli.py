@@ -13,8 +13,12 @@ import shlex
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from holostream.errors import HolostreamError
+from holostream.errors import HolostreamError, ParameterError, StoreError
+
+if TYPE_CHECKING:
+    from holostream.store.frames import FrameStore
 
 log = logging.getLogger("holostream.hw")
 
@@ -48,11 +52,13 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                ports: Mapping[str, str] | Sequence[str] = (), *, dry_run: bool = False,
                resume: bool = False, assume_exposed: bool = False, redo_last: bool = False,
                journal: str | Path | None = None, mode: str = "rainbow",
-               separation: str = "red", calibration: str | Path | None = None,
+               separation: str | None = None, calibration: str | Path | None = None,
                display_dir: str | Path | None = None, serpentine: bool = True,
                progress: bool = True) -> int:
     """``holostream expose``: plan, check, and (unless ``dry_run``) run the exposure job.
 
+    ``separation`` (achromatic mode only; default red) is refused in rainbow mode.
+    ``calibration`` is merged over the printer's ``[calibration]``.
     Returns the exit code: 0 done, 2 bad input, 3 a device fault (the job stopped safely),
     4 an interrupted exposure needs ``assume_exposed`` or ``redo_last``. Errors are
     printed as one line on stderr.
@@ -62,14 +68,16 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     from holostream.hw.plan import make_plan
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
-    from holostream.store.frames import FrameStore
 
     job: ExposureJob | None = None
     try:
+        if separation is not None and mode != "achromatic":
+            raise ParameterError(f"--separation only applies to --mode achromatic (the "
+                                 f"{mode} mode exposes every band's own separation)")
         printer = load_printer(printer_toml)
-        cal = load_calibration(calibration) if calibration else None
-        store = FrameStore(frames)
-        plan = make_plan(store, printer, cal, mode=mode, separation=separation,
+        cal = load_calibration(calibration, printer.calibration) if calibration else None
+        store = open_frames(frames)
+        plan = make_plan(store, printer, cal, mode=mode, separation=separation or "red",
                          serpentine=serpentine)
         plan.check_travel()
         journal_path = Path(journal) if journal else default_journal(frames, mode)
@@ -94,8 +102,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
         if display_dir is None:
             display_dir = printer.devices.display_dir or (
                 journal_path.parent / (journal_path.stem + ".display"))
-        extra = ["--mode", mode] + (["--separation", separation] if mode == "achromatic"
-                                    else [])
+        extra = ["--mode", mode] + (["--separation", separation] if separation else [])
         if calibration:
             extra += ["--calibration", str(calibration)]
         job = ExposureJob(plan, store, journal_path,
@@ -124,6 +131,29 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
             what = "interrupted before the job started; no device was touched"
         print(f"holostream: {what}", file=sys.stderr)
         return 130
+
+
+def open_frames(path: str | Path) -> FrameStore:
+    """The frame store at ``path``; an interrupted render is refused naming its missing
+    views (rather than as "no such frames store")."""
+    from holostream.store.frames import FrameStore, partial_frames_path
+
+    if not Path(path).exists() and partial_frames_path(path).exists():
+        try:
+            partial = FrameStore(path, allow_partial=True)
+            missing = partial.missing_views()
+            total = partial.views
+        except (HolostreamError, OSError, ValueError, KeyError):
+            missing, total = [], 0
+        if missing:
+            shown = ", ".join(str(v) for v in missing[:10]) + (", …" if len(missing) > 10
+                                                               else "")
+            what = f"views {shown} ({len(missing)} of {total}) are missing"
+        else:
+            what = "it was never published"
+        raise StoreError(f"the render is incomplete: {what}; resume the render to finish "
+                         "it before exposing", path)
+    return FrameStore(path)
 
 
 # ---------------------------------------------------------------- argparse
@@ -177,9 +207,10 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
                    help="with --resume: expose an interrupted exposure again")
     e.add_argument("--journal", help="journal file (default FRAMES.MODE.journal.jsonl)")
     e.add_argument("--mode", choices=["rainbow", "achromatic"], default="rainbow")
-    e.add_argument("--separation", choices=["red", "green", "blue"], default="red",
-                   help="achromatic mode: the separation to expose")
-    e.add_argument("--calibration", help="calibration TOML (overrides [calibration])")
+    e.add_argument("--separation", choices=["red", "green", "blue"],
+                   help="achromatic mode only: the separation to expose (default red)")
+    e.add_argument("--calibration",
+                   help="calibration TOML, merged over the printer's [calibration]")
     e.add_argument("--display-dir", help="directory the display program watches")
     e.add_argument("--no-serpentine", action="store_true",
                    help="every band left to right (default: alternate directions)")

@@ -76,6 +76,10 @@ class Shutter(Protocol):
     def quantum(self) -> float:
         """The exposure-time resolution (s): exposures are multiples of it."""
 
+    def prepare(self, seconds: float) -> None:
+        """Set the controller up for an exposure of ``seconds``, shutter still closed (a
+        fault here exposed nothing); :meth:`expose` then only opens it."""
+
     def expose(self, seconds: float) -> float:
         """Open for ``seconds`` (timed by the controller), return when closed again."""
 

@@ -8,9 +8,11 @@ Protocol (gnea/grbl ``doc/markdown/interface.md``, ``commands.md``,
 
 Commands used: ``0x18`` soft reset (at connect, and to stop: it kills coolant and
 spindle at once, even mid-dwell, and halts motion), ``?`` status
-(``<State|MPos:x,y,z|…>``), ``!`` feed hold, ``$$`` settings (``$20`` soft limits,
-``$22`` homing, ``$32`` laser mode, ``$110/$111`` rates, ``$120/$121`` accelerations,
-``$130/$131`` travel), ``$G`` parser state (to confirm ``M9``/``M5``), ``$H`` homing,
+(``<State|MPos:x,y,z|…>``), ``!`` feed hold, ``$$`` settings (``$22`` homing,
+``$32`` laser mode, ``$100/$101`` steps, ``$110/$111`` rates, ``$120/$121`` accelerations,
+``$130/$131`` travel), ``$G`` parser state (to confirm ``M9``/``M5``), ``$H`` homing
+(at every connect: a job only runs on a referenced stage; with homing disabled only if
+``home="never"`` says the operator referenced it by hand),
 ``G90 G0 X… Y…`` moves, ``G4 P0`` to wait for the planner, and the exposure
 ``M8`` / ``G4 P<s>`` / ``M9`` (flood output as the shutter line) or ``G1 M3 S<power>`` /
 ``G4 P<s>`` / ``M5 G0`` (laser mode), sent together so the controller times the dwell.
@@ -81,14 +83,16 @@ class GrblController:
     axes = ("x", "y")
 
     def __init__(self, link: SerialLink, *, output: str = "flood", power: float = 1000.0,
-                 dwell_step: float = 0.05, home: bool = True, timeout: float = 1.0,
+                 dwell_step: float = 0.05, home: bool | str = "always", timeout: float = 1.0,
                  home_timeout: float = 120.0) -> None:
         if output not in ("flood", "laser"):
             raise ValueError(output)
         self.link = link
         self.output, self.power = output, power
         self.dwell_step = dwell_step
-        self.home_enabled = home
+        self.home_mode = "always" if home is True else "never" if home is False else home
+        if self.home_mode not in ("always", "never"):
+            raise ValueError(home)
         self.timeout, self.home_timeout = timeout, home_timeout
         self.settings: dict[int, float] = {}
         self.connected = False
@@ -189,7 +193,7 @@ class GrblController:
         if not self.link.is_open:
             self.link.open()
         self.link.drain(0.02, 0.5)
-        after = self.reset()
+        self.reset()
         self.settings = {}
         for line in self.command("$$"):
             m = re.fullmatch(r"\$(\d+)=([-+]?[\d.]+)", line)
@@ -201,13 +205,18 @@ class GrblController:
         if not self.is_closed():
             raise HardwareError("GRBL: the shutter output is still on after a reset")
         state = self.status().state
-        if state.startswith("Alarm") or any("'$H'" in s for s in after):
-            if not self.settings.get(22):
-                raise DeviceAlarm("GRBL is in alarm and homing is disabled: check the "
-                                  "machine, then unlock it ($X) by hand")
-            if not self.home_enabled:
-                raise DeviceAlarm("GRBL needs homing ($H) and grbl_home is off")
-            self.home()
+        if self.home_mode == "never":
+            if state.startswith("Alarm"):
+                raise DeviceAlarm("GRBL is in alarm and grbl_home is \"never\": reference "
+                                  "the stage and unlock it ($X) by hand")
+            log.warning("GRBL: not homing (grbl_home = \"never\"): the stage is taken as "
+                        "referenced by hand, its positions as absolute")
+        elif not self.settings.get(22):
+            raise HardwareError("GRBL: homing is disabled ($22=0), so the stage position is "
+                                "not referenced: enable homing ($22=1), or set [devices] "
+                                "grbl_home = \"never\" if you reference the stage by hand")
+        else:
+            self.home()  # every job starts referenced (a power cycle loses the position)
         self.connected = True
 
     def home(self) -> None:
@@ -261,6 +270,9 @@ class GrblController:
 
     def quantum(self) -> float:
         return self.dwell_step
+
+    def prepare(self, seconds: float) -> None:
+        """Nothing to set up: the dwell is part of the exposure's own lines."""
 
     def expose(self, seconds: float) -> float:
         steps = max(1, math.ceil(seconds / self.dwell_step - 1e-6))

@@ -11,7 +11,8 @@ Modes:
 
 Exposure times come from the calibration (per separation, times the optional per-view
 scale) and are rounded up to the shutter's resolution (GRBL dwells are multiples of its
-``DWELL_TIME_STEP``). Stage targets are rounded to whole steps. The plan's
+``DWELL_TIME_STEP``); a time the shutter cannot give (an SC10 opens for 999.999 s at
+most) refuses the plan, dry run included. Stage targets are rounded to whole steps. The plan's
 :meth:`~ExposurePlan.digest` names everything that decides what lands on the plate; a
 journal is only ever resumed with the plan it was started with.
 """
@@ -241,6 +242,13 @@ def make_plan(frames: FrameStore, printer: Printer, calibration: Calibration | N
                 slit=float(slits[v]), height=band.centre,
                 target={"x": sx.to_stage(float(slits[v])), "y": sy.to_stage(band.centre)},
                 seconds=seconds, settle=cal.settle))
+    low, high = printer.devices.exposure_limits()
+    for e in exposures:
+        if not low - 1e-9 <= e.seconds <= high + 1e-9:
+            raise ParameterError(
+                f"exposure {e.index + 1} ({e.label()}) is {e.seconds:g} s, outside what the "
+                f"{printer.devices.shutter} shutter can time ({low:g}..{high:g} s); change "
+                "the calibration (exposure, view_scale)")
     if rounded:
         notes.append(f"{rounded} exposure time(s) rounded up to the shutter's "
                      f"{quantum * 1000:g} ms resolution")

@@ -166,7 +166,10 @@ class Devices:
     ``grbl_output`` is the shutter line on a GRBL controller: ``flood`` (the M8/M9
     coolant output, a plain digital output) or ``laser`` (M3 S… / M5 with ``$32=1``).
     ``grbl_dwell_step`` is the controller's dwell resolution (GRBL 1.1 ``DWELL_TIME_STEP``,
-    50 ms by default): exposures timed by G4 are multiples of it.
+    50 ms by default): exposures timed by G4 are multiples of it. ``grbl_home``:
+    ``"always"`` (or true; the default) homes (``$H``) at every job start and refuses a
+    controller with homing disabled (``$22=0``); ``"never"``: the operator references the
+    stage by hand, positions are taken as absolute (a warning at every job start).
     """
 
     stage: str = "grbl"
@@ -178,7 +181,7 @@ class Devices:
     grbl_output: str = "flood"
     grbl_power: float = 1000.0
     grbl_dwell_step: float = 0.05
-    grbl_home: bool = True
+    grbl_home: bool | str = "always"
     smc100_addresses: Mapping[str, int] = field(default_factory=lambda: {"x": 1, "y": 2})
     smc100_home: bool = True
     display_dir: str = ""
@@ -192,6 +195,13 @@ class Devices:
             if getattr(self, name) not in kinds:
                 raise ParameterError(f"devices.{name} must be one of {', '.join(kinds)}, "
                                      f"not {getattr(self, name)!r}")
+        home = "always" if self.grbl_home is True else self.grbl_home
+        if home not in ("always", "never"):
+            raise ParameterError(
+                f"devices.grbl_home must be \"always\" (home at every job start) or "
+                f"\"never\" (the operator references the stage by hand), not "
+                f"{self.grbl_home!r}")
+        object.__setattr__(self, "grbl_home", home)
         if self.grbl_output not in ("flood", "laser"):
             raise ParameterError(f"devices.grbl_output must be flood or laser, "
                                  f"not {self.grbl_output!r}")
@@ -217,6 +227,13 @@ class Devices:
     def exposure_quantum(self) -> float:
         """Exposure-time resolution of the shutter in use (s)."""
         return self.grbl_dwell_step if self.shutter == "grbl" else 0.001
+
+    def exposure_limits(self) -> tuple[float, float]:
+        """Shortest and longest exposure (s) the shutter in use can time: an SC10 opens
+        for 1..999999 ms (``open=``); a GRBL dwell is at least one dwell step."""
+        if self.shutter == "sc10":
+            return 0.001, 999.999
+        return self.grbl_dwell_step, math.inf
 
 
 @dataclass(frozen=True)
@@ -370,11 +387,23 @@ def load_printer(path: str | Path | None) -> Printer:
         raise ParameterError(str(exc), path) from None
 
 
-def load_calibration(path: str | Path) -> Calibration:
-    """A calibration file: a ``[calibration]`` table, or the keys at top level."""
+def load_calibration(path: str | Path, base: Calibration | None = None) -> Calibration:
+    """A calibration file (a ``[calibration]`` table, or the keys at top level) merged
+    over ``base`` (the printer's): keys it does not give keep ``base``'s values, and its
+    ``exposure`` times replace only the separations it names."""
     doc = load_toml(path, "calibration")
+    values = dict(doc.get("calibration", doc))
+    if base is not None:
+        merged: dict[str, Any] = {"exposure": dict(base.exposure), "settle": base.settle,
+                                  "view_scale": list(base.view_scale)}
+        exposure = values.pop("exposure", {})
+        if not isinstance(exposure, Mapping):
+            raise ParameterError("calibration.exposure must be a table of times", path)
+        merged["exposure"].update(exposure)
+        merged.update(values)
+        values = merged
     try:
-        return Calibration.from_dict(doc.get("calibration", doc))
+        return Calibration.from_dict(values)
     except ParameterError as exc:
         raise ParameterError(str(exc), path) from None
 

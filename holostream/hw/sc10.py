@@ -10,7 +10,9 @@ Commands used: ``id?`` (identify), ``interlock?``, ``mode=3`` (single: one timed
 opening per trigger) and ``mode?``, ``trig=0`` (internal trigger), ``open=<ms>`` /
 ``open?`` (exposure time), ``ens`` (toggle enable: in single mode it starts the timed
 opening, and during one it closes at once), ``ens?``, ``closed?``. The controller
-times the exposure (1 ms resolution).
+times the exposure (1 ms resolution, 1..999999 ms). :meth:`SC10Shutter.prepare` sets
+the time up and checks the unit is idle; :meth:`SC10Shutter.expose` then only sends
+the trigger, so a fault in the set-up is known to have exposed nothing.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class SC10Shutter:
         self.link = link
         self.timeout = timeout
         self._open_ms: int | None = None
+        self._armed: int | None = None
 
     # ------------------------------------------------------------ framing
 
@@ -102,22 +105,35 @@ class SC10Shutter:
             self.transact("mode=3")
         if self.query("trig?") != "0":
             self.transact("trig=0")
-        self._open_ms = None
+        self._open_ms = self._armed = None
 
     def quantum(self) -> float:
         return 0.001
 
-    def expose(self, seconds: float) -> float:
+    def prepare(self, seconds: float) -> None:
+        """Set the opening time and check the unit is idle; the shutter stays closed (a
+        fault here happens before any light reaches the plate)."""
         ms = max(1, int(round(seconds * 1000)))
         if ms > 999999:
-            raise HardwareError(f"SC10: {seconds:g} s is longer than the longest opening")
+            raise HardwareError(f"SC10: {seconds:g} s is longer than the longest opening "
+                                "(999.999 s)")
         if self._open_ms != ms:
+            self._armed = None
             self.transact(f"open={ms}")
             if self.query("open?") != str(ms):
                 raise ProtocolError(f"SC10: open time not accepted ({ms} ms)")
             self._open_ms = ms
         if self.query("ens?") != "0":
             raise HardwareError("SC10: enabled before the exposure (not idle)")
+        self._armed = ms
+
+    def expose(self, seconds: float) -> float:
+        """Trigger one timed opening (after :meth:`prepare`, or preparing first) and wait
+        until the controller has closed again."""
+        ms = max(1, int(round(seconds * 1000)))
+        if self._armed != ms:
+            self.prepare(seconds)
+        self._armed = None
         self.transact("ens")
         start = time.monotonic()
         time.sleep(max(0.0, ms / 1000.0 - 0.002))
@@ -139,6 +155,7 @@ class SC10Shutter:
 
     def close_shutter(self) -> None:
         """Close now (``ens`` during an opening closes it), reconnecting once if needed."""
+        self._armed = None
         for attempt in (0, 1):
             try:
                 if not self.link.is_open:

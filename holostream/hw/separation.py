@@ -11,12 +11,15 @@ separation + display size → uint8 (H, W)". :func:`image_digest` names what was
 from __future__ import annotations
 
 import hashlib
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from holostream.errors import ParameterError
 from holostream.hw.bands import CHANNELS
-from holostream.store.frames import FrameStore
+
+if TYPE_CHECKING:  # the display program imports this module: keep zarr out of it
+    from holostream.store.frames import FrameStore
 
 
 def separation_image(frame_store: FrameStore, view: int, channel: str,
