@@ -81,3 +81,44 @@ def test_front_over_back_is_a_new_frame_store(tmp_path: Path) -> None:
     other = _store(tmp_path / "other.zarr", cf[:2], af[:2], "o")
     with pytest.raises(ParameterError, match="differ"):
         composite_over(front, other, tmp_path / "bad.zarr", progress=False)
+
+
+def test_over_needs_the_same_camera_and_printer(tmp_path: Path) -> None:
+    from test_outputs_common import CAMERA, PRINTER
+
+    front = FrameStore(make_frames(tmp_path / "f.zarr", views=V, height=H, width=W))
+    moved = FrameStore(make_frames(tmp_path / "m.zarr", views=V, height=H, width=W, extra={
+        "camera": {**CAMERA, "viewing_distance": 600.0}}))
+    other = FrameStore(make_frames(tmp_path / "p.zarr", views=V, height=H, width=W, extra={
+        "printer": {**PRINTER, "slit_width": 2.0}}))
+    with pytest.raises(ParameterError, match=r"front and back renders differ in camera "
+                       r"\(viewing_distance: 500.0 vs 600.0\)"):
+        composite_over(front, moved, tmp_path / "a.zarr", progress=False)
+    with pytest.raises(ParameterError, match=r"differ in printer \(slit_width: 3.0 vs 2.0\)"):
+        composite_over(front, other, tmp_path / "b.zarr", progress=False)
+    assert not (tmp_path / "a.zarr").exists() and not (tmp_path / "b.zarr").exists()
+    assert composite_over(front, front, tmp_path / "c.zarr", progress=False).complete
+
+
+def test_over_a_partial_render_says_it_needs_complete_ones(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture
+                                                           ) -> None:
+    from holostream import cli
+
+    front = make_frames(tmp_path / "f.zarr", views=V, height=H, width=W)
+    back = make_frames(tmp_path / "b.zarr", views=V, height=H, width=W, band=H,
+                       publish=False, done_views=[0, 2])
+    for flags in ([], ["--allow-partial"]):
+        code = cli.main(["-q", "composite", str(front), "--over", str(back), "-o",
+                         str(tmp_path / "o.zarr"), *flags])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and len(err.splitlines()) == 1, err
+        assert "--allow-partial" not in err.replace("--allow-partial does not apply", "")
+        assert "composite --over needs complete renders" in err or \
+            "--allow-partial does not apply to --over" in err
+        assert not (tmp_path / "o.zarr").exists()
+    code = cli.main(["-q", "composite", str(back), "--over", str(front), "-o",
+                     str(tmp_path / "o.zarr")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "the front render is incomplete: 2 of 4 views are missing (1, 3)" in err
+    assert "composite --over needs complete renders" in err

@@ -162,8 +162,12 @@ def cmd_composite(args: argparse.Namespace) -> int:
             if getattr(args, flag):
                 raise ParameterError(f"--{flag.replace('_', '-')} does not apply to --over "
                                      "(it writes a frame store)")
-        front, _ = open_source(args.frames)
-        back, _ = open_source(args.over)
+        if args.allow_partial:
+            raise ParameterError("--allow-partial does not apply to --over: compositing "
+                                 "needs complete front and back renders")
+        # opened as they are; composite_over refuses an incomplete one, saying so plainly
+        front, _ = open_source(args.frames, allow_partial=True)
+        back, _ = open_source(args.over, allow_partial=True)
         store = composite_over(front, back, args.output, overwrite=args.overwrite,
                                progress=_progress(args))
         assert isinstance(store, FrameStore)

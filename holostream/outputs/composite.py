@@ -4,7 +4,8 @@
   premultiplied colour ``C`` and coverage ``A``; an image background is resampled
   (bilinear) to the frame size and used for every view. The result is post-processed and
   written as an image sequence like ``export --format png``.
-- **Front over back**: two renders of the same views and size, the front part wholly in
+- **Front over back**: two complete renders of the same views and size, with the same
+  camera and printer (``attrs["camera"]``, ``attrs["printer"]``), the front part wholly in
   front of the back part, combine into a new frame store:
   ``C = C_f + (1 − A_f)·C_b`` and ``A = A_f + (1 − A_f)·A_b``. It is written with
   :class:`~holostream.store.frames.FrameWriter`, one view per task, so an interrupted
@@ -16,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,6 +26,7 @@ from holostream.outputs.images import read_image, write_image
 from holostream.outputs.output import MANIFEST, OutputDir, manifest, write_manifest
 from holostream.outputs.postprocess import PostParams, finish, parse_color, quantise, resize
 from holostream.outputs.sequence import image_suffix, view_name
+from holostream.outputs.source import format_ranges
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore, FrameWriter
 
@@ -95,15 +98,41 @@ def over_key(front: FrameStore, back: FrameStore) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
+def difference(front: Any, back: Any) -> str | None:
+    """How two attribute values differ, briefly (``"viewing_distance: 500.0 vs 600.0"``),
+    or ``None`` if they are equal."""
+    if front == back:
+        return None
+    if isinstance(front, dict) and isinstance(back, dict):
+        for key in sorted(set(front) | set(back), key=str):
+            a, b = front.get(key, "missing"), back.get(key, "missing")
+            if a != b:
+                text = f"{key}: {a!r} vs {b!r}"
+                return text if len(text) <= 120 else f"{key}"
+    if front is None or back is None:
+        return "the front has none" if front is None else "the back has none"
+    return "different values"
+
+
 def composite_over(front: FrameStore, back: FrameStore, out: str | Path,
                    overwrite: bool = False, progress: bool = True) -> FrameStore:
-    """Front render over back render → a new frame store at ``out`` (see the module)."""
+    """Front render over back render → a new frame store at ``out`` (see the module).
+
+    Both must be complete, of the same shape, camera and printer."""
+    for which, store in (("front", front), ("back", back)):
+        if not store.complete:
+            missing = store.missing_views()
+            raise StoreError(f"the {which} render is incomplete: {len(missing)} of "
+                             f"{store.views} views are missing ({format_ranges(missing)}); "
+                             "composite --over needs complete renders", store.path)
     if front.shape != back.shape:
         raise ParameterError(f"front {front.shape} and back {back.shape} renders differ in "
                              "views × height × width; composite needs the same")
-    for which, store in (("front", front), ("back", back)):
-        if not store.complete:
-            raise StoreError(f"the {which} render is incomplete", store.path)
+    for attr in ("camera", "printer"):
+        differs = difference(front.attrs.get(attr), back.attrs.get(attr))
+        if differs:
+            raise ParameterError(f"front and back renders differ in {attr} ({differs}); "
+                                 "composite --over needs the same")
     v_count, h, _ = front.shape
     tasks = [{"name": f"view-{v}", "v0": v, "v1": v + 1, "y0": 0, "y1": h}
              for v in range(v_count)]
