@@ -204,3 +204,19 @@ def test_padding_to_an_aspect_is_bounded() -> None:
     # the estimate counts what is kept at once: the read frame, padded, resized, output
     post = PostParams(pad_size=(200, 100), resize=(50, 40))
     assert view_memory(post, 80, 100) == 32 * 8000 + 12 * 20000 + 12 * 2000 + 15 * 2000
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--tile-width", "0"], "tile width must be in 1..16384, not 0"),
+    (["--tile-width", "-5"], "tile width must be in 1..16384, not -5"),
+    (["--tile-width", "100000"], "tile width must be in 1..16384, not 100000"),
+    (["--columns", "0"], "contact sheet columns must be in 1..64, not 0"),
+    (["--columns", "-2"], "contact sheet columns must be in 1..64, not -2"),
+])
+def test_sheet_refuses_zero_and_negative_like_too_large(store: Path, tmp_path: Path,
+                                                         flags: list[str], message: str,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    code, err = run(["export", str(store), "--format", "sheet", "-o", str(tmp_path / "s.png"),
+                     *flags], capsys)
+    assert code == 2 and err == f"holostream: error: {message}"
+    assert list(tmp_path.iterdir()) == []

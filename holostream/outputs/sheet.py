@@ -37,13 +37,13 @@ def write_sheet(frames: FrameStore, views: list[int], out: str | Path, post: Pos
     """Write the contact sheet of ``views`` (thumbnails ``tile_width`` pixels wide)."""
     out = check_suffix(out, (".png",), "contact sheet")
     n = len(views)
-    columns = columns or math.ceil(math.sqrt(n))
+    columns = math.ceil(math.sqrt(n)) if columns is None else columns
     if isinstance(columns, bool) or not isinstance(columns, int) or not 1 <= columns <= 64:
         raise ParameterError(f"contact sheet columns must be in 1..64, not {columns!r}")
     rows = math.ceil(n / columns)
     _, h, w = frames.shape
     oh, ow = output_size(post, h, w)
-    tw = tile_width or min(ow, 256)
+    tw = min(ow, 256) if tile_width is None else tile_width
     if isinstance(tw, bool) or not isinstance(tw, int) or not 1 <= tw <= MAX_SIDE:
         raise ParameterError(f"tile width must be in 1..{MAX_SIDE}, not {tile_width!r}")
     th = max(1, round(oh * tw / ow))
