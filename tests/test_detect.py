@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import h5py
@@ -86,3 +87,18 @@ def test_missing_and_empty(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="not a recognised image file or folder"):
         detect_format(str(tmp_path / "empty"))
+
+
+def test_dicom_in_subfolders(shared_data: Path, tmp_path: Path) -> None:
+    deep = tmp_path / "nest" / "a" / "b"
+    deep.mkdir(parents=True)
+    (tmp_path / "nest" / "README.txt").write_text("scan export\n")
+    with pytest.raises(InputError, match="not a recognised image file or folder"):
+        detect_format(str(tmp_path / "nest"))
+    shutil.copy(shared_data / "dicom-pacsman" / "slice3.dcm", deep)
+    assert detect_format(str(tmp_path / "nest")) == "dicom"
+    hidden = tmp_path / "h" / ".cache"
+    hidden.mkdir(parents=True)
+    shutil.copy(shared_data / "dicom-pacsman" / "slice3.dcm", hidden)
+    with pytest.raises(InputError, match="not a recognised image file or folder"):
+        detect_format(str(tmp_path / "h"))

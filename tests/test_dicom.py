@@ -134,6 +134,38 @@ def test_two_series_are_listed_and_chosen(tmp_path: Path) -> None:
         opened(tmp_path, series="3")
 
 
+def test_subfolders_are_searched(shared_data: Path, tmp_path: Path) -> None:
+    """Slices in nest/a/b/ (and nest/a/c/) are found; hidden folders are not entered;
+    series are grouped across folders as before."""
+    from holostream.store.readers import open_source
+
+    nest = tmp_path / "nest"
+    copy_to = [nest / "a" / "b", nest / "a" / "c"]
+    for i, k in enumerate(range(10)):
+        dst = copy_to[i % 2]
+        dst.mkdir(parents=True, exist_ok=True)
+        shutil.copy(shared_data / "dicom-pacsman" / f"slice{k}.dcm", dst)
+    hidden = nest / ".trash"
+    make_series(hidden, [100.0, 101.0], rows=4, cols=4, series=generate_uid())
+    with open_source(nest) as src:
+        assert src.shape == (10, 128, 128)
+        flat = open_source(shared_data / "dicom-pacsman")
+        for k in (0, 9):
+            np.testing.assert_array_equal(src.read_plane(k), flat.read_plane(k))
+        assert all(f["path"].startswith(str(nest / "a")) for f in src.provenance.files)
+    other = nest / "x" / "y"
+    uid = generate_uid()
+    make_series(other, [0.0, 1.0], rows=4, cols=4, series=uid, number=9)
+    with pytest.raises(InputError, match=r"nest: folder holds 2 DICOM series"):
+        opened(nest)
+    assert opened(nest, series=uid).shape == (2, 4, 4)
+    pacsman = str(pydicom.dcmread(shared_data / "dicom-pacsman" / "slice0.dcm").SeriesInstanceUID)
+    # a missing slice is named by its path below the folder opened
+    (nest / "a" / "b" / "slice4.dcm").unlink()
+    with pytest.raises(InputError, match=r"\(a/c/slice3\.dcm, a/c/slice5\.dcm\)"):
+        opened(nest, series=pacsman)
+
+
 def test_non_dicom_and_imageless_files_are_skipped(tmp_path: Path) -> None:
     (tmp_path / "LICENSE").write_text("CC BY 4.0\n")
     (tmp_path / "empty").write_bytes(b"")

@@ -6,6 +6,7 @@ a signature, so a text file called ``scan.nii`` is refused here with a clear mes
 from __future__ import annotations
 
 import gzip
+import os
 import re
 import struct
 import zlib
@@ -146,7 +147,27 @@ def _detect_dir(p: Path) -> str:
         pass
     else:
         return "raw-slices"
+    if find_dicom(p) is not None:
+        return "dicom"
     raise _unrecognised(p, ": no DICOM, TIFF, Zarr or numbered slice files in it")
+
+
+def find_dicom(root: Path) -> Path | None:
+    """The first DICOM file found in ``root``'s subfolders (hidden folders and Zarr
+    stores not entered), or None."""
+    for folder, dirs, names in os.walk(root):
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".")
+                         and not d.lower().endswith(".zarr"))
+        if Path(folder) == root:
+            continue  # the folder's own files were checked already
+        for name in sorted(names):
+            f = Path(folder) / name
+            try:
+                if not name.startswith(".") and f.is_file() and is_dicom(f):
+                    return f
+            except InputError:
+                continue  # unreadable: not evidence either way
+    return None
 
 
 def detect(path: str) -> str:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import threading
 import warnings
 from collections import Counter
@@ -81,6 +82,8 @@ class _File:
     between: float | None
     lut: Dataset | None = None
     planes: list[_Plane] = field(default_factory=list)
+    #: the file's path relative to the folder opened (its name for a file opened alone)
+    name: str = ""
 
     @property
     def float_data(self) -> bool:
@@ -103,7 +106,7 @@ class _Plane:
 
     @property
     def label(self) -> str:
-        name = self.file.path.name
+        name = self.file.name or self.file.path.name
         return name if self.frame is None else f"{name} frame {self.frame + 1}"
 
 
@@ -218,18 +221,36 @@ class DicomSource(PlaneSource):
 
 
 def _scan(root: Path) -> list[_File]:
-    """Every DICOM image file of ``root`` (a folder's own files, or one file)."""
+    """Every DICOM image file of ``root``: one file, or a folder searched recursively
+    (hidden folders and Zarr stores skipped)."""
     if root.is_dir():
-        candidates = sorted(p for p in root.iterdir() if p.is_file())
+        candidates = _walk(root)
     elif root.is_file():
         candidates = [root]
     else:
         raise InputError("no such file or folder", root)
-    files = [f for f in (_read_file(p) for p in candidates) if f is not None]
+    files = []
+    for p in candidates:
+        info = _read_file(p)
+        if info is not None:
+            info.name = p.relative_to(root).as_posix() if root.is_dir() else p.name
+            files.append(info)
     if not files:
-        raise InputError("no DICOM images in folder" if root.is_dir() else
+        raise InputError("no DICOM images in folder or its subfolders" if root.is_dir() else
                          "not a DICOM image file", root)
     return files
+
+
+def _walk(root: Path) -> list[Path]:
+    """The files below ``root`` in sorted order, not entering hidden folders or Zarr
+    stores."""
+    found: list[Path] = []
+    for folder, dirs, names in os.walk(root):
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".")
+                         and not d.lower().endswith(".zarr"))
+        here = Path(folder)
+        found.extend(p for p in (here / n for n in sorted(names)) if p.is_file())
+    return found
 
 
 def _read_file(path: Path) -> _File | None:
