@@ -331,3 +331,37 @@ def test_two_quick_ctrl_c_still_close_the_shutter_and_record_the_fault(tmp_path,
             last = j.records[-1]
             assert last["event"] == "fault" and last["shutter"] == "closed"
             assert last["during_exposure"] and j.state().pending == 1
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM"])
+def test_simulators_do_not_outlive_a_killed_print_demo(tmp_path, frames4, how):
+    out = tmp_path / "out"
+    sim = out / "printer-sim"
+    demo = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from holostream.hw.demo import run_print_demo; "
+         f"sys.exit(run_print_demo({str(out)!r}, {str(frames4.path)!r}, progress=False))"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    logs = [sim / "grbl.events.jsonl", sim / "display.events.jsonl"]
+
+    def events(path):
+        return [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+    try:
+        deadline = time.monotonic() + 30
+        while not all(any(e["event"] == "ready" for e in events(p)) for p in logs):
+            assert time.monotonic() < deadline, "the simulators never started"
+            assert demo.poll() is None, "the demo ended before it could be killed"
+            time.sleep(0.005)
+        demo.send_signal(getattr(signal, how))
+        demo.wait(20)
+        deadline = time.monotonic() + 10
+        while not all(any(e["event"] == "exit" for e in events(p)) for p in logs):
+            assert time.monotonic() < deadline, [events(p)[-1] for p in logs]
+            time.sleep(0.02)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait(10)
+    if how == "SIGKILL":
+        assert all(events(p)[-2]["event"] == "orphaned" for p in logs)
+    else:
+        assert demo.returncode in (3, 143)  # stopped in the job, or before it

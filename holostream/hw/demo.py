@@ -10,6 +10,10 @@ pseudo-terminal, and writes a printer description wired to them.
 from __future__ import annotations
 
 import logging
+import shlex
+import signal
+import sys
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -148,7 +152,19 @@ class SimulatedPrinter:
         }
 
     def write_printer(self) -> Path:
-        self.printer_path.write_text(to_toml(self.printer_dict()), encoding="utf-8")
+        """Write the description, headed by the commands that bring its simulators back
+        (the ports exist only while they run)."""
+        lines = ["# A printer wired to simulators. They run only as long as the program that",
+                 "# started them (holostream demo --print, a test): once it has finished, the",
+                 "# ports below no longer exist. To reuse this file, start the simulators",
+                 "# again on the same paths (docs/hardware.md, \"Running a job by hand\"):"]
+        for name in [*self.controllers(), "display"]:
+            sim = self.sims.get(name) or SimulatorProcess(
+                name, self.workdir, *([] if name == "display"
+                                      else self._args(name, self.faults.get(name, []))))
+            lines.append("#   " + shlex.join(["python", *sim.command()[1:]]) + " &")
+        text = "\n".join(lines) + "\n\n" + to_toml(self.printer_dict())
+        self.printer_path.write_text(text, encoding="utf-8")
         return self.printer_path
 
     # ------------------------------------------------------------ what happened
@@ -167,8 +183,6 @@ def run_print_demo(out: str | Path, frames: str | Path | None = None,
     """Expose ``frames`` (default: the demo's ``out/frames.zarr`` if there is one, else a
     synthetic 100-view store) on simulated GRBL and display processes in ``out``; prints
     what the simulators recorded. Returns the exit code."""
-    from holostream.hw.cli import run_expose
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if frames is None and (out / "frames.zarr").is_dir():
@@ -177,6 +191,33 @@ def run_print_demo(out: str | Path, frames: str | Path | None = None,
         frames = out / "synthetic-frames.zarr"
         synthetic_frames(frames, views=100)
     store = FrameStore(frames)
+    # SIGTERM before (or after) the job: stop the simulators on the way out (the job
+    # handles SIGTERM itself while it runs); after a SIGKILL they exit on their own
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminated)
+    try:
+        return _print_demo(out, frames, store, progress)
+    except _Terminated:
+        print("holostream: demo --print terminated; the simulators were stopped",
+              file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(BaseException):
+    """SIGTERM outside the exposure job."""
+
+
+def _terminated(signum: int, frame: Any) -> None:
+    raise _Terminated()
+
+
+def _print_demo(out: Path, frames: str | Path, store: FrameStore, progress: bool) -> int:
+    from holostream.hw.cli import run_expose
+
     with SimulatedPrinter(out / "printer-sim", views=store.views, exposure=(0.05, 0.05, 0.05),
                           settle=0.005, dwell_step=0.05,
                           display_size=(64, 48)) as printer:

@@ -6,7 +6,8 @@ pyserial. One thread runs an event loop: bytes from the port, timers (motion end
 dwell ends, shutter cycles) and faults. Physical events (moves, stops, shutter
 openings and closings, state changes, injected faults) go to an append-only JSON-lines
 log (``--log``), one object per line with ``t`` = ``time.monotonic()`` (the same clock
-in every process of the machine) and ``event``.
+in every process of the machine) and ``event``. A simulator exits on SIGTERM or SIGINT,
+and on its own when the process that started it dies (its parent pid changes).
 
 Faults are requested with ``--fault KIND[:PARAM]@PATTERN[#N]``: on the ``N``-th
 (default first) command line matching the regular expression ``PATTERN``:
@@ -201,11 +202,15 @@ class PtyServer:
     def run(self) -> None:
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "running", False))
         signal.signal(signal.SIGINT, lambda *_: setattr(self, "running", False))
+        parent = os.getppid()
         self.open_port()
         self.on_start()
         self.log("ready")
         try:
             while self.running:
+                if os.getppid() != parent:  # the process that started us died (SIGKILL)
+                    self.log("orphaned")
+                    break
                 now = time.monotonic()
                 if self.reconnect_at is not None and now >= self.reconnect_at:
                     self.reconnect_at = None

@@ -4,13 +4,15 @@
 Watches ``DIR/frame.json``; for each new frame it decodes the PNG, checks its digest,
 waits ``--latency`` s (the time a real display takes to put a frame on screen), writes
 ``DIR/shown.json`` and logs a ``shown`` event (``seq``, ``digest``, ``t``): the frame is
-on screen from ``t`` until the next ``shown``.
+on screen from ``t`` until the next ``shown``. It exits on SIGTERM or SIGINT, and when
+the process that started it dies.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -38,10 +40,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     log = EventLog(args.log)
     running = [True]
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    signal.signal(signal.SIGINT, lambda *_: running.__setitem__(0, False))
     last = -1
+    parent = os.getppid()
     log("ready", dir=str(directory))
     try:
         while running[0]:
+            if os.getppid() != parent:  # whoever started us died: do not linger
+                log("orphaned")
+                break
             try:
                 state = json.loads((directory / "frame.json").read_text())
             except (FileNotFoundError, ValueError):
