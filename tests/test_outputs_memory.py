@@ -34,6 +34,8 @@ def peak():
             return int(line.split()[1]) * 1024
 
 store, fmt, out, extra = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
+if "post" in extra:
+    extra["post"] = PostParams.from_dict(extra["post"])
 render_view(FrameStore(store), 0, PostParams())  # warm up: imports, codecs, one view
 before = peak()
 export(store, fmt, out, progress=False, **extra)
@@ -55,13 +57,17 @@ def big_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-@pytest.mark.parametrize("fmt, out, extra", [
-    ("png", "png", {}),
-    ("gif", "a.gif", {"views": "0:400:2"}),
-    ("hogel", "hogels", {"memory": 8 * VIEW_BYTES // 4}),  # 8 float views' worth of uint8
+@pytest.mark.parametrize("fmt, out, extra, written", [
+    ("png", "png", {}, "png"),
+    ("gif", "a.gif", {"views": "0:400:2"}, "a.gif"),
+    ("hogel", "hogels", {"memory": 8 * VIEW_BYTES // 4}, "hogels"),  # 8 views' worth of uint8
+    ("separations", "seps", {}, "seps/blue/view_0399.png"),
+    # every view a 64 × 64 tile: the canvas (1280 × 1280 × 3 bytes) is the only whole image
+    ("quilt", "q.png", {"columns": 20, "rows": 20, "post": {"resize": [64, 64]}},
+     "q_qs20x20a1.png"),
 ])
 def test_export_memory_is_a_few_views(big_store: Path, tmp_path: Path, fmt: str, out: str,
-                                      extra: dict) -> None:
+                                      extra: dict, written: str) -> None:
     res = subprocess.run([sys.executable, "-c", CHILD, str(big_store), fmt,
                           str(tmp_path / out), json.dumps(extra)],
                          capture_output=True, text=True, timeout=600)
@@ -75,4 +81,4 @@ def test_export_memory_is_a_few_views(big_store: Path, tmp_path: Path, fmt: str,
     assert grown < 24 * VIEW_BYTES, f"{fmt}: grew {grown / 2**20:.0f} MiB"
     assert grown < STORE_BYTES / 16
     assert rss["after"] < STORE_BYTES / 4
-    assert (tmp_path / out).exists()
+    assert (tmp_path / written).exists()
