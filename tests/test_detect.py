@@ -102,3 +102,14 @@ def test_dicom_in_subfolders(shared_data: Path, tmp_path: Path) -> None:
     shutil.copy(shared_data / "dicom-pacsman" / "slice3.dcm", hidden)
     with pytest.raises(InputError, match="not a recognised image file or folder"):
         detect_format(str(tmp_path / "h"))
+
+
+def test_repeated_slice_numbers_are_named(tmp_path: Path) -> None:
+    for name in ("quarter.1", "quarter.01", "quarter.2", "quarter.3", "quarter.003"):
+        (tmp_path / name).write_bytes(bytes(16))
+    want = (r"numbered slice files quarter\.N: slice numbers repeat .*: "
+            r"1 \(quarter\.01, quarter\.1\); 3 \(quarter\.003, quarter\.3\)$")
+    for path in (tmp_path, tmp_path / "quarter"):
+        with pytest.raises(InputError, match=want) as err:
+            detect_format(str(path))
+        assert "no DICOM" not in str(err.value) and "\n" not in str(err.value)

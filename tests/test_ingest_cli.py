@@ -670,3 +670,13 @@ def test_input_spacing_wording(dirs: tuple[Path, Path],
                             "-o", store)
     assert rc == 0, err
     assert "assumed 1 mm (give it with --input-spacing)" in info_json(capsys, store)["notes"][0]
+
+
+def test_repeated_slice_numbers_one_line(shared_data: Path, dirs: tuple[Path, Path],
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    src, out = dirs
+    for n in (1, 2, 3):
+        shutil.copy(shared_data / "ct-head-quarter" / f"quarter.{n}", src)
+    shutil.copy(shared_data / "ct-head-quarter" / "quarter.1", src / "quarter.01")
+    rc, _, err = run_cli(capsys, "ingest", src, *CT_ARGS, "-o", out / "x.zarr")
+    assert_refused(rc, err, out, str(src), "slice number repeats", "1 (quarter.01, quarter.1)")

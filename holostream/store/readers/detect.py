@@ -139,10 +139,12 @@ def _detect_dir(p: Path) -> str:
         return "dicom"
     if any(f.suffix.lower() in (".tif", ".tiff") for f in files):
         return "tiff"
-    from holostream.store.readers.raw import numbered_series
+    from holostream.store.readers.raw import RepeatedNumbers, numbered_series
 
     try:
         numbered_series(str(p))
+    except RepeatedNumbers:
+        raise
     except InputError:
         pass
     else:
@@ -183,10 +185,12 @@ def detect(path: str) -> str:
         raise InputError("a ':/dataset' suffix needs an HDF5 file or a Zarr store", p)
     if not p.exists():
         if p.parent.is_dir():
-            from holostream.store.readers.raw import numbered_series
+            from holostream.store.readers.raw import RepeatedNumbers, numbered_series
 
             try:
                 numbered_series(str(p))
+            except RepeatedNumbers:
+                raise
             except InputError:
                 pass
             else:

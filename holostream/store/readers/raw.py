@@ -133,6 +133,10 @@ def _order(dt: np.dtype) -> str:
 
 # ------------------------------------------------------------------- numbered series
 
+class RepeatedNumbers(InputError):
+    """A numbered slice series in which one number names two files (``a.1``, ``a.01``)."""
+
+
 _NUMBERED = re.compile(r"^(?P<stem>.*?)(?P<num>\d+)(?P<ext>\.[A-Za-z][A-Za-z0-9]*)?$")
 
 
@@ -174,10 +178,14 @@ def numbered_series(path: str) -> tuple[Path, str, str, dict[int, Path]]:
         raise InputError(f"several numbered series of equal length ({names}); "
                          "give the prefix of one", path)
     (stem, ext), members = ranked[0]
-    for n, files in members.items():
-        if len(files) > 1:
-            raise InputError(f"slice number {n} appears twice: "
-                             f"{', '.join(sorted(f.name for f in files))}", folder)
+    repeated = sorted((n, files) for n, files in members.items() if len(files) > 1)
+    if repeated:
+        shown = "; ".join(f"{n} ({', '.join(sorted(f.name for f in files))})"
+                          for n, files in repeated[:3])
+        more = f"; and {len(repeated) - 3} more" if len(repeated) > 3 else ""
+        what = "number repeats" if len(repeated) == 1 else "numbers repeat"
+        raise RepeatedNumbers(f"numbered slice files {stem}N{ext}: slice {what} "
+                              f"(e.g. a zero-padded and a plain name): {shown}{more}", folder)
     return folder, stem, ext, {n: files[0] for n, files in members.items()}
 
 
