@@ -85,13 +85,15 @@ def test_grbl_lost_port_mid_exposure_is_closed_after_reconnecting(sims):
     c.close()
 
 
-def test_grbl_garbled_status_is_asked_again_and_laser_mode_output(sims):
+def test_grbl_garbled_status_is_asked_again_and_laser_mode_output(sims, caplog):
     sim = sims("grbl", *GRBL_FAST, "--set", "32=1", "--shutter", "laser",
                "--fault", r"garble@^\?$#3")
     c = grbl(sim, output="laser", power=500)
     for _ in range(3):
         assert c.position() == {"x": -1.0, "y": -1.0}
     assert any(e["event"] == "fault" and e["kind"] == "garble" for e in sim.events())
+    assert "GRBL: bad position in" in caplog.text and "asking again" in caplog.text
+    assert "GRBL: GRBL:" not in caplog.text
     c.expose(0.01)
     c.close()
     (opened, closed), = shutter_intervals(sim.events())

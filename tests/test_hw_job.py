@@ -228,7 +228,7 @@ def test_plan_beyond_travel_is_refused_before_any_motion(tmp_path, frames4, caps
         assert not sp.sims["grbl"].events("shutter")
 
 
-def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys):
+def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys, caplog):
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4,
                           faults={"grbl": [r"disconnect:-1@^G4 P\d*\.\d#2"]}) as sp:
@@ -236,6 +236,8 @@ def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys):
                           progress=False) == 3
         err = capsys.readouterr().err
         assert "shutter unknown (CHECK THE SHUTTER BY HAND)" in err
+        assert "GRBL: could not confirm the shutter closed" in caplog.text
+        assert "GRBL: GRBL:" not in err + caplog.text
         # the controller is still holding the output on: nobody could reach it
         assert shutter_intervals(sp.sims["grbl"].events())[-1][1] is None
     j = Journal.open(journal)

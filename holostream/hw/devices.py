@@ -42,6 +42,14 @@ class DeviceAlarm(HardwareError):
     """The device entered an alarm or fault state (limit hit, interlock, following error)."""
 
 
+def unprefixed(exc: BaseException | str, name: str) -> str:
+    """``exc``'s message without a leading ``NAME:`` (to quote it after our own prefix)."""
+    text = str(exc)
+    while text.startswith(f"{name}:"):
+        text = text[len(name) + 1:].lstrip()
+    return text
+
+
 @runtime_checkable
 class Stage(Protocol):
     """Motorised axes in stage coordinates (mm)."""

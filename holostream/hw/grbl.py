@@ -36,6 +36,7 @@ from holostream.hw.devices import (
     DeviceTimeout,
     HardwareError,
     ProtocolError,
+    unprefixed,
 )
 from holostream.hw.serialport import SerialLink
 
@@ -162,7 +163,7 @@ class GrblController:
             except (DeviceTimeout, ProtocolError) as exc:
                 if attempt:
                     raise
-                log.warning("GRBL: %s; asking again", exc)
+                log.warning("GRBL: %s; asking again", unprefixed(exc, "GRBL"))
                 self.link.drain(0.02, 0.2)
         raise AssertionError("unreachable")
 
@@ -312,8 +313,9 @@ class GrblController:
                     DeviceReplyError) as exc:
                 if attempt:
                     raise HardwareError(f"GRBL: could not confirm the shutter closed: "
-                                        f"{exc}") from exc
-                log.warning("GRBL: %s; reconnecting to close the shutter", exc)
+                                        f"{unprefixed(exc, 'GRBL')}") from exc
+                log.warning("GRBL: %s; reconnecting to close the shutter",
+                            unprefixed(exc, "GRBL"))
                 self.link.close()
 
     def close(self) -> None:

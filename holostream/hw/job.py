@@ -307,7 +307,8 @@ class ExposureJob:
                 rig.shutter.close_shutter()
                 shutter = "closed"
             except Exception as err:  # noqa: BLE001 - report, keep going to stop motion
-                log.error("could not confirm the shutter closed: %s", err)
+                log.error("%s", err if "shutter" in str(err)
+                          else f"could not confirm the shutter closed: {err}")
         if rig is not None and not rig.is_open(rig.stage):
             stage = "not opened"
         elif rig is not None:

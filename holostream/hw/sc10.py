@@ -27,6 +27,7 @@ from holostream.hw.devices import (
     DeviceTimeout,
     HardwareError,
     ProtocolError,
+    unprefixed,
 )
 from holostream.hw.serialport import SerialLink
 
@@ -79,7 +80,7 @@ class SC10Shutter:
             except (DeviceTimeout, ProtocolError) as exc:
                 if attempt:
                     raise
-                log.warning("SC10: %s; asking again", exc)
+                log.warning("SC10: %s; asking again", unprefixed(exc, "SC10"))
                 self.link.drain(0.02, 0.3)
         raise AssertionError("unreachable")
 
@@ -172,8 +173,9 @@ class SC10Shutter:
                     DeviceReplyError) as exc:
                 if attempt:
                     raise HardwareError(f"SC10: could not confirm the shutter closed: "
-                                        f"{exc}") from exc
-                log.warning("SC10: %s; reconnecting to close the shutter", exc)
+                                        f"{unprefixed(exc, 'SC10')}") from exc
+                log.warning("SC10: %s; reconnecting to close the shutter",
+                            unprefixed(exc, "SC10"))
                 self.link.close()
 
     def close(self) -> None:

@@ -24,6 +24,7 @@ from holostream.hw.devices import (
     DeviceTimeout,
     HardwareError,
     ProtocolError,
+    unprefixed,
 )
 from holostream.hw.serialport import SerialLink
 
@@ -93,7 +94,7 @@ class SMC100Stage:
             except (DeviceTimeout, ProtocolError) as exc:
                 if attempt:
                     raise
-                log.warning("SMC100: %s; asking again", exc)
+                log.warning("SMC100: %s; asking again", unprefixed(exc, "SMC100"))
                 self.link.drain(0.02, 0.3)
         raise AssertionError("unreachable")
 
