@@ -680,3 +680,27 @@ def test_repeated_slice_numbers_one_line(shared_data: Path, dirs: tuple[Path, Pa
     shutil.copy(shared_data / "ct-head-quarter" / "quarter.1", src / "quarter.01")
     rc, _, err = run_cli(capsys, "ingest", src, *CT_ARGS, "-o", out / "x.zarr")
     assert_refused(rc, err, out, str(src), "slice number repeats", "1 (quarter.01, quarter.1)")
+
+
+def test_allow_gaps_raw_slices(shared_data: Path, dirs: tuple[Path, Path],
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    """The real CT without quarter.50: refused, then with --allow-gaps resampled across
+    the gap (the missing plane interpolated from its neighbours)."""
+    src, out = dirs
+    for n in range(1, 94):
+        if n != 50:
+            shutil.copy(shared_data / "ct-head-quarter" / f"quarter.{n}", src)
+    rc, _, err = run_cli(capsys, "ingest", src, *CT_ARGS, "-o", out / "x.zarr")
+    assert_refused(rc, err, out, str(src), "missing slice 50 (quarter.50)", "--allow-gaps")
+    store = out / "gaps.zarr"
+    rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "--allow-gaps",
+                         "--out-dtype", "float32", "-o", store)
+    assert rc == 0, err
+    info = info_json(capsys, store)
+    assert info["shape"] == [93, 64, 64] and info["spacing_mm"] == [1.5, 3.2, 3.2]
+    assert any("quarter.49, quarter.51" in n for n in info["notes"])
+    ct = ct_volume(shared_data).astype(np.float32)
+    got = store_data(store)
+    np.testing.assert_array_equal(got[:49], ct[:49])
+    np.testing.assert_array_equal(got[50:], ct[50:])
+    np.testing.assert_allclose(got[49], (ct[48] + ct[50]) / 2)

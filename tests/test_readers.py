@@ -180,8 +180,30 @@ def _write_slices(folder: Path, vol: np.ndarray, numbers: list[int], name: str =
 def test_raw_slices_missing_number(tmp_path: Path) -> None:
     vol = volume((6, 4, 4))
     _write_slices(tmp_path / "series", vol, [1, 2, 3, 4, 6, 7])
-    with pytest.raises(InputError, match=r"missing slice 5 \(s\.5\)"):
+    with pytest.raises(InputError, match=r"missing slice 5 \(s\.5\); allow gaps \(--allow-gaps\)"):
         open_raw_slices(str(tmp_path / "series"), ReaderOptions(shape=(4, 4), dtype="uint16"))
+
+
+def test_raw_slices_allow_gaps(tmp_path: Path) -> None:
+    """With allow_gaps a missing number is accepted: planes are placed at their slice
+    number × the slice spacing, and the z resampler interpolates across the gap."""
+    from holostream.store.preprocess import PreprocessParams, build_pipeline
+
+    vol = volume((6, 4, 4))
+    _write_slices(tmp_path / "series", vol, [1, 2, 3, 4, 6, 7])
+    opts = ReaderOptions(shape=(4, 4), dtype="uint16", allow_gaps=True, spacing=(2.0, 1, 1))
+    with open_raw_slices(str(tmp_path / "series"), opts) as src:
+        assert src.shape == (6, 4, 4)
+        assert src.geometry.positions == (0.0, 2.0, 4.0, 6.0, 10.0, 12.0)
+        assert any("s.4, s.6" in n and "accepted missing" in n for n in src.notes)
+        assert src.provenance.params["missing"] == [5]
+        out = build_pipeline(src, PreprocessParams(dtype="float32"), tmp_path)
+        assert out.shape == (7, 4, 4) and out.geometry.positions is None
+        got = np.stack([out.read_plane(k) for k in range(7)])
+    ref = vol.astype(np.float32)
+    np.testing.assert_array_equal(got[:4], ref[:4])
+    np.testing.assert_allclose(got[4], (ref[3] + ref[4]) / 2)
+    np.testing.assert_array_equal(got[5:], ref[4:])
 
 
 def test_raw_slices_wrong_size_and_z_check(tmp_path: Path) -> None:

@@ -45,7 +45,7 @@ class ReaderOptions:
     header_bytes: int = 0
     #: DICOM: which series (a SeriesInstanceUID, or its number in the listing)
     series: str | None = None
-    #: DICOM: resample across missing slices instead of refusing
+    #: DICOM / raw-slices: resample across missing slices instead of refusing
     allow_gaps: bool = False
     #: HDF5 / Zarr: path of the dataset inside the file (also ``file.h5:/path``)
     dataset: str | None = None

@@ -17,6 +17,7 @@ import numpy as np
 
 from holostream.errors import InputError, ParameterError
 from holostream.store.limits import check_volume_size
+from holostream.store.positions import check_positions
 from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import (
     ReaderSource,
@@ -195,11 +196,12 @@ def open_raw_slices(path: str, options: ReaderOptions) -> RawPlaneSource:
     numbers = sorted(members)
     first, last = numbers[0], numbers[-1]
     missing = sorted(set(range(first, last + 1)) - set(numbers))
-    if missing:
+    if missing and not options.allow_gaps:
         shown = ", ".join(f"{stem}{n}{ext}" for n in missing[:5])
         more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
         raise InputError(f"series {stem}{first}{ext} … {stem}{last}{ext} is missing "
-                         f"slice {missing[0]} ({shown}{more})", folder)
+                         f"slice {missing[0]} ({shown}{more}); allow gaps (--allow-gaps) "
+                         "to resample across them", folder)
     files = [members[n] for n in numbers]
     size0 = _file_size(files[0])
     shape_opt = _shape_option(options.shape, (2, 3), str(files[0]),
@@ -223,12 +225,20 @@ def open_raw_slices(path: str, options: ReaderOptions) -> RawPlaneSource:
             raise InputError(f"{what}: expected {need} bytes, file has {size} ({header} "
                              f"header + {shape[1]}x{shape[2]} {disk.name})", f)
     spacing = resolve_spacing(options, None, notes, "raw slice files")
+    positions: tuple[float, ...] | None = None
+    if missing:  # allowed: plane k lies at (its number - the first) × the slice spacing
+        positions = tuple(float((n - first) * spacing[0]) for n in numbers)
+        gap_note = check_positions(positions, folder, True, [f.name for f in files])
+        if gap_note:
+            notes.append(gap_note)
     src = RawPlaneSource(disk, lambda k: (files[k], header))
-    src._setup(fmt="raw-slices", shape=shape, dtype=dtype, geometry=Geometry(spacing=spacing),
+    src._setup(fmt="raw-slices", shape=shape, dtype=dtype,
+               geometry=Geometry(spacing=spacing, positions=positions),
                files=files, notes=notes,
                params={"shape": list(shape), "dtype": disk.name, "byte_order": _order(disk),
                        "header_bytes": header, "spacing": list(spacing),
-                       "series": f"{stem}{{{first}..{last}}}{ext}"},
+                       "series": f"{stem}{{{first}..{last}}}{ext}",
+                       **({"missing": missing} if missing else {})},
                description=f"{len(files)} raw slices {stem}{first}{ext} … {stem}{last}{ext} "
                            f"({shape[1]}x{shape[2]} {disk.name})")
     return src
