@@ -367,3 +367,56 @@ def test_simulators_do_not_outlive_a_killed_print_demo(tmp_path, frames4, how):
         assert all(events(p)[-2]["event"] == "orphaned" for p in logs)
     else:
         assert demo.returncode in (3, 143)  # stopped in the job, or before it
+
+
+def test_the_documented_by_hand_recipe_works(tmp_path):
+    """docs/hardware.md "Running a job by hand", followed step by step (its ``$`` lines
+    and its printer.toml), with ``/tmp/hs`` moved into a scratch folder."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "hardware.md").read_text()
+    section = doc.split("## Running a job by hand", 1)[1].split("\n## ", 1)[0]
+    root = str(tmp_path / "hs")
+    os.makedirs(root)
+    section = section.replace("/tmp/hs", root)
+    toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    (tmp_path / "hs" / "printer.toml").write_text(
+        "\n".join(line[3:] if line.startswith("   ") else line for line in toml.splitlines()))
+    commands = [line.strip()[2:] for line in section.splitlines()
+                if line.strip().startswith("$ ")]
+    assert len(commands) == 7
+    background: list[subprocess.Popen] = []
+    outputs = []
+    try:
+        for command in commands:
+            words = shlex.split(command)
+            detached = words[-1] == "&"
+            words = [w for w in words if w != "&"]
+            if words[0] == "python":
+                words[0] = sys.executable
+            elif words[0] == "holostream":
+                words[:1] = [sys.executable, "-m", "holostream.cli"]
+            if detached:
+                background.append(subprocess.Popen(words, stdout=subprocess.DEVNULL,
+                                                   stderr=subprocess.DEVNULL))
+                log = Path(words[words.index("--log") + 1])
+                deadline = time.monotonic() + 20
+                while '"ready"' not in (log.read_text() if log.exists() else ""):
+                    assert time.monotonic() < deadline, command
+                    time.sleep(0.01)
+                continue
+            done = subprocess.run(words, capture_output=True, text=True, timeout=60)
+            assert done.returncode == 0, (command, done.stderr)
+            outputs.append(done.stdout)
+    finally:
+        for process in background:
+            process.terminate()
+            process.wait(10)
+    assert "plan: rainbow, 12 exposures" in outputs[1]
+    assert "exposed 12 of 12" in outputs[2]
+    assert outputs[3].count('"shutter"') == 24  # 12 openings, 12 closings
+    assert outputs[4].strip() == "12 openings"
+    with Journal.open(tmp_path / "hs" / "plate.jsonl") as j:
+        assert j.state().complete

@@ -372,7 +372,8 @@ def _plain(value: Any) -> Any:
 
 
 def default_printer() -> Printer:
-    """The thesis's flat-format printer: 100 views, 3 mm slits, 300 mm H1 (SPEC §6)."""
+    """The thesis's flat-format printer: 100 views through 3 mm slits (300 mm of slits on
+    a 320 mm wide H1; SPEC §6)."""
     return Printer()
 
 
