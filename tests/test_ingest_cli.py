@@ -22,6 +22,7 @@ import nibabel as nib
 import numpy as np
 import pydicom
 import pytest
+import tifffile
 import zarr
 from scipy.ndimage import map_coordinates
 
@@ -639,7 +640,8 @@ def test_existing_output_refused_unless_overwrite(
     assert listing(foreign) == ["holiday.jpg"]
 
 
-@pytest.mark.parametrize("case", ["truncated DICOM", "NaN mid-volume"])
+@pytest.mark.parametrize("case", ["truncated DICOM", "NaN mid-volume", "truncated NIfTI",
+                                  "truncated TIFF"])
 def test_bad_input_in_a_real_process(shared_data: Path, dirs: tuple[Path, Path],
                                      float_mr: tuple[np.ndarray, Path], case: str) -> None:
     """Through ``python -m holostream.cli`` (log and all): stderr is the one line."""
@@ -649,6 +651,17 @@ def test_bad_input_in_a_real_process(shared_data: Path, dirs: tuple[Path, Path],
         bad = series / "slice1.dcm"
         bad.write_bytes(bad.read_bytes()[:-10])
         src, needle = series, f"{bad}: pixel data truncated"
+    elif case == "truncated NIfTI":  # the real MNI head: nibabel also fixes its qfac
+        src = inp / "mni.nii.gz"
+        blob = (shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz").read_bytes()
+        src.write_bytes(blob[:len(blob) // 2])
+        needle = f"{src}: truncated: cannot read plane"
+    elif case == "truncated TIFF":
+        src = inp / "stack.tif"
+        vol = np.fromfile(shared_data / "mr-head" / "HeadMRVolume.raw", np.uint8)
+        tifffile.imwrite(src, vol.reshape(42, 62, 48), photometric="minisblack")
+        src.write_bytes(src.read_bytes()[:-2000])
+        needle = f"{src}: truncated: page "
     else:
         src, needle = float_mr[1], f"{float_mr[1]}: plane 7 holds NaN/Inf"
     proc = run_subprocess("ingest", src, "-o", out / "x.zarr")
@@ -704,3 +717,17 @@ def test_allow_gaps_raw_slices(shared_data: Path, dirs: tuple[Path, Path],
     np.testing.assert_array_equal(got[:49], ct[:49])
     np.testing.assert_array_equal(got[50:], ct[50:])
     np.testing.assert_allclose(got[49], (ct[48] + ct[50]) / 2)
+
+
+def test_mni_library_messages_go_to_the_notes(shared_data: Path, dirs: tuple[Path, Path]
+                                              ) -> None:
+    """nibabel's qfac fix of the real MNI head is a provenance note, not stderr."""
+    _, out = dirs
+    store = out / "mni.zarr"
+    proc = run_subprocess("ingest", shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz",
+                          "-o", store)
+    assert proc.returncode == 0, proc.stderr
+    assert "qfac" not in proc.stderr and "qfac" not in proc.stdout.split("note", 1)[0]
+    notes = store_attrs(store)["provenance"]["notes"]
+    qfac = [n for n in notes if "qfac" in n]
+    assert qfac == ["nibabel: pixdim[0] (qfac) should be 1 (default) or -1; setting qfac to 1"]

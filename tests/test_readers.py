@@ -437,6 +437,42 @@ def test_tiff_bad_inputs(tmp_path: Path) -> None:
         open_tiff(str(tmp_path / "pages.tif"), ReaderOptions())
 
 
+def test_tiff_truncated_names_the_page(tmp_path: Path,
+                                      caplog: pytest.LogCaptureFixture) -> None:
+    vol = volume((10, 32, 32))
+    tifffile.imwrite(tmp_path / "s.tif", vol, photometric="minisblack")
+    blob = (tmp_path / "s.tif").read_bytes()
+    (tmp_path / "cut.tif").write_bytes(blob[:len(blob) * 6 // 10])
+    with pytest.raises(InputError, match=r"cut\.tif: truncated: page 1 cannot be read "
+                                         r"\(1 page readable of the 10 its metadata"):
+        open_tiff(str(tmp_path / "cut.tif"), ReaderOptions())
+    # nothing of tifffile's own line reaches a handler above its logger
+    assert not [r for r in caplog.records if r.name == "tifffile"]
+    folder = tmp_path / "slices"
+    folder.mkdir()
+    for k in range(3):
+        tifffile.imwrite(folder / f"z{k}.tif", vol[k], photometric="minisblack")
+    (folder / "z2.tif").write_bytes((folder / "z2.tif").read_bytes()[:1000])
+    with pytest.raises(InputError, match=r"z2\.tif: truncated: page 0 needs bytes up to"):
+        open_tiff(str(folder), ReaderOptions())
+
+
+def test_nifti_library_messages_are_notes(shared_data: Path, tmp_path: Path,
+                                          capfd: pytest.CaptureFixture[str]) -> None:
+    """nibabel fixes the MNI header's qfac and says so: a note (once), never stderr."""
+    import logging
+
+    logging.getLogger("nibabel.global").setLevel(logging.DEBUG)  # as verbose as it gets
+    try:
+        with open_source(shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz") as src:
+            src.read_plane(0)
+            qfac = [n for n in src.provenance.notes if "qfac" in n]
+    finally:
+        logging.getLogger("nibabel.global").setLevel(logging.NOTSET)
+    assert qfac == ["nibabel: pixdim[0] (qfac) should be 1 (default) or -1; setting qfac to 1"]
+    assert "qfac" not in capfd.readouterr().err
+
+
 # ------------------------------------------------------------------ HDF5
 
 

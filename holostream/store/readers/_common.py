@@ -4,10 +4,13 @@ spacing rules, directory digests, natural sorting."""
 from __future__ import annotations
 
 import hashlib
+import logging
 import math
 import re
 import threading
-from collections.abc import Iterable, Sequence
+import warnings
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +19,8 @@ import numpy as np
 from holostream.errors import InputError, ParameterError
 from holostream.store.readers import ReaderOptions
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
+
+log = logging.getLogger("holostream.readers")
 
 #: the spacing used when neither the file nor the user gives one
 DEFAULT_SPACING: Vec3 = (1.0, 1.0, 1.0)
@@ -63,6 +68,57 @@ class ReaderSource(PlaneSource):
         if not 0 <= k < self.shape[0]:
             raise IndexError(f"plane {k} out of range 0..{self.shape[0] - 1}")
         return k
+
+
+class _Collect(logging.Handler):
+    def __init__(self, into: list[str]) -> None:
+        super().__init__(logging.NOTSET)
+        self.into = into
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.into.append(record.getMessage())
+        except Exception:  # a library's malformed log call must not stop a read
+            self.into.append(str(record.msg))
+
+
+@contextmanager
+def library_messages(label: str, loggers: Sequence[str] = (),
+                     notes: list[str] | None = None) -> Iterator[list[str]]:
+    """Collect what a library says while the block runs (Python warnings and the
+    records of its ``loggers``) instead of letting it reach stderr.
+
+    The yielded list holds the messages, one line each, in order. When the block
+    ends each distinct message is logged at debug level and, if ``notes`` is given,
+    added to it once as ``"LABEL: message"``. Import the library before the block:
+    handlers it adds on import would be kept."""
+    caught: list[str] = []
+    handler = _Collect(caught)
+    saved = []
+    for name in loggers:
+        lg = logging.getLogger(name)
+        saved.append((lg, lg.handlers[:], lg.propagate, lg.level))
+        lg.handlers = [handler]
+        lg.propagate = False
+        lg.setLevel(logging.INFO)  # what the library reports, whatever our verbosity
+    try:
+        with warnings.catch_warnings(record=True) as warned:
+            warnings.simplefilter("always")
+            try:
+                yield caught
+            finally:
+                caught.extend(str(w.message) for w in warned)
+    finally:
+        for lg, handlers, propagate, level in saved:
+            lg.handlers = handlers
+            lg.propagate = propagate
+            lg.setLevel(level)
+        lines = [" ".join(m.split()) for m in caught]
+        caught[:] = [m for m in dict.fromkeys(lines) if m]
+        for m in caught:
+            log.debug("%s: %s", label, m)
+            if notes is not None and f"{label}: {m}" not in notes:
+                notes.append(f"{label}: {m}")
 
 
 def dir_digest(path: str | Path) -> dict[str, Any]:

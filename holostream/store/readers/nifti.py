@@ -19,10 +19,17 @@ import numpy as np
 from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
 from holostream.store.readers import ReaderOptions
-from holostream.store.readers._common import ReaderSource, resolve_spacing, store_dtype
+from holostream.store.readers._common import (
+    ReaderSource,
+    library_messages,
+    resolve_spacing,
+    store_dtype,
+)
 from holostream.store.source import Geometry
 
 _RAS_TO_LPS = np.diag([-1.0, -1.0, 1.0])
+#: the loggers nibabel reports header problems on
+NIBABEL_LOGGERS = ("nibabel", "nibabel.global")
 _UNIT_MM = {"mm": 1.0, "meter": 1000.0, "micron": 1e-3}
 
 
@@ -40,10 +47,13 @@ class NiftiSource(ReaderSource):
         k = self._check_index(k)
         slicer = (slice(None), slice(None), k) + (0,) * self._extra
         try:
-            with self._lock:
+            with self._lock, library_messages("nibabel", NIBABEL_LOGGERS, self.notes):
                 block = np.asarray(self._proxy[slicer])
         except (OSError, EOFError, zlib.error, gzip.BadGzipFile, ValueError) as exc:
-            raise InputError(f"cannot read plane {k} ({exc})", self._path) from None
+            text = " ".join(str(exc).split())
+            short = isinstance(exc, EOFError) or "ended before" in text
+            what = "truncated: " if short else ""
+            raise InputError(f"{what}cannot read plane {k} ({text})", self._path) from None
         return np.array(block.T, dtype=self.dtype, order="C")
 
     def close(self) -> None:
@@ -71,8 +81,18 @@ def _load(path: Path) -> Any:
 
 
 def open_nifti(path: str, options: ReaderOptions) -> NiftiSource:
-    """Open a NIfTI (or Analyze) image as a plane source."""
-    p = Path(path)
+    """Open a NIfTI (or Analyze) image as a plane source.
+
+    What nibabel warns or logs (e.g. a header it fixes) goes into the provenance
+    notes, never to stderr."""
+    import nibabel  # noqa: F401 - imported first: it adds a stderr handler on import
+
+    notes: list[str] = []
+    with library_messages("nibabel", NIBABEL_LOGGERS, notes):
+        return _open_nifti(Path(path), options, notes)
+
+
+def _open_nifti(p: Path, options: ReaderOptions, notes: list[str]) -> NiftiSource:
     image = _load(p)
     header = image.header
     nshape = tuple(int(n) for n in image.shape)
@@ -82,7 +102,6 @@ def open_nifti(path: str, options: ReaderOptions) -> NiftiSource:
                          "volume)", p)
     ni, nj, nk = nshape[:3]
     shape = (nk, nj, ni)
-    notes: list[str] = []
     disk = header.get_data_dtype()
     if disk.fields is not None or disk.kind == "c":
         raise InputError(f"data type {disk} (RGB or complex) is not a single-channel numeric "

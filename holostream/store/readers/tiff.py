@@ -8,6 +8,7 @@ YResolution tags (with ResolutionUnit centimetre or inch, or ImageJ's unit), els
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ from holostream.store.limits import check_volume_size
 from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import (
     ReaderSource,
+    library_messages,
     natural_key,
     resolve_spacing,
     store_dtype,
@@ -26,6 +28,8 @@ from holostream.store.readers._common import (
 from holostream.store.source import Geometry
 
 TIFF_SUFFIXES = (".tif", ".tiff")
+#: the loggers tifffile reports damaged files on
+TIFF_LOGGERS = ("tifffile",)
 
 
 def _tifffile() -> Any:
@@ -63,7 +67,7 @@ class TiffStackSource(ReaderSource):
     def read_plane(self, k: int) -> np.ndarray:
         k = self._check_index(k)
         try:
-            with self._lock:
+            with self._lock, library_messages("tifffile", TIFF_LOGGERS, self.notes):
                 if self._tif is not None:
                     assert self._pages is not None
                     arr = self._pages[k].asarray()
@@ -113,9 +117,18 @@ def _spacing_from_tags(page: Any, imagej: dict[str, Any] | None) -> dict[str, fl
 
 
 def open_tiff(path: str, options: ReaderOptions) -> TiffStackSource:
-    """A multi-page TIFF file or a folder of single-page TIFF files."""
-    p = Path(path)
+    """A multi-page TIFF file or a folder of single-page TIFF files.
+
+    What tifffile logs goes into the provenance notes, never to stderr; a file whose
+    pages or page data end early is refused as truncated, naming the page."""
+    _tifffile()  # imported before its logger is redirected
     notes: list[str] = []
+    with library_messages("tifffile", TIFF_LOGGERS, notes) as caught:
+        return _open_tiff(Path(path), options, notes, caught)
+
+
+def _open_tiff(p: Path, options: ReaderOptions, notes: list[str],
+               caught: list[str]) -> TiffStackSource:
     if p.is_dir():
         files = sorted((f for f in p.iterdir() if f.is_file() and
                         f.suffix.lower() in TIFF_SUFFIXES and not f.name.startswith(".")),
@@ -131,6 +144,7 @@ def open_tiff(path: str, options: ReaderOptions) -> TiffStackSource:
                                      "hold one slice per file", f)
                 page = tif.pages[0]
                 _check_page(page, "page 0", f)
+                _check_extent(page, "page 0", f)
                 if first_shape is None:
                     first_shape, first_dtype = page.shape, page.dtype
                     tags = _spacing_from_tags(page, tif.imagej_metadata)
@@ -145,7 +159,10 @@ def open_tiff(path: str, options: ReaderOptions) -> TiffStackSource:
     else:
         tif_open = _open(p)
         try:
+            _check_page_chain(tif_open, p, caught)
             shape, disk, tags, pages = _inspect_file(tif_open, p)
+            for i, page in enumerate(pages):
+                _check_extent(page, f"page {i}", p)
         except BaseException:
             tif_open.close()
             raise
@@ -190,6 +207,45 @@ def open_tiff(path: str, options: ReaderOptions) -> TiffStackSource:
         src.close()
         raise
     return src
+
+
+#: tifffile's messages when the chain of pages (IFDs) breaks: an offset past the end
+#: of the file, or a page whose tags cannot be read
+_PAST_END = re.compile(r"invalid (page offset|offset to page|next page)")
+_DAMAGED = re.compile(r"corrupted tag list|invalid circular reference")
+
+
+def _check_page_chain(tif: Any, path: Path, caught: list[str]) -> None:
+    """Refuse a multi-page file whose chain of pages ends early (tifffile only logs it)."""
+    readable = len(tif.pages)  # reads every page's offset
+    if any(_PAST_END.search(m) for m in caught):
+        what = "truncated"
+    elif any(_DAMAGED.search(m) for m in caught):
+        what = "truncated or damaged"
+    else:
+        return
+    declared = ""
+    try:
+        shape = tif.series[0].shape
+        n = int(np.prod(shape[:-2])) if len(shape) > 2 else 1
+        if n > readable:
+            declared = f" of the {n} its metadata declares"
+    except Exception:  # the metadata is as damaged as the pages: say nothing of it
+        pass
+    pages = "page" if readable == 1 else "pages"
+    raise InputError(f"{what}: page {readable} cannot be read ({readable} {pages} "
+                     f"readable{declared})", path)
+
+
+def _check_extent(page: Any, where: str, path: Path) -> None:
+    """Refuse a page whose image data lies (partly) past the end of the file."""
+    offsets = getattr(page, "dataoffsets", ()) or ()
+    counts = getattr(page, "databytecounts", ()) or ()
+    end = max((int(o) + int(c) for o, c in zip(offsets, counts, strict=False)), default=0)
+    size = path.stat().st_size
+    if end > size:
+        raise InputError(f"truncated: {where} needs bytes up to {end}, the file has {size}",
+                         path)
 
 
 def _inspect_file(tif: Any, path: Path) -> tuple[tuple[int, int, int], np.dtype,
