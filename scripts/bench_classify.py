@@ -41,7 +41,7 @@ print(json.dumps({"seconds": dt, "peak_mib": peak_kib() / 1024, "g_ref": r.g_ref
 JOB_IO = PEAK + """
 import json, sys, time
 import dask, numpy as np, zarr
-from holostream.raycast.derive import plan_slabs
+from holostream.raycast.derive import open_array, plan_slabs
 from holostream.store.volume import open_volume, blosc
 path = sys.argv[1]
 store = open_volume(path, mode="r+")
@@ -55,11 +55,11 @@ store.group.create_array("_io_opacity", shape=(nz, ny, nx), chunks=(1, ny, nx),
                          dtype="float32", compressors=blosc("lz4", 4), overwrite=True)
 
 def task(k0, k1):
-    data = np.asarray(zarr.open_array(path + "/data", mode="r")[k0:k1])
+    data = np.asarray(open_array(path + "/data", "r")[k0:k1])
     n = k1 - k0
-    zarr.open_array(path + "/_io_gradient", mode="r+")[k0:k1] = np.broadcast_to(
+    open_array(path + "/_io_gradient", "r+")[k0:k1] = np.broadcast_to(
         gplane, (n, *gplane.shape))
-    zarr.open_array(path + "/_io_opacity", mode="r+")[k0:k1] = np.broadcast_to(
+    open_array(path + "/_io_opacity", "r+")[k0:k1] = np.broadcast_to(
         oplane, (n, *oplane.shape))
     return data.shape[0]
 

@@ -11,7 +11,9 @@ of the stored float32 gradient.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
+import os
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -189,10 +191,26 @@ def _halo(gparams: GradientParams, cparams: ClassifyParams | None = None) -> int
     return 1 + (gparams.smooth or 0) // 2 + ((cparams.smooth_opacity or 0) // 2 if cparams else 0)
 
 
-def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
+@functools.lru_cache(maxsize=64)
+def _open_cached(path: str, mode: str, stamp: tuple[int, int]) -> Any:
     import zarr
 
-    data = zarr.open_array(f"{store}/data", mode="r")
+    return zarr.open_array(path, mode=mode)
+
+
+def open_array(path: str, mode: str = "r") -> Any:
+    """A zarr array, opened once per process while its metadata file is unchanged
+    (opening costs ~1 ms; slab tasks open arrays thousands of times)."""
+    try:
+        st = os.stat(f"{path}/zarr.json")
+        stamp = (st.st_mtime_ns, st.st_ino)
+    except OSError:
+        stamp = (0, 0)
+    return _open_cached(path, mode, stamp)
+
+
+def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
+    data = open_array(f"{store}/data", "r")
     nz = data.shape[0]
     a, b = max(k0 - halo, 0), min(k1 + halo, nz)
     try:
@@ -206,14 +224,13 @@ def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, i
 def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
                    spacing: tuple[float, float, float], gparams: GradientParams,
                    tf: TransferFunction | None, marker: str) -> np.ndarray | None:
-    import zarr
 
     window, a = _read_window(store, k0, k1, _halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
     if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
-    out = zarr.open_array(f"{store}/{target}", mode="r+")
+    out = open_array(f"{store}/{target}", "r+")
     for i in range(k1 - k0):  # one chunk at a time: zarr holds a few copies of what it encodes
         out[k0 + i] = grads[i].astype(gparams.dtype, copy=False)
     hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
@@ -231,16 +248,15 @@ def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, floa
 def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int,
                   spacing: tuple[float, float, float], gparams: GradientParams,
                   params: ClassifyParams, g_ref: float | None, marker: str) -> None:
-    import zarr
 
     window, a = _read_window(store, k0, k1, _halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
-    out = zarr.open_array(f"{store}/{targets['opacity']}", mode="r+")
+    out = open_array(f"{store}/{targets['opacity']}", "r+")
     for i in range(k1 - k0):
         out[k0 + i] = ops[i]
-    zarr.open_array(f"{store}/{targets['occupancy']}", mode="r+")[k0:k1] = np.stack(
+    open_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
         [occupancy_rows(p) for p in ops])
-    zarr.open_array(f"{store}/{targets['plane_max']}", mode="r+")[k0:k1] = ops.reshape(
+    open_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
         ops.shape[0], -1).max(axis=1)
     mark_done(marker, str(k0))
 
