@@ -1,40 +1,139 @@
 """The memory planner: view-group size, row-band height and slab depth for a render.
 
-The working set of one chain (a view group × a row band) is its compositing state
-(colour and coverage of every view of the group for the band) plus the slabs of planes
-it holds (the one being swept and the prefetched ones: opacity, gradient, occupancy and,
-for tissue colours, data). ``threads`` chains run at once. The planner prefers fewer
-passes over the volume (all views in one group), then taller bands, and logs its plan.
+``--memory-limit`` bounds the peak resident memory of the whole render process. The
+planner models it as (measured in docs/perf-notes.md, "Scale: memory-capped renders"):
+
+- the **base**: the process as it stands when the planner runs (interpreter, libraries,
+  the compiled sweep kernel: the render warms it up first), plus a runtime allowance
+  (Dask's scheduler and its graph, zarr's event loop, thread stacks, allocator slack);
+- per **chain** (a view group × a row band) that holds its state: colour and coverage of
+  the group's views for the band, the slabs it holds (the one swept and ``prefetch``
+  loaded ahead: opacity, gradient as float32, occupancy, and data for tissue colours),
+  the frame write of one view (a chunk and its encoding) and a checkpoint's buffer;
+  ``min(threads, chains)`` chains hold state at once (Dask starts another chain on a
+  thread that has nothing of the running ones to do);
+- per **load** in flight (one per thread): zarr decodes a whole chunk to slice a band
+  (a whole plane for one-plane chunks), with its compressed bytes and the band's copy;
+- **once**: the sweep kernel's scratch (one call at a time per process; per numba
+  thread a colour cache bounded by ``COLOUR_CACHE_BYTES`` and O(X + W) per view).
+
+Large buffers are returned to the operating system when freed (:func:`settle_allocator`),
+so freed decode and write buffers do not stay resident. The planner prefers fewer passes
+over the volume (all views in one group), then taller bands, and logs its plan.
 """
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import psutil
 
 from holostream.errors import ParameterError
+from holostream.raycast.kernel import COLOUR_CACHE_BYTES
 from holostream.store.limits import human_size
 
 log = logging.getLogger("holostream")
 
 #: fraction of available memory used when no limit is given
 DEFAULT_FRACTION = 0.5
-#: bytes the process needs beyond the planned arrays (interpreter, libraries, compiled
-#: kernel, Dask bookkeeping): a small render peaks at ~198 MiB RSS on this machine
-#: (docs/perf-notes.md); the planner takes the larger of this and the current RSS + 64 MiB
+#: floor of the process's own memory (interpreter, numpy, zarr, Dask, numba and the
+#: compiled kernel): a warmed-up render process holds ~190 MiB on this machine before
+#: any chain (docs/perf-notes.md); the planner takes the larger of this and the current
+#: RSS + :data:`RUNTIME_OVERHEAD`
 BASE_OVERHEAD = 200 << 20
-#: whole-plane decode buffers per load (zarr decodes a full plane chunk to slice a band)
-DECODE_PLANES = 2
+#: what the running render adds beyond its planned arrays: zarr's event loop and codec
+#: buffers, Dask's scheduler, thread stacks, small-object heap growth (measured at most
+#: ~24 MiB above the model at 256³ and 512³, perf notes); the rest is the margin
+RUNTIME_OVERHEAD = 48 << 20
+#: bytes of Dask graph and scheduler state per task (measured 1.5-6 KB a task built),
+#: charged beyond the first ``GRAPH_TASKS`` tasks, which the runtime allowance covers
+TASK_BYTES = 4 << 10
+GRAPH_TASKS = 4096
+#: what a zarr read holds at its peak beyond the band it returns, per byte of the whole
+#: chunks it decodes (compressed bytes, decoded chunks): measured 1.2 (a 1024² gradient
+#: plane read alone, and ten 256² planes read at once)
+DECODE_FACTOR = 1.5
+#: glibc malloc settings of a render process (:func:`settle_allocator`): one heap for
+#: all threads (each thread's own arena keeps what it freed: up to ~50 MiB more at 256³),
+#: buffers from 16 MiB up mmapped (returned to the OS when freed), and the heap trimmed
+#: above 32 MiB free; smaller thresholds cost a page fault per page of every decode
+#: buffer (a 1024² slab load: 265 against 145 ms at 256 KiB; perf notes)
+ARENA_MAX = 1
+MMAP_THRESHOLD = 16 << 20
+TRIM_THRESHOLD = 32 << 20
+#: a load asks zarr for as many whole chunks at once as fit this (at least one): zarr's
+#: per-call overhead halves the read time of 256² planes read 16 at once (perf notes)
+READ_BYTES = 8 << 20
+#: a finished chain's frames are written a few views at a time, this many bytes a call
+WRITE_BYTES = 4 << 20
+#: a checkpoint is written through buffers of this size
+CHECKPOINT_BUFFER = 1 << 20
+#: a chain skips a checkpoint while its last one ended less than this many times that
+#: one's duration ago, so checkpoints cost at most ~1/CHECKPOINT_RATIO of a chain's time
+#: (a 100-view 512² state: 0.55 s each, 17 % of the render when every 4th slab wrote one)
+CHECKPOINT_RATIO = 10
+#: the smallest frame-store chunk (one view x one band) the planner makes before it splits
+#: the views: zarr spends ~0.5-1 ms on each chunk written or read, the time to decode
+#: ~0.5 MB, and consumers read one view at a time
+MIN_FRAME_CHUNK = 128 << 10
+#: bytes a voxel of a loaded slab: opacity float32 + gradient 3 x float32
+SLAB_VOXEL = 16
+#: ... and for tissue colours: the data values (as stored, up to 4 bytes) plus the
+#: kernel's tissue index (searchsorted's int64 and the int32 copy, during the step)
+DATA_VOXEL = 4
+TISSUE_VOXEL = 20
+
+
+def settle_allocator() -> bool:
+    """Set glibc's malloc for a render (:data:`ARENA_MAX`, :data:`MMAP_THRESHOLD`,
+    :data:`TRIM_THRESHOLD`); otherwise the mmap threshold grows to the largest buffer
+    freed (up to 32 MiB), after which freed slabs stay in per-thread heaps. Call it
+    before the threads start. Returns whether it was set (glibc only)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        ok = [libc.mallopt(-8, ARENA_MAX), libc.mallopt(-3, MMAP_THRESHOLD),  # M_ARENA_MAX,
+              libc.mallopt(-1, TRIM_THRESHOLD)]  # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD
+        return all(ok)
+    except (OSError, AttributeError):
+        return False
+
+
+def current_rss() -> int:
+    return int(psutil.Process().memory_info().rss)
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The planned peak of the process, by part (bytes)."""
+
+    base: int
+    chain: int
+    chains: int
+    decode: int
+    loads: int
+    kernel: int
+    graph: int
+
+    @property
+    def total(self) -> int:
+        return (self.base + self.chain * self.chains + self.decode * self.loads
+                + self.kernel + self.graph)
+
+    def describe(self) -> str:
+        return (f"base {human_size(self.base)} + {self.chains} x {human_size(self.chain)} "
+                f"chain + {self.loads} x {human_size(self.decode)} decode + kernel "
+                f"{human_size(self.kernel)} + graph {human_size(self.graph)}")
 
 
 @dataclass(frozen=True)
 class Plan:
     """How a render is split: ``groups`` view groups of ``group`` views, ``bands`` row
     bands of ``band`` rows, slabs of ``slab`` planes (overlapping by one), ``prefetch``
-    slabs loaded ahead of each chain, ``threads`` chains at once."""
+    slabs loaded ahead of each chain, ``threads`` chains at once. ``peak`` is the
+    planned peak of the process and ``limit`` the bound it was planned for."""
 
     views: int
     height: int
@@ -45,6 +144,9 @@ class Plan:
     threads: int
     bytes_per_chain: int
     budget: int
+    peak: int = 0
+    limit: int = 0
+    parts: dict = field(default_factory=dict)
 
     @property
     def groups(self) -> int:
@@ -55,24 +157,94 @@ class Plan:
         return math.ceil(self.height / self.band)
 
     def describe(self) -> str:
-        return (f"plan: {self.groups} view group(s) of {self.group}, {self.bands} row band(s) "
-                f"of {self.band}, slabs of {self.slab} planes, prefetch {self.prefetch}, "
-                f"{self.threads} chain(s) at once, ~{human_size(self.bytes_per_chain)} per "
-                f"chain of a {human_size(self.budget)} budget")
+        text = (f"plan: {self.groups} view group(s) of {self.group}, {self.bands} row "
+                f"band(s) of {self.band}, slabs of {self.slab} planes, prefetch "
+                f"{self.prefetch}, {self.threads} thread(s), ~{human_size(self.bytes_per_chain)} "
+                f"per chain")
+        if self.peak:
+            text += (f"; planned peak {human_size(self.peak)} of a "
+                     f"{human_size(self.limit)} limit")
+        return text
 
     def to_attrs(self) -> dict:
         return asdict(self)
 
 
+def planes_per_read(chunk_bytes: int, slab: int) -> int:
+    """Whole chunks (planes) a load reads in one zarr call."""
+    return max(1, min(slab, READ_BYTES // max(chunk_bytes, 1)))
+
+
 def chain_bytes(group: int, band: int, width: int, nx: int, ny: int, slab: int,
-                prefetch: int, with_data: bool) -> int:
-    """Bytes one chain holds: state, its slabs (swept + prefetched) and the decode
-    buffers of its loads (full planes)."""
-    state = group * band * width * 16 * 2  # colour+coverage float32, and the copy written
-    per_voxel = 4 + 12 + (4 if with_data else 0)
-    slabs = (prefetch + 1) * slab * (band * nx * per_voxel + band * 8)
-    decode = DECODE_PLANES * ny * nx * per_voxel
-    return state + slabs + decode
+                prefetch: int, with_data: bool, *, copy_state: bool = False) -> int:
+    """Bytes one chain holds at its peak: its state (twice where a step copies it, on a
+    cluster), the slabs it holds (swept + prefetched), the tissue index of the swept
+    slab, and a frame write (``WRITE_BYTES`` or one view, and the encoding) or a
+    checkpoint's buffer."""
+    state = group * band * width * 16  # colour (3 x float32) + coverage (float32)
+    voxels = band * nx
+    per_voxel = SLAB_VOXEL + (DATA_VOXEL if with_data else 0)
+    slabs = (prefetch + 1) * slab * (voxels * per_voxel + band * 8)
+    tissue = slab * voxels * TISSUE_VOXEL if with_data else 0
+    write = 2 * min(state, max(WRITE_BYTES, band * width * 16))
+    checkpoint = min(state, CHECKPOINT_BUFFER)
+    return state * (2 if copy_state else 1) + slabs + tissue + max(write, checkpoint)
+
+
+def decode_bytes(nx: int, chunk_rows: int, slab: int) -> int:
+    """Bytes one load holds while zarr reads a band: ``DECODE_FACTOR`` times the gradient
+    chunks of one call (``chunk_rows`` rows of float32 x 3 a plane: whole planes for
+    one-plane chunks)."""
+    chunk = chunk_rows * nx * 12
+    return int(DECODE_FACTOR * chunk * planes_per_read(chunk, slab))
+
+
+def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
+    """The sweep kernel's scratch: per numba thread a colour cache (64 bytes a column a
+    view, bounded), the live-ray index of its views and O(X + W) of buffers."""
+    cache = min(COLOUR_CACHE_BYTES, group * nx * 64)
+    views = max(1, min(group, COLOUR_CACHE_BYTES // max(64 * nx, 1)))
+    return numba_threads * (cache + views * (width + 1) * 8 + 512 * nx + 64 * width)
+
+
+def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
+              band: int, slab: int, *, prefetch: int, threads: int, base: int,
+              with_data: bool, chunk_rows: int | None = None, numba_threads: int = 2,
+              copy_state: bool = False) -> Footprint:
+    """The planned peak of a render split into groups of ``group`` views and bands of
+    ``band`` rows, with ``threads`` Dask threads."""
+    chains = math.ceil(views / group) * math.ceil(height / band)
+    slabs = max(1, math.ceil((nz - 1) / max(slab - 1, 1)))
+    return Footprint(
+        base=base,
+        chain=chain_bytes(group, band, width, nx, height, slab, prefetch, with_data,
+                          copy_state=copy_state),
+        chains=min(threads, chains),
+        decode=decode_bytes(nx, min(chunk_rows or height, height), slab),
+        loads=threads,
+        kernel=kernel_bytes(group, width, nx, numba_threads),
+        graph=TASK_BYTES * max(0, chains * (4 * slabs + 3) - GRAPH_TASKS))
+
+
+def _halvings(n: int, lo: int) -> list[int]:
+    out = [n]
+    while out[-1] > lo:
+        out.append(max(lo, out[-1] // 2))
+    return out
+
+
+def _splits(views: int, height: int, width: int) -> list[tuple[int, int]]:
+    """Candidate (group, band) splits in order of preference: all views with bands halved
+    down to frame chunks of :data:`MIN_FRAME_CHUNK`, then view groups halved, then
+    shorter bands for one view."""
+    bands = _halvings(height, 1)
+    low = next((b for b in reversed(bands) if b * width * 16 >= MIN_FRAME_CHUNK), bands[0])
+    out = [(views, b) for b in bands if b >= low]
+    g = views
+    while g > 1:
+        g = max(1, math.ceil(g / 2))
+        out.append((g, low))
+    return out + [(1, b) for b in bands if b < low]
 
 
 def default_limit() -> int:
@@ -82,38 +254,51 @@ def default_limit() -> int:
 def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
                 prefetch: int = 1, threads: int = 2, memory_limit: int | None = None,
                 with_data: bool = False, group: int | None = None,
-                band: int | None = None) -> Plan:
-    """Choose view-group size and band height to fit ``memory_limit`` (bytes, the whole
-    process). ``group``/``band`` force a split (tests, tuning). Raises
-    :class:`ParameterError` saying the minimum when even one row of one view fits not."""
+                band: int | None = None, nz: int | None = None,
+                chunk_rows: int | None = None, numba_threads: int | None = None,
+                copy_state: bool = False) -> Plan:
+    """Choose view-group size and band height so the whole process stays within
+    ``memory_limit`` (bytes; default half the available memory). ``group``/``band``
+    force a split (tests, tuning). ``nz`` is the volume's planes (graph size),
+    ``chunk_rows`` the rows zarr decodes to read a band of a plane (default: whole
+    planes). Raises :class:`ParameterError` saying the minimum when even one row of
+    one view does not fit."""
     limit = memory_limit or default_limit()
-    base = max(BASE_OVERHEAD, psutil.Process().memory_info().rss + (64 << 20))
-    budget = limit - base
-    ny = height
+    base = max(BASE_OVERHEAD, current_rss() + RUNTIME_OVERHEAD)
+    nz = nz or 2 * slab
+    if numba_threads is None:
+        import numba
 
-    def cost(g: int, b: int, s: int) -> int:
-        return chain_bytes(g, b, width, nx, ny, s, prefetch, with_data) * threads
+        numba_threads = numba.get_num_threads()
 
-    minimum = cost(1, 1, 2) + base
-    if budget <= 0 or cost(1, 1, 2) > budget:
-        raise ParameterError(f"memory limit {human_size(limit)} is too small for even one row "
-                             f"band; the minimum for this render is {human_size(minimum)}")
-    s = slab
-    while s > 2 and cost(1, 1, s) > budget:
-        s //= 2
+    def fp(g: int, b: int, s: int) -> Footprint:
+        return footprint(views, height, width, nx, nz, g, b, s, prefetch=prefetch,
+                         threads=threads, base=base, with_data=with_data,
+                         chunk_rows=chunk_rows, numba_threads=numba_threads,
+                         copy_state=copy_state)
+
     if group is not None or band is not None:
-        g, b = group or views, band or height
+        g, b, s = group or views, band or height, slab
+        g, b = max(1, min(g, views)), max(1, min(b, height))
+        chosen = fp(g, b, s)
     else:
-        g, b = views, height
-        while b > 1 and cost(g, b, s) > budget:  # first shorten bands ...
-            b = max(1, b // 2)
-        while g > 1 and cost(g, b, s) > budget:  # ... then split the views
-            g = max(1, math.ceil(g / 2))
-    g, b = max(1, min(g, views)), max(1, min(b, height))
-    plan = Plan(views, height, g, b, s, prefetch, threads,
-                chain_bytes(g, b, width, nx, ny, s, prefetch, with_data), budget)
-    if group is None and band is None and cost(g, b, s) > budget:
-        raise ParameterError(f"memory limit {human_size(limit)} is too small for even one row "
-                             f"band; the minimum for this render is {human_size(minimum)}")
+        chosen, g, b, s, smallest = None, views, height, slab, None
+        for s in _halvings(slab, 2):
+            for g, b in _splits(views, height, width):  # all views, shorter bands, then fewer views
+                f = fp(g, b, s)
+                if f.total <= limit:
+                    chosen = f
+                    break
+                if smallest is None or f.total < smallest.total:
+                    smallest = f
+            if chosen is not None:
+                break
+        if chosen is None:
+            raise ParameterError(f"memory limit {human_size(limit)} is too small for even one "
+                                 f"row band; the minimum for this render is "
+                                 f"{human_size(smallest.total)} ({smallest.describe()})")
+    plan = Plan(views, height, g, b, s, prefetch, threads, chosen.chain, limit - base,
+                peak=chosen.total, limit=limit, parts=asdict(chosen))
     log.info(plan.describe())
+    log.info("planned peak: %s", chosen.describe())
     return plan

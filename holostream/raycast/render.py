@@ -16,8 +16,11 @@ import dataclasses
 import hashlib
 import json
 import logging
+import math
 import os
 import threading
+import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +34,15 @@ from holostream.progress import Progress
 from holostream.raycast.camera import Camera, PrinterGeometry
 from holostream.raycast.derive import ClassifyParams, classify, require_classified
 from holostream.raycast.kernel import sample_count, sweep_slab
-from holostream.raycast.planner import Plan, plan_render
+from holostream.raycast.planner import (
+    CHECKPOINT_BUFFER,
+    CHECKPOINT_RATIO,
+    WRITE_BYTES,
+    Plan,
+    plan_render,
+    planes_per_read,
+    settle_allocator,
+)
 from holostream.raycast.shading import Shading
 from holostream.store.frames import DONE_DIR, FrameStore, FrameWriter, open_frames
 from holostream.store.volume import VolumeStore, open_volume
@@ -133,24 +144,42 @@ def camera_attrs(camera: Camera) -> dict[str, Any]:
 
 def _load(store: str, k0: int, k1: int, y0: int, y1: int, with_data: bool,
           _after: Any = None) -> dict[str, np.ndarray]:
-    """Rows ``y0:y1`` of planes ``k0:k1``: opacity, gradient, occupancy (and data)."""
+    """Rows ``y0:y1`` of planes ``k0:k1``: opacity and gradient (as float32, the kernel's
+    type, so a step never converts a copy), occupancy (and data)."""
     import zarr
 
-    def rd(name: str) -> np.ndarray:
-        # one plane at a time: zarr decodes a whole plane chunk to slice a band, and a
-        # slab read in one call would hold every plane of the slab decoded at once
+    _settle_process()
+
+    def rd(name: str, dtype: Any = None) -> np.ndarray:
+        # a few planes per call: zarr decodes whole chunks to slice a band, and a slab read
+        # in one call would hold every plane of the slab decoded at once (16 gradient
+        # planes of 1024²: 295 MiB, against 34 MiB plane by plane), while small planes
+        # read one by one pay zarr's per-call overhead (256²: 1.9 against 0.7 ms a plane)
         arr = zarr.open_array(f"{store}/{name}", mode="r")
-        first = np.asarray(arr[k0, y0:y1])
-        out = np.empty((k1 - k0, *first.shape), first.dtype)
-        out[0] = first
-        for k in range(k0 + 1, k1):
-            out[k - k0] = arr[k, y0:y1]
+        out = np.empty((k1 - k0, y1 - y0, *arr.shape[2:]), dtype or arr.dtype)
+        n = planes_per_read(math.prod(arr.chunks[1:]) * arr.dtype.itemsize, k1 - k0)
+        for k in range(k0, k1, n):
+            e = min(k + n, k1)
+            out[k - k0:e - k0] = arr[k:e, y0:y1]
         return out
 
-    slab = {"opacity": rd("opacity"), "gradient": rd("gradient"), "occupancy": rd("occupancy")}
+    slab = {"opacity": rd("opacity", np.float32), "gradient": rd("gradient", np.float32),
+            "occupancy": rd("occupancy")}
     if with_data:
         slab["data"] = rd("data")
     return slab
+
+
+_SETTLED = False
+
+
+def _settle_process() -> None:
+    """Once per process (the render's, or a cluster worker's): freed large buffers go back
+    to the operating system (see :func:`planner.settle_allocator`)."""
+    global _SETTLED
+    if not _SETTLED:
+        _SETTLED = True
+        settle_allocator()
 
 
 def _log_task(kind: str, name: str, k0: int) -> None:
@@ -167,16 +196,38 @@ def checkpoint_path(frames: str | Path, name: str) -> Path:
 
 def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
                 index: int) -> tuple[np.ndarray, np.ndarray]:
-    """Save a chain's state after slab ``index`` (atomically) and pass it on."""
+    """Save a chain's state after slab ``index`` (atomically) and pass it on: an ``.npz``
+    written straight from the arrays' memory in pieces of ``CHECKPOINT_BUFFER`` (numpy's
+    savez copies through 16 MiB buffers). Skipped while the chain's last checkpoint in
+    this process is recent against its cost (``CHECKPOINT_RATIO``)."""
+    start = time.monotonic()
+    last = _LAST_CHECKPOINT.get(name)
+    if last is not None and start - last[0] < CHECKPOINT_RATIO * last[1]:
+        return state
     path = checkpoint_path(frames, name)
     path.parent.mkdir(exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    arrays = {"color": state[0], "coverage": state[1], "index": np.asarray(index, np.int64)}
     with open(tmp, "wb") as f:
-        np.savez(f, color=state[0], coverage=state[1], index=np.int64(index))
+        with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+            for key, arr in arrays.items():
+                arr = arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)
+                with z.open(f"{key}.npy", "w", force_zip64=True) as entry:
+                    np.lib.format.write_array_header_1_0(
+                        entry, np.lib.format.header_data_from_array_1_0(arr))
+                    data = memoryview(arr.reshape(-1)).cast("B")
+                    for i in range(0, len(data), CHECKPOINT_BUFFER):
+                        entry.write(data[i:i + CHECKPOINT_BUFFER])
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    end = time.monotonic()
+    _LAST_CHECKPOINT[name] = (end, end - start)
     return state
+
+
+#: per chain: when its last checkpoint in this process ended, and how long it took
+_LAST_CHECKPOINT: dict[str, tuple[float, float]] = {}
 
 
 def _restore(frames: str, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -220,6 +271,7 @@ def _step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray] | No
     if slab is None:
         return state
     color, coverage = state
+    _settle_process()
     if ctx.get("copy_state"):  # on a cluster a retried task must find its input intact
         color, coverage = color.copy(), coverage.copy()
     if ctx.get("numba_threads"):
@@ -237,12 +289,20 @@ def _step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray] | No
 
 def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: int, v1: int,
            y0: int, y1: int) -> str:
+    """Store a finished chain's state and mark the chain done, a few views per zarr call
+    (``WRITE_BYTES``): zarr encodes a call's chunks concurrently, and 100 views of
+    128 × 1024 written at once held ~20 MiB of buffers, one view ~1 MiB; but one call per
+    view of a short band costs ~3 ms a view."""
     import zarr
 
     color, coverage = state
     group = zarr.open_group(frames, mode="r+")
-    group["color"][v0:v1, y0:y1] = color
-    group["coverage"][v0:v1, y0:y1] = coverage
+    c_arr, a_arr = group["color"], group["coverage"]
+    n = max(1, WRITE_BYTES // max(coverage[0].nbytes * 4, 1))
+    for i in range(0, v1 - v0, n):
+        e = min(i + n, v1 - v0)
+        c_arr[v0 + i:v0 + e, y0:y1] = color[i:e]
+        a_arr[v0 + i:v0 + e, y0:y1] = coverage[i:e]
     done = Path(frames) / DONE_DIR
     done.mkdir(exist_ok=True)
     (done / name).write_text("done\n")
@@ -357,6 +417,7 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     """
     params = params or RenderParams()
     out = Path(out)
+    _settle_process()  # before zarr's and Dask's threads start (memory planner)
     _ensure_classified(store_path, classify_params, progress)
     store = open_volume(store_path)
     nz, ny, nx = store.shape
@@ -367,10 +428,8 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     if init is not None:
         _check_init(init, camera)
     cluster = workers is not None or scheduler is not None
-    plan = plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
-                       prefetch=params.prefetch, threads=workers or threads,
-                       memory_limit=memory_limit,
-                       with_data=bool(params.shading.tissue_colours), group=group, band=band)
+    plan = _plan(store, camera, params, memory_limit=memory_limit, threads=workers or threads,
+                 group=group, band=band, cluster=cluster)
     key = render_key(store, camera, params, init)
     attrs = {"render_key": key, "camera": camera_attrs(camera),
              "printer": params.printer.to_dict(), "params": params.to_attrs(),
@@ -401,6 +460,40 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
                           "finished; run the same command again to resume (or add "
                           "--restart to start over)", out) from None
     return writer.publish()
+
+
+def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
+          memory_limit: int | None, threads: int, group: int | None, band: int | None,
+          cluster: bool) -> Plan:
+    """The planner's split, after warming up what a render holds whatever its split (the
+    allocator's setting, zarr's codecs and event loop, the compiled sweep kernel: ~50 MiB
+    once loaded), so that the process it measures is the one that renders."""
+    _settle_process()
+    _warm_up(store, camera, params)
+    nz, ny, nx = store.shape
+    chunk_rows = int(store.array("gradient").chunks[1])  # inner chunks, if sharded
+    import numba
+
+    return plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
+                       prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
+                       with_data=bool(params.shading.tissue_colours), group=group, band=band,
+                       nz=nz, chunk_rows=chunk_rows, copy_state=cluster,
+                       numba_threads=numba.get_num_threads())
+
+
+def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> None:
+    """Load two planes of one row and sweep them for one view (compiles the kernel, or
+    loads numba's cache); the frames are not touched."""
+    slab = _load(str(store.path), 0, 2, 0, 1, bool(params.shading.tissue_colours))
+    spv = int(params.samples_per_voxel)
+    with _KERNEL_LOCK:
+        sweep_slab(np.zeros((1, 1, camera.width, 3), np.float32),
+                   np.zeros((1, 1, camera.width), np.float32), slab["opacity"],
+                   slab["gradient"], slab["occupancy"], first_plane=0, first_row=0,
+                   volume_shape=store.shape, spacing=store.spacing,
+                   camera=camera.select([0]), shading=params.shading, samples_per_voxel=spv,
+                   opacity_correction=bool(params.opacity_correction),
+                   a_max=float(params.a_max), sample_range=(0, spv), data=slab.get("data"))
 
 
 def _run_graph(writes: list[Any], tasks: list[dict], done: set[str], plan: Plan,
