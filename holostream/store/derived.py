@@ -51,7 +51,7 @@ class DerivedWriter:
     Several arrays may be written together (opacity with occupancy): all are published
     at the end, or none. The temporary arrays are named after the first spec's key, so
     a stage interrupted by a kill or Ctrl-C finds them again when run with the same
-    inputs and parameters: slab tasks record finished slabs with :meth:`mark_done`
+    inputs and parameters: slab tasks record finished slabs with :func:`mark_done`
     (marker files, safe across threads and processes) and :attr:`done` lists them.
     Temporary arrays of any other key are deleted (that stage restarts cleanly).
     On an error that is not an interruption, the temporary arrays are deleted.

@@ -110,9 +110,6 @@ class FrameWriter:
         publish(self.tmp, self.final)
         return FrameStore(self.final)
 
-    def discard(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
-
     @staticmethod
     def discard_partial(final: str | Path) -> None:
         """Delete an interrupted render's partial store (``--restart``)."""
