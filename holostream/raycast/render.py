@@ -327,9 +327,12 @@ def slabs_for(nz: int, slab: int, planes: tuple[int, int]) -> list[tuple[int, in
 
 def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: RenderParams,
                 plan: Plan, init: str | None, done: set[str], *, checkpoint_every: int = 4,
-                cluster: bool = False) -> tuple[list[Any], list[dict]]:
+                cluster: bool = False, units: dict[str, int] | None = None
+                ) -> tuple[list[Any], list[dict]]:
     """The delayed write tasks of every unfinished chain (resuming each from its last
-    checkpoint), and the table of all chains."""
+    checkpoint), and the table of all chains. ``units``, if given, receives the progress
+    each pending step and write stands for (views × planes it advances) and the total."""
+    units = {} if units is None else units
     nz, ny, nx = store.shape
     spv = int(params.samples_per_voxel)
     k_lo, k_hi = params.planes or (0, nz - 1)
@@ -343,6 +346,7 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
            "copy_state": cluster}
     pmax = np.asarray(store.array("plane_max")[:])
     slabs = slabs_for(nz, params.slab, (k_lo, k_hi))
+    units["total"] = camera.views * -(-ny // plan.band) * (k_hi - k_lo)
     src = str(store.path)
     tasks, writes = [], []
     for v0 in range(0, camera.views, plan.group):
@@ -376,6 +380,9 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
                 state = dask.delayed(_step, pure=True)(
                     state, slab, k0=k0, y0=y0, camera=cam, ctx=ctx, name=name,
                     dask_key_name=f"step-{name}-{k0}")
+                units[f"step-{name}-{k0}"] = (v1 - v0) * (k1 - k0 - 1)
+                units[f"write-{name}"] = units.get(f"write-{name}", 0) + units[
+                    f"step-{name}-{k0}"]
                 if checkpoint_every and (i + 1) % checkpoint_every == 0 and i < len(slabs) - 1:
                     state = dask.delayed(_checkpoint, pure=True)(
                         state, frames=str(frames_path), name=name, index=i,
@@ -446,14 +453,15 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     if writer.resumed:
         plan = Plan(**writer.group.attrs["plan"])  # the split the store was made with
     done = writer.done
+    units: dict[str, int] = {}
     writes, tasks = build_graph(store, writer.tmp, camera, params, plan, init, done,
-                                checkpoint_every=checkpoint_every, cluster=cluster)
+                                checkpoint_every=checkpoint_every, cluster=cluster, units=units)
     if writer.resumed:
         log.info("resuming %s: %d of %d chains already finished", out, len(done), len(tasks))
     else:
         writer.group.attrs["tasks"] = tasks
     try:
-        _run_graph(writes, tasks, done, plan, progress, workers=workers, scheduler=scheduler)
+        _run_graph(writes, units, plan, progress, workers=workers, scheduler=scheduler)
     except KeyboardInterrupt:
         finished = len(writer.done)
         raise Interrupted(f"render interrupted with {finished} of {len(tasks)} chains "
@@ -496,22 +504,22 @@ def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> None:
                    a_max=float(params.a_max), sample_range=(0, spv), data=slab.get("data"))
 
 
-def _run_graph(writes: list[Any], tasks: list[dict], done: set[str], plan: Plan,
-               progress: bool, *, workers: int | None = None,
-               scheduler: str | None = None) -> None:
+def _run_graph(writes: list[Any], units: dict[str, int], plan: Plan, progress: bool, *,
+               workers: int | None = None, scheduler: str | None = None) -> None:
+    """Compute the graph with a progress bar in view-planes per row band (ETA): by step
+    on the local scheduler, by finished chain on a cluster."""
     from dask.callbacks import Callback
 
-    sizes = {f"write-{t['name']}": (t["v1"] - t["v0"]) * (t["y1"] - t["y0"]) for t in tasks}
-    total = sum(sizes.values())
-    already = sum(sizes[f"write-{name}"] for name in done if f"write-{name}" in sizes)
-    with Progress("render", total, unit="view-rows", enabled=progress) as bar:
-        bar.update(already)
+    total = units.get("total", 0)
+    pending = sum(v for k, v in units.items() if k.startswith("step-"))
+    with Progress("render", total, unit="view-planes", enabled=progress) as bar:
+        bar.update(max(total - pending, 0))  # finished before a resume
         if workers is None and scheduler is None:
             class Bar(Callback):
                 def _posttask(self, key: Any, result: Any, dsk: Any, state: Any,
                               id: Any) -> None:
-                    if key in sizes:
-                        bar.update(sizes[key])
+                    if isinstance(key, str) and key.startswith("step-"):
+                        bar.update(units.get(key, 0))
 
             from holostream.raycast.derive import local_pool
 
@@ -525,8 +533,7 @@ def _run_graph(writes: list[Any], tasks: list[dict], done: set[str], plan: Plan,
 
             futures = client.compute(writes)
             for fut in as_completed(futures):
-                fut.result()
-                bar.update(sizes.get(f"write-{fut.result()}", 0))
+                bar.update(units.get(f"write-{fut.result()}", 0))
 
 
 def _ensure_classified(path: str | Path, params: ClassifyParams | None, progress: bool) -> None:
