@@ -1,25 +1,31 @@
 """The memory planner: view-group size, row-band height and slab depth for a render.
 
-``--memory-limit`` bounds the peak resident memory of the whole render process. The
-planner models it as (measured in docs/perf-notes.md, "Scale: memory-capped renders"):
+``--memory-limit`` bounds the peak resident memory (VmHWM) of the whole render process.
+The planner models it as (measured in docs/perf-notes.md, "Scale: memory-capped
+renders"):
 
 - the **base**: the process as it stands when the planner runs (interpreter, libraries,
-  the compiled sweep kernel: the render warms it up first), plus a runtime allowance
-  (Dask's scheduler and its graph, zarr's event loop, thread stacks, allocator slack);
+  zarr, the compiled sweep kernel: the render warms them up first), plus
+  :data:`RUNTIME_OVERHEAD` (Dask's scheduler and a graph of up to :data:`GRAPH_TASKS`
+  tasks, zarr's event loop, thread stacks, heap slack);
 - per **chain** (a view group × a row band) that holds its state: colour and coverage of
   the group's views for the band, the slabs it holds (the one swept and ``prefetch``
-  loaded ahead: opacity, gradient as float32, occupancy, and data for tissue colours),
-  the frame write of one view (a chunk and its encoding) and a checkpoint's buffer;
-  ``min(threads, chains)`` chains hold state at once (Dask starts another chain on a
-  thread that has nothing of the running ones to do);
-- per **load** in flight (one per thread): zarr decodes a whole chunk to slice a band
-  (a whole plane for one-plane chunks), with its compressed bytes and the band's copy;
+  loaded ahead: opacity and gradient as float32, occupancy, and data for tissue
+  colours), and a frame write or a checkpoint's buffer; ``min(threads, chains)`` chains
+  hold state at once (Dask starts another chain on a thread that has nothing of the
+  running ones to do: traced, never more);
+- per **load** in flight (one per thread): the whole chunks zarr decodes to slice a
+  band (whole planes for one-plane chunks, a band's inner chunks for sharded arrays), a
+  few planes per call;
 - **once**: the sweep kernel's scratch (one call at a time per process; per numba
-  thread a colour cache bounded by ``COLOUR_CACHE_BYTES`` and O(X + W) per view).
+  thread a colour cache bounded by ``COLOUR_CACHE_BYTES`` and O(X + W) per view), and
+  the graph's tasks beyond :data:`GRAPH_TASKS`.
 
-Large buffers are returned to the operating system when freed (:func:`settle_allocator`),
-so freed decode and write buffers do not stay resident. The planner prefers fewer passes
-over the volume (all views in one group), then taller bands, and logs its plan.
+The render sets glibc's malloc first (:func:`settle_allocator`) so that freed buffers do
+not stay resident in per-thread heaps. The planner prefers fewer passes over the volume:
+all views in one group with bands shortened down to frame chunks of
+:data:`MIN_FRAME_CHUNK` (or a sharded volume's inner chunks), then fewer views per group,
+and logs its plan and planned peak by part.
 """
 
 from __future__ import annotations
@@ -191,12 +197,17 @@ def chain_bytes(group: int, band: int, width: int, nx: int, ny: int, slab: int,
     return state * (2 if copy_state else 1) + slabs + tissue + max(write, checkpoint)
 
 
-def decode_bytes(nx: int, chunk_rows: int, slab: int) -> int:
+def decoded_rows(height: int, chunk_rows: int, y0: int, y1: int) -> int:
+    """Rows of a plane zarr decodes to read rows ``y0:y1`` (whole chunks of
+    ``chunk_rows`` rows: the whole plane for one-plane chunks)."""
+    return min(height, (-(-y1 // chunk_rows) - y0 // chunk_rows) * chunk_rows)
+
+
+def decode_bytes(nx: int, rows: int, slab: int) -> int:
     """Bytes one load holds while zarr reads a band: ``DECODE_FACTOR`` times the gradient
-    chunks of one call (``chunk_rows`` rows of float32 x 3 a plane: whole planes for
-    one-plane chunks)."""
-    chunk = chunk_rows * nx * 12
-    return int(DECODE_FACTOR * chunk * planes_per_read(chunk, slab))
+    chunks of one call (``rows`` decoded rows of float32 x 3 a plane)."""
+    plane = rows * nx * 12
+    return int(DECODE_FACTOR * plane * planes_per_read(plane, slab))
 
 
 def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
@@ -220,7 +231,8 @@ def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
         chain=chain_bytes(group, band, width, nx, height, slab, prefetch, with_data,
                           copy_state=copy_state),
         chains=min(threads, chains),
-        decode=decode_bytes(nx, min(chunk_rows or height, height), slab),
+        decode=decode_bytes(nx, max(decoded_rows(height, chunk_rows or height, y, min(
+            y + band, height)) for y in range(0, height, band)), slab),
         loads=threads,
         kernel=kernel_bytes(group, width, nx, numba_threads),
         graph=TASK_BYTES * max(0, chains * (4 * slabs + 3) - GRAPH_TASKS))
@@ -233,12 +245,15 @@ def _halvings(n: int, lo: int) -> list[int]:
     return out
 
 
-def _splits(views: int, height: int, width: int) -> list[tuple[int, int]]:
+def _splits(views: int, height: int, width: int, chunk_rows: int) -> list[tuple[int, int]]:
     """Candidate (group, band) splits in order of preference: all views with bands halved
-    down to frame chunks of :data:`MIN_FRAME_CHUNK`, then view groups halved, then
-    shorter bands for one view."""
+    down to frame chunks of :data:`MIN_FRAME_CHUNK` (and, for a sharded volume, to its
+    inner chunks: a shorter band decodes as much), then view groups halved, then shorter
+    bands for one view."""
     bands = _halvings(height, 1)
-    low = next((b for b in reversed(bands) if b * width * 16 >= MIN_FRAME_CHUNK), bands[0])
+    floor = chunk_rows if chunk_rows < height else 1
+    low = next((b for b in reversed(bands) if b * width * 16 >= MIN_FRAME_CHUNK
+                and b >= floor), bands[0])
     out = [(views, b) for b in bands if b >= low]
     g = views
     while g > 1:
@@ -284,7 +299,7 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
     else:
         chosen, g, b, s, smallest = None, views, height, slab, None
         for s in _halvings(slab, 2):
-            for g, b in _splits(views, height, width):  # all views, shorter bands, then fewer views
+            for g, b in _splits(views, height, width, chunk_rows or height):
                 f = fp(g, b, s)
                 if f.total <= limit:
                     chosen = f

@@ -39,6 +39,7 @@ from holostream.raycast.planner import (
     CHECKPOINT_RATIO,
     WRITE_BYTES,
     Plan,
+    decoded_rows,
     plan_render,
     planes_per_read,
     settle_allocator,
@@ -157,7 +158,8 @@ def _load(store: str, k0: int, k1: int, y0: int, y1: int, with_data: bool,
         # read one by one pay zarr's per-call overhead (256²: 1.9 against 0.7 ms a plane)
         arr = zarr.open_array(f"{store}/{name}", mode="r")
         out = np.empty((k1 - k0, y1 - y0, *arr.shape[2:]), dtype or arr.dtype)
-        n = planes_per_read(math.prod(arr.chunks[1:]) * arr.dtype.itemsize, k1 - k0)
+        n = planes_per_read(decoded_rows(arr.shape[1], arr.chunks[1], y0, y1)
+                            * math.prod(arr.chunks[2:]) * arr.dtype.itemsize, k1 - k0)
         for k in range(k0, k1, n):
             e = min(k + n, k1)
             out[k - k0:e - k0] = arr[k:e, y0:y1]
