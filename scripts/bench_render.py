@@ -28,14 +28,15 @@ What is timed, and how:
 - the head's render again with ``checkpoint_every=0`` (no per-chain checkpoints), to
   show what checkpointing costs;
 - scaling: 25 / 50 / 100 views of the head (the view zone kept at 390 mm: slit width
-  3 mm × 100 / N), and 128³ / 256³ / 512³ head phantoms (``PhantomSource``, a 200 mm
-  head) at 100 views with width = the volume's X; each time with its ratio to the first
-  row.
+  3 mm × 100 / N), 100 views of the head at frame widths ``--widths``, and
+  128³ / 256³ / 512³ head phantoms (``PhantomSource``, a 200 mm head) at 100 views with
+  width = the volume's X; each time with its ratio to the first row.
 
 The machine is shared: compare the ratios printed within one run, never absolute times.
 
     python scripts/bench_render.py [--repeat N] [--no-vtk] [--no-inmemory] [--no-scaling]
-        [--no-checkpoint-compare] [--sizes 128,256,512] [--workdir DIR (keep and reuse stores)]
+        [--no-checkpoint-compare] [--sizes 128,256,512] [--widths 128,256,512,1024]
+        [--workdir DIR (keep and reuse stores)]
 """
 
 from __future__ import annotations
@@ -290,6 +291,8 @@ def main() -> None:
     ap.add_argument("--no-inmemory", action="store_true", help="skip the in-memory kernel")
     ap.add_argument("--no-scaling", action="store_true", help="skip the scaling tables")
     ap.add_argument("--sizes", default="128,256,512", help="phantom sizes (N for N³)")
+    ap.add_argument("--widths", default="128,256,512,1024",
+                    help="frame widths of the CT head's width table (100 views)")
     ap.add_argument("--no-checkpoint-compare", dest="checkpoint_compare",
                     action="store_false",
                     help="skip the head's render with checkpoint_every=0")
@@ -377,6 +380,15 @@ def main() -> None:
                              positions(views, store.shape, cam.width)))
             table(f"views (CT head, width {cam.width}, view zone 390 mm: slit width "
                   "3 mm × 100 / views):", rows)
+            rows = []
+            for width in (int(s) for s in args.widths.split(",") if s):
+                r = head if (width == args.width and args.views == 100) else run_child(
+                    path, workdir, 100, width, args.repeat)
+                rows.append((f"CT head {nz}×{ny}×{nx}", 100, r,
+                             positions(100, store.shape, r["shape"][2])))
+            if rows:
+                table(f"frame width (CT head, 100 views, height = the volume's {ny} rows):",
+                      rows)
             rows = []
             for n in (int(s) for s in args.sizes.split(",") if s):
                 p, t_write = phantom_store(workdir, n)
