@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+import tty
+
 import pytest
 
 from holostream.hw.demo import GRBL_FAST, SMC100_FAST
@@ -9,12 +14,14 @@ from holostream.hw.devices import (
     DeviceAlarm,
     DeviceDisconnected,
     DeviceReplyError,
+    DeviceTimeout,
     HardwareError,
 )
 from holostream.hw.grbl import GrblController
 from holostream.hw.sc10 import SC10Shutter
 from holostream.hw.serialport import SerialLink
 from holostream.hw.simulators.analysis import shutter_intervals
+from holostream.hw.simulators.base import EventLog, PtyServer
 from holostream.hw.simulators.process import SimulatorProcess
 from holostream.hw.smc100 import SMC100Stage
 
@@ -157,3 +164,39 @@ def test_grbl_homes_at_every_connect_and_refuses_an_unreferenced_stage(sims, cap
     assert c.position() == {"x": 0.0, "y": 0.0}
     assert not no_homing.events("home")
     c.close()
+
+
+def test_link_lines_share_one_deadline():
+    """A line every 0.08 s for 0.8 s: a 0.2 s loop over ``lines`` ends after 0.2 s."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    link = SerialLink(os.ttyname(slave), "DEV")
+
+    def talk() -> None:
+        for _ in range(10):
+            os.write(master, b"more\r\n")
+            time.sleep(0.08)
+    talker = threading.Thread(target=talk)
+    try:
+        link.open()
+        got, start = [], time.monotonic()
+        talker.start()
+        with pytest.raises(DeviceTimeout, match="DEV: no greeting within"):
+            for line in link.lines(0.2, what="greeting"):
+                got.append(line)
+        assert 0.2 <= time.monotonic() - start < 0.5
+        assert 2 <= len(got) <= 4 and set(got) == {"more"}
+    finally:
+        talker.join()
+        link.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_simulator_must_define_its_command_set():
+    class Half(PtyServer):
+        def execute(self, line, ctx) -> None:
+            self.send(line)
+
+    with pytest.raises(TypeError, match="abstract methods '?alarm'?, '?reject"):
+        Half("unused-link", EventLog(None))  # type: ignore[abstract]

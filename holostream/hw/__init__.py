@@ -8,7 +8,8 @@
   :mod:`~holostream.hw.separation`: the image shown for one exposure.
 - :mod:`~holostream.hw.devices`: the stage / shutter / display interfaces and the
   hardware errors; drivers :mod:`~holostream.hw.grbl`, :mod:`~holostream.hw.sc10`,
-  :mod:`~holostream.hw.smc100` over :mod:`~holostream.hw.serialport`, and
+  :mod:`~holostream.hw.smc100` over :mod:`~holostream.hw.serialport` (the link, and
+  their shared base), and
   :mod:`~holostream.hw.display`; :mod:`~holostream.hw.rig` builds them.
 - :mod:`~holostream.hw.journal` and :mod:`~holostream.hw.job`: resumable, journalled
   exposure jobs; :mod:`~holostream.hw.cli`: ``printer show`` and ``expose``

@@ -31,14 +31,12 @@ from dataclasses import dataclass
 
 from holostream.hw.devices import (
     DeviceAlarm,
-    DeviceDisconnected,
     DeviceReplyError,
     DeviceTimeout,
     HardwareError,
     ProtocolError,
-    unprefixed,
 )
-from holostream.hw.serialport import SerialLink
+from holostream.hw.serialport import SerialDevice, SerialLink
 
 log = logging.getLogger("holostream.hw")
 
@@ -78,9 +76,10 @@ def parse_status(line: str) -> GrblStatus:
     return GrblStatus(parts[0], mpos, fields)
 
 
-class GrblController:
+class GrblController(SerialDevice):
     """A GRBL 1.1 controller driving axes ``x``, ``y`` and a shutter output."""
 
+    device = "GRBL"
     axes = ("x", "y")
 
     def __init__(self, link: SerialLink, *, output: str = "flood", power: float = 1000.0,
@@ -88,13 +87,13 @@ class GrblController:
                  home_timeout: float = 120.0) -> None:
         if output not in ("flood", "laser"):
             raise ValueError(output)
-        self.link = link
+        super().__init__(link, timeout=timeout)
         self.output, self.power = output, power
         self.dwell_step = dwell_step
         self.home_mode = "always" if home is True else "never" if home is False else home
         if self.home_mode not in ("always", "never"):
             raise ValueError(home)
-        self.timeout, self.home_timeout = timeout, home_timeout
+        self.home_timeout = home_timeout
         self.settings: dict[int, float] = {}
         self.connected = False
         self._last: GrblStatus | None = None
@@ -103,20 +102,14 @@ class GrblController:
 
     def _read_reply(self, timeout: float, what: str) -> list[str]:
         lines: list[str] = []
-        deadline = time.monotonic() + timeout
-        while True:
-            remaining = max(0.0, deadline - time.monotonic())
-            line = self.link.read_line(remaining, what=f"reply to {what}").strip()
+        for received in self.link.lines(timeout, what=f"reply to {what}"):
+            line = received.strip()
             if line == "ok":
                 return lines
             if line.startswith("error:"):
-                code = _code(line)
-                raise DeviceReplyError(f"GRBL refused {what}: {line} "
-                                       f"({ERRORS.get(code, 'see the GRBL error codes')})")
+                raise DeviceReplyError(f"GRBL refused {what}: {_explained(line, ERRORS)}")
             if line.startswith("ALARM:"):
-                code = _code(line)
-                raise DeviceAlarm(f"GRBL alarm during {what}: {line} "
-                                  f"({ALARMS.get(code, 'see the GRBL alarm codes')})")
+                raise DeviceAlarm(f"GRBL alarm during {what}: {_explained(line, ALARMS)}")
             if line.startswith("Grbl "):
                 raise DeviceAlarm(f"GRBL reset itself during {what} (power or USB glitch?)")
             if line == "" or line.startswith("<"):
@@ -125,6 +118,7 @@ class GrblController:
                 lines.append(line)
                 continue
             raise ProtocolError(f"GRBL: unrecognised reply {line!r} to {what}")
+        raise AssertionError("unreachable: lines() ends by DeviceTimeout")
 
     def command(self, line: str, timeout: float | None = None) -> list[str]:
         """Send one line and wait for its ``ok``; returns the push lines before it."""
@@ -146,35 +140,27 @@ class GrblController:
                                     f"{' / '.join(lines)} within {timeout:.3g} s") from None
 
     def status(self) -> GrblStatus:
-        """A ``?`` status report (retried once: the query has no side effects)."""
-        for attempt in (0, 1):
-            try:
-                self.link.write(b"?")
-                deadline = time.monotonic() + self.timeout
-                while True:
-                    line = self.link.read_line(max(0.0, deadline - time.monotonic()),
-                                               what="status report").strip()
-                    if line.startswith("<"):
-                        self._last = parse_status(line)
-                        return self._last
-                    if line.startswith("ALARM:"):
-                        raise DeviceAlarm(f"GRBL alarm: {line} "
-                                          f"({ALARMS.get(_code(line), 'see the alarm codes')})")
-            except (DeviceTimeout, ProtocolError) as exc:
-                if attempt:
-                    raise
-                log.warning("GRBL: %s; asking again", unprefixed(exc, "GRBL"))
-                self.link.drain(0.02, 0.2)
-        raise AssertionError("unreachable")
+        """A ``?`` status report (asked again once: the query has no side effects)."""
+        return self._ask_twice(self._status, drain_for=0.2)
+
+    def _status(self) -> GrblStatus:
+        self.link.write(b"?")
+        for received in self.link.lines(self.timeout, what="status report"):
+            line = received.strip()
+            if line.startswith("<"):
+                self._last = parse_status(line)
+                return self._last
+            if line.startswith("ALARM:"):
+                raise DeviceAlarm(f"GRBL alarm: {_explained(line, ALARMS)}")
+        raise AssertionError("unreachable: lines() ends by DeviceTimeout")
 
     def reset(self) -> list[str]:
         """Soft reset (``0x18``): wait for the welcome; returns the lines that followed."""
         self._last = None
         self.link.write(b"\x18")
-        deadline = time.monotonic() + max(2.0, self.timeout)
-        while True:
-            line = self.link.read_line(max(0.0, deadline - time.monotonic()),
-                                       what="welcome after a soft reset").strip()
+        for received in self.link.lines(max(2.0, self.timeout),
+                                        what="welcome after a soft reset"):
+            line = received.strip()
             if line.startswith("Grbl 1.1"):
                 break
             if line.startswith("Grbl "):
@@ -184,16 +170,8 @@ class GrblController:
 
     # ------------------------------------------------------------ stage
 
-    def open(self) -> None:
-        """Open the port (checked first: a missing path or a non-tty fails at once)."""
-        if not self.link.is_open:
-            self.link.check()
-            self.link.open()
-
     def connect(self) -> None:
-        if not self.link.is_open:
-            self.link.open()
-        self.link.drain(0.02, 0.5)
+        self._quiet_link()
         self.reset()
         self.settings = {}
         for line in self.command("$$"):
@@ -294,36 +272,23 @@ class GrblController:
         words = modal[4:-1].split()
         return "M9" in words and "M5" in words if self.output == "flood" else "M5" in words
 
-    def _ensure_link(self) -> None:
-        if not self.link.is_open:
-            self.link.reconnect()
-
     def close_shutter(self) -> None:
         """Soft reset (kills the output at once, even mid-dwell), then confirm ``M9``/``M5``;
         reconnects once if the port was lost."""
-        for attempt in (0, 1):
-            try:
-                self._ensure_link()
-                self.link.drain(0.01, 0.2)
-                self.reset()
-                if self.is_closed():
-                    return
-                raise HardwareError("GRBL: the shutter output is still on after a reset")
-            except (DeviceDisconnected, DeviceTimeout, ProtocolError, DeviceAlarm,
-                    DeviceReplyError) as exc:
-                if attempt:
-                    raise HardwareError(f"GRBL: could not confirm the shutter closed: "
-                                        f"{unprefixed(exc, 'GRBL')}") from exc
-                log.warning("GRBL: %s; reconnecting to close the shutter",
-                            unprefixed(exc, "GRBL"))
-                self.link.close()
+        self._close_shutter_with(self._reset_closed)
 
-    def close(self) -> None:
-        self.link.close()
+    def _reset_closed(self) -> None:
+        self.link.drain(0.01, 0.2)
+        self.reset()
+        if not self.is_closed():
+            raise HardwareError("GRBL: the shutter output is still on after a reset")
 
 
-def _code(line: str) -> int:
+def _explained(line: str, meanings: Mapping[int, str]) -> str:
+    """An ``error:N`` or ``ALARM:N`` line with the meaning of its code."""
+    kind = "error" if line.startswith("error:") else "alarm"
     try:
-        return int(line.split(":", 1)[1])
+        code = int(line.split(":", 1)[1])
     except (IndexError, ValueError):
-        return -1
+        code = -1
+    return f"{line} ({meanings.get(code, f'see the GRBL {kind} codes')})"

@@ -22,25 +22,24 @@ import time
 
 from holostream.hw.devices import (
     DeviceAlarm,
-    DeviceDisconnected,
     DeviceReplyError,
     DeviceTimeout,
     HardwareError,
     ProtocolError,
-    unprefixed,
 )
-from holostream.hw.serialport import SerialLink
+from holostream.hw.serialport import SerialDevice, SerialLink, garbled
 
 log = logging.getLogger("holostream.hw")
 ERRORS = ("CMD_NOT_DEFINED", "CMD_ARG_INVALID")
 
 
-class SC10Shutter:
+class SC10Shutter(SerialDevice):
     """An SC10 in single mode, internal trigger."""
 
+    device = "SC10"
+
     def __init__(self, link: SerialLink, *, timeout: float = 1.0) -> None:
-        self.link = link
-        self.timeout = timeout
+        super().__init__(link, timeout=timeout)
         self._open_ms: int | None = None
         self._armed: int | None = None
 
@@ -50,52 +49,36 @@ class SC10Shutter:
         """Send a command; return its value line (queries) or ``None``."""
         self.link.write(command.encode("ascii") + b"\r")
         wait = self.timeout if timeout is None else timeout
-        deadline = time.monotonic() + wait
-        while True:
-            raw = self.link.read_until((b">",), max(0.0, deadline - time.monotonic()),
-                                       what=f"reply to {command!r}")
+        for raw in self.link.replies(wait, what=f"reply to {command!r}", terminators=(b">",)):
             text = raw.decode("ascii", errors="replace")[:-1]
             parts = [p.strip() for p in text.replace("\n", "\r").split("\r")]
             parts = [p for p in parts if p]
             if command not in parts:
-                if any("\ufffd" in p for p in parts) or not parts:
+                if any(garbled(p) for p in parts) or not parts:
                     raise ProtocolError(f"SC10: garbled reply {raw!r} to {command!r}")
                 log.warning("SC10: skipping stale output %r", raw)
                 continue
             values = parts[parts.index(command) + 1:]
-            if len(values) > 1 or any("\ufffd" in v for v in values):
+            if len(values) > 1 or any(garbled(v) for v in values):
                 raise ProtocolError(f"SC10: unexpected reply {raw!r} to {command!r}")
             if values and values[0] in ERRORS:
                 raise DeviceReplyError(f"SC10 refused {command!r}: {values[0]}")
             return values[0] if values else None
+        raise AssertionError("unreachable: replies() ends by DeviceTimeout")
 
     def query(self, command: str) -> str:
-        """A query (retried once: it has no side effects)."""
-        for attempt in (0, 1):
-            try:
-                value = self.transact(command)
-                if value is None:
-                    raise ProtocolError(f"SC10: no value in reply to {command!r}")
-                return value
-            except (DeviceTimeout, ProtocolError) as exc:
-                if attempt:
-                    raise
-                log.warning("SC10: %s; asking again", unprefixed(exc, "SC10"))
-                self.link.drain(0.02, 0.3)
-        raise AssertionError("unreachable")
+        """A query (asked again once: it has no side effects)."""
+        def ask() -> str:
+            value = self.transact(command)
+            if value is None:
+                raise ProtocolError(f"SC10: no value in reply to {command!r}")
+            return value
+        return self._ask_twice(ask)
 
     # ------------------------------------------------------------ shutter
 
-    def open(self) -> None:
-        """Open the port (checked first: a missing path or a non-tty fails at once)."""
-        if not self.link.is_open:
-            self.link.check()
-            self.link.open()
-
     def connect(self) -> None:
-        if not self.link.is_open:
-            self.link.open()
-        self.link.drain(0.02, 0.5)
+        self._quiet_link()
         ident = self.query("id?")
         if "SC10" not in ident.upper():
             raise ProtocolError(f"not an SC10 shutter controller: {ident!r}")
@@ -157,26 +140,13 @@ class SC10Shutter:
     def close_shutter(self) -> None:
         """Close now (``ens`` during an opening closes it), reconnecting once if needed."""
         self._armed = None
-        for attempt in (0, 1):
-            try:
-                if not self.link.is_open:
-                    self.link.reconnect()
-                deadline = time.monotonic() + 2 * self.timeout
-                while self.query("closed?") != "1" or self.query("ens?") != "0":
-                    if self.query("ens?") == "1":
-                        self.transact("ens")
-                    if time.monotonic() > deadline:
-                        raise HardwareError("SC10: the shutter does not close")
-                    time.sleep(0.002)
-                return
-            except (DeviceDisconnected, DeviceTimeout, ProtocolError,
-                    DeviceReplyError) as exc:
-                if attempt:
-                    raise HardwareError(f"SC10: could not confirm the shutter closed: "
-                                        f"{unprefixed(exc, 'SC10')}") from exc
-                log.warning("SC10: %s; reconnecting to close the shutter",
-                            unprefixed(exc, "SC10"))
-                self.link.close()
+        self._close_shutter_with(self._disable_until_closed)
 
-    def close(self) -> None:
-        self.link.close()
+    def _disable_until_closed(self) -> None:
+        deadline = time.monotonic() + 2 * self.timeout
+        while self.query("closed?") != "1" or self.query("ens?") != "0":
+            if self.query("ens?") == "1":
+                self.transact("ens")
+            if time.monotonic() > deadline:
+                raise HardwareError("SC10: the shutter does not close")
+            time.sleep(0.002)

@@ -4,7 +4,8 @@ Drivers speak their protocol through :class:`SerialLink`: ``write`` bytes, read 
 terminator within a deadline, drain stale input. Port faults (the device unplugged,
 the pty gone) raise :class:`DeviceDisconnected`; :meth:`SerialLink.reconnect` reopens
 the same path, retrying for a while (a USB adapter, or a simulator, may take a moment
-to come back).
+to come back). :class:`SerialDevice` is the base of the drivers: what they do alike
+with their link, so that each holds only its device's command set.
 """
 
 from __future__ import annotations
@@ -15,13 +16,24 @@ import os
 import select
 import stat
 import time
+from collections.abc import Callable, Iterator
+from typing import TypeVar
 
 import serial
 
 from holostream.errors import ParameterError
-from holostream.hw.devices import DeviceDisconnected, DeviceTimeout
+from holostream.hw.devices import (
+    DeviceAlarm,
+    DeviceDisconnected,
+    DeviceReplyError,
+    DeviceTimeout,
+    HardwareError,
+    ProtocolError,
+    unprefixed,
+)
 
 log = logging.getLogger("holostream.hw")
+T = TypeVar("T")
 
 
 class SerialLink:
@@ -133,8 +145,20 @@ class SerialLink:
 
     def read_line(self, timeout: float, what: str = "reply") -> str:
         """One line (``\\n``-terminated; ``\\r`` stripped), decoded as ASCII."""
-        raw = self.read_until((b"\n",), timeout, what)
-        return raw.decode("ascii", errors="replace").strip("\r\n")
+        return _line(self.read_until((b"\n",), timeout, what))
+
+    def replies(self, timeout: float, what: str = "reply",
+                terminators: tuple[bytes, ...] = (b"\n",)) -> Iterator[bytes]:
+        """Replies as :meth:`read_until` reads them, until ``timeout`` s after the first
+        is asked for: a loop over them ends with ``break`` or :class:`DeviceTimeout`."""
+        deadline = time.monotonic() + timeout
+        while True:
+            yield self.read_until(terminators, max(0.0, deadline - time.monotonic()), what)
+
+    def lines(self, timeout: float, what: str = "reply") -> Iterator[str]:
+        """Lines as :meth:`read_line` reads them, until ``timeout`` s (as :meth:`replies`)."""
+        for raw in self.replies(timeout, what):
+            yield _line(raw)
 
     def drain(self, quiet: float = 0.05, limit: float = 1.0) -> bytes:
         """Discard input until the line has been quiet for ``quiet`` s (at most ``limit``)."""
@@ -154,6 +178,76 @@ class SerialLink:
         return bytes(got)
 
 
+class SerialDevice:
+    """A controller behind one :class:`SerialLink`; subclasses hold its command set.
+
+    What the drivers share: opening the port (checked first), starting a connect from a
+    quiet line, reopening a lost port, asking a query once more after a bad or missing
+    reply (a query has no side effect), and closing a shutter across one reconnect.
+    """
+
+    device = "device"
+    """The controller's name at the head of messages (``GRBL``, ``SC10``, ``SMC100``)."""
+
+    def __init__(self, link: SerialLink, *, timeout: float = 1.0) -> None:
+        self.link = link
+        self.timeout = timeout
+
+    def open(self) -> None:
+        """Open the port (checked first: a missing path or a non-tty fails at once)."""
+        if not self.link.is_open:
+            self.link.check()
+            self.link.open()
+
+    def close(self) -> None:
+        """Release the port."""
+        self.link.close()
+
+    def _quiet_link(self) -> None:
+        """Open the port if it is not, and discard what the device said before."""
+        if not self.link.is_open:
+            self.link.open()
+        self.link.drain(0.02, 0.5)
+
+    def _ensure_link(self) -> None:
+        """Reopen the port if it was lost."""
+        if not self.link.is_open:
+            self.link.reconnect()
+
+    def _ask_twice(self, ask: Callable[[], T], drain_for: float = 0.3) -> T:
+        """``ask()``; after a timeout or a bad reply, stale input is drained (for at most
+        ``drain_for`` s) and it is asked once more. For queries only."""
+        try:
+            return ask()
+        except (DeviceTimeout, ProtocolError) as exc:
+            log.warning("%s: %s; asking again", self.device, unprefixed(exc, self.device))
+            self.link.drain(0.02, drain_for)
+        return ask()
+
+    def _close_shutter_with(self, close: Callable[[], None]) -> None:
+        """Run ``close`` (close the shutter now and confirm it) on a live port; after a
+        port or reply fault, reconnect and run it once more, then give up with a
+        :class:`HardwareError`."""
+        for attempt in (0, 1):
+            try:
+                self._ensure_link()
+                close()
+                return
+            except (DeviceDisconnected, DeviceTimeout, ProtocolError, DeviceAlarm,
+                    DeviceReplyError) as exc:
+                if attempt:
+                    raise HardwareError(f"{self.device}: could not confirm the shutter "
+                                        f"closed: {unprefixed(exc, self.device)}") from exc
+                log.warning("%s: %s; reconnecting to close the shutter", self.device,
+                            unprefixed(exc, self.device))
+                self.link.close()
+
+
+def garbled(text: str) -> bool:
+    """Whether decoded text holds bytes that were not ASCII (noise on the line)."""
+    return "\ufffd" in text
+
+
 def check_port(port: str, name: str) -> None:
     """Raise :class:`~holostream.errors.ParameterError` unless ``port`` exists and is a
     character device (a tty): a wrong ``--port`` fails in one line, not after retries."""
@@ -167,6 +261,10 @@ def check_port(port: str, name: str) -> None:
     if not stat.S_ISCHR(mode):
         raise ParameterError(f"{name}: {port} is not a serial port (not a tty)")
     # not opened here: opening a USB adapter's port may reset the controller behind it
+
+
+def _line(raw: bytes) -> str:
+    return raw.decode("ascii", errors="replace").strip("\r\n")
 
 
 def _first(buffer: bytearray, terminators: tuple[bytes, ...]) -> int | None:

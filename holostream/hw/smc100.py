@@ -24,9 +24,8 @@ from holostream.hw.devices import (
     DeviceTimeout,
     HardwareError,
     ProtocolError,
-    unprefixed,
 )
-from holostream.hw.serialport import SerialLink
+from holostream.hw.serialport import SerialDevice, SerialLink, garbled
 
 log = logging.getLogger("holostream.hw")
 
@@ -54,17 +53,19 @@ def describe_faults(bits: int) -> str:
     return ", ".join(text for bit, text in FAULT_BITS.items() if bits & bit) or "none"
 
 
-class SMC100Stage:
+class SMC100Stage(SerialDevice):
     """Axes on SMC100 controllers at ``addresses`` (e.g. ``{"x": 1, "y": 2}``)."""
+
+    device = "SMC100"
 
     def __init__(self, link: SerialLink, addresses: Mapping[str, int], *, home: bool = True,
                  timeout: float = 1.0, home_timeout: float = 120.0,
                  move_timeout: float = 60.0) -> None:
-        self.link = link
+        super().__init__(link, timeout=timeout)
         self.addresses = dict(addresses)
         self.axes = tuple(self.addresses)
         self.home_enabled = home
-        self.timeout, self.home_timeout, self.move_timeout = timeout, home_timeout, move_timeout
+        self.home_timeout, self.move_timeout = home_timeout, move_timeout
         self.limits: dict[str, tuple[float, float]] = {}
 
     # ------------------------------------------------------------ framing
@@ -73,30 +74,20 @@ class SMC100Stage:
         self.link.write(f"{address}{command}\r\n".encode("ascii"))
 
     def query(self, address: int, command: str, arg: str = "", retry: bool = True) -> str:
-        """``xxAA…`` → the value after the echoed ``xxAA`` (retried once unless ``retry``
-        is off: ``TE`` clears the error it reports, so it is never asked twice)."""
+        """``xxAA…`` → the value after the echoed ``xxAA`` (asked again once unless
+        ``retry`` is off: ``TE`` clears the error it reports, so it is never asked twice)."""
         prefix = f"{address}{command}".upper()
-        for attempt in (0, 1) if retry else (1,):
-            try:
-                self.send(address, command + arg)
-                deadline = time.monotonic() + self.timeout
-                while True:
-                    line = self.link.read_line(max(0.0, deadline - time.monotonic()),
-                                               what=f"reply to {address}{command}{arg}")
-                    if line.upper().startswith(prefix):
-                        value = line[len(prefix):].strip()
-                        if "\ufffd" in value:
-                            raise ProtocolError(f"SMC100: garbled reply {line!r}")
-                        return value
-                    if "\ufffd" in line:
-                        raise ProtocolError(f"SMC100: garbled reply {line!r}")
-                    log.warning("SMC100: skipping stale reply %r", line)
-            except (DeviceTimeout, ProtocolError) as exc:
-                if attempt:
-                    raise
-                log.warning("SMC100: %s; asking again", unprefixed(exc, "SMC100"))
-                self.link.drain(0.02, 0.3)
-        raise AssertionError("unreachable")
+
+        def ask() -> str:
+            self.send(address, command + arg)
+            for line in self.link.lines(self.timeout, what=f"reply to {address}{command}{arg}"):
+                if garbled(line):
+                    raise ProtocolError(f"SMC100: garbled reply {line!r}")
+                if line.upper().startswith(prefix):
+                    return line[len(prefix):].strip()
+                log.warning("SMC100: skipping stale reply %r", line)
+            raise AssertionError("unreachable: lines() ends by DeviceTimeout")
+        return self._ask_twice(ask) if retry else ask()
 
     def check(self, address: int, what: str) -> None:
         """Read the last command error (``TE``); raise unless it is ``@``."""
@@ -116,16 +107,8 @@ class SMC100Stage:
 
     # ------------------------------------------------------------ stage
 
-    def open(self) -> None:
-        """Open the port (checked first: a missing path or a non-tty fails at once)."""
-        if not self.link.is_open:
-            self.link.check()
-            self.link.open()
-
     def connect(self) -> None:
-        if not self.link.is_open:
-            self.link.open()
-        self.link.drain(0.02, 0.5)
+        self._quiet_link()
         for axis, a in self.addresses.items():
             version = self.query(a, "VE")
             if "SMC" not in version.upper():
@@ -193,8 +176,7 @@ class SMC100Stage:
         return out
 
     def stop(self) -> None:
-        if not self.link.is_open:
-            self.link.reconnect()
+        self._ensure_link()
         errors = []
         for a in self.addresses.values():
             try:
@@ -203,6 +185,3 @@ class SMC100Stage:
                 errors.append(str(exc))
         if errors:
             raise HardwareError("; ".join(errors))
-
-    def close(self) -> None:
-        self.link.close()
