@@ -23,6 +23,7 @@ Faults are requested with ``--fault KIND[:PARAM]@PATTERN[#N]``: on the ``N``-th
 
 from __future__ import annotations
 
+import abc
 import argparse
 import contextlib
 import errno
@@ -119,8 +120,9 @@ def garble(data: bytes) -> bytes:
     return body[:middle] + b"\x9c\xfe" + body[middle + 1:] + end
 
 
-class PtyServer:
-    """The event loop: a pty master, timers, faults and the event log."""
+class PtyServer(abc.ABC):
+    """The event loop: a pty master, timers, faults and the event log. A device
+    simulator subclasses it with its command set (the abstract methods)."""
 
     terminators: bytes = b"\n"
     """Bytes that end a command line."""
@@ -324,26 +326,29 @@ class PtyServer:
 
     # ------------------------------------------------------------ device hooks
 
-    def on_start(self) -> None:
+    # on_start, on_disconnect and realtime are optional hooks: by default they do nothing
+
+    def on_start(self) -> None:  # noqa: B027
         """Called once the port exists (e.g. print a banner)."""
 
-    def on_disconnect(self) -> None:
+    def on_disconnect(self) -> None:  # noqa: B027
         """Called when the port vanishes."""
 
     def realtime(self, byte: bytes) -> bool:
         """Handle a realtime byte outside the line stream; True if consumed."""
         return False
 
+    @abc.abstractmethod
     def execute(self, line: str, ctx: Context) -> None:
-        raise NotImplementedError
+        """Run one command line (stripped) and reply to it."""
 
+    @abc.abstractmethod
     def reject(self, line: str, code: str | None) -> None:
         """Reply with the device's error for ``line`` (fault ``error``)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def alarm(self, code: str | None) -> bool:
         """Enter the device's alarm state (fault ``alarm``); True if the line is lost."""
-        raise NotImplementedError
 
 
 # ---------------------------------------------------------------- motion model
