@@ -89,18 +89,37 @@ def _progress(args: argparse.Namespace) -> bool:
     return not getattr(args, "quiet", False)
 
 
+def _done(args: argparse.Namespace, message: str) -> int:
+    """Say what was written (unless quiet); the command's exit status."""
+    if _progress(args):
+        print(message)
+    return 0
+
+
+def _add_frames_command(sub: argparse._SubParsersAction, name: str,
+                        command: Callable[[argparse.Namespace], int], *, help: str,
+                        description: str, background: bool = True
+                        ) -> argparse.ArgumentParser:
+    """Register ``name``: a command that reads a frame store, with the common arguments
+    and post-processing flags (see :func:`_add_common`), run by ``command``."""
+    p = sub.add_parser(name, help=help, description=description)
+    _add_common(p, background)
+    p.set_defaults(func=command)
+    return p
+
+
 # ---------------------------------------------------------------- export
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
     from holostream.outputs.export import FORMATS
 
-    p = sub.add_parser("export", help="write views as images, separations, previews, a "
-                       "quilt, hogels or a contact sheet",
-                       description="Export a frame store, one view at a time. Formats: "
-                       + ", ".join(FORMATS) + ".")
+    p = _add_frames_command(sub, "export", cmd_export,
+                            help="write views as images, separations, previews, a quilt, "
+                            "hogels or a contact sheet",
+                            description="Export a frame store, one view at a time. "
+                            "Formats: " + ", ".join(FORMATS) + ".")
     p.add_argument("--format", required=True, metavar="FORMAT",
                    help="one of " + ", ".join(FORMATS))
-    _add_common(p)
     f = p.add_argument_group("format options")
     f.add_argument("--fps", type=float, default=25.0, help="gif/mp4 frames per second")
     f.add_argument("--no-swing", action="store_true",
@@ -112,7 +131,6 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
                    help="separations/hogel file type")
     f.add_argument("--memory", type=float, default=256.0, metavar="MB",
                    help="hogel: memory for the transpose (MiB)")
-    p.set_defaults(func=cmd_export)
 
 
 @_terminable
@@ -125,20 +143,18 @@ def cmd_export(args: argparse.Namespace) -> int:
                      progress=_progress(args), fps=args.fps, swing=not args.no_swing,
                      columns=args.columns, rows=args.rows, tile_width=args.tile_width,
                      image_format=args.image_format, memory=int(args.memory * 2**20))
-    if _progress(args):
-        print(f"{args.format} written to {written}")
-    return 0
+    return _done(args, f"{args.format} written to {written}")
 
 
 # ---------------------------------------------------------------- composite
 
 def _add_composite(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("composite", help="composite a render onto a background, or a front "
-                       "render over a back render",
-                       description="With --background: each view onto a colour or image, "
-                       "written as an image sequence. With --over: FRAMES (the front part) "
-                       "over BACK, written as a new frame store.")
-    _add_common(p, background=False)
+    p = _add_frames_command(sub, "composite", cmd_composite, background=False,
+                            help="composite a render onto a background, or a front render "
+                            "over a back render",
+                            description="With --background: each view onto a colour or "
+                            "image, written as an image sequence. With --over: FRAMES (the "
+                            "front part) over BACK, written as a new frame store.")
     how = p.add_mutually_exclusive_group(required=True)
     how.add_argument("--background", metavar="COLOR|IMAGE",
                      help="colour (R,G,B in [0,1], #rrggbb, a name) or image file")
@@ -147,7 +163,6 @@ def _add_composite(sub: argparse._SubParsersAction) -> None:
                    help="image type with --background")
     p.add_argument("--pad-color", metavar="COLOR", help="padding colour with --background "
                    "(default: the background's mean)")
-    p.set_defaults(func=cmd_composite)
 
 
 @_terminable
@@ -171,9 +186,7 @@ def cmd_composite(args: argparse.Namespace) -> int:
         store = composite_over(front, back, args.output, overwrite=args.overwrite,
                                progress=_progress(args))
         assert isinstance(store, FrameStore)
-        if _progress(args):
-            print(f"frame store written to {store.path}")
-        return 0
+        return _done(args, f"frame store written to {store.path}")
     post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8,
                           background=args.pad_color)
     frames, available = open_source(args.frames, args.allow_partial)
@@ -181,22 +194,20 @@ def cmd_composite(args: argparse.Namespace) -> int:
     out = composite_background(frames, views, args.background, args.output, post,
                                image_format=args.format, overwrite=args.overwrite,
                                progress=_progress(args))
-    if _progress(args):
-        print(f"composite written to {out}")
-    return 0
+    return _done(args, f"composite written to {out}")
 
 
 # ---------------------------------------------------------------- view
 
 def _add_view(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("view", help="write a static web page that shows the views as a "
-                       "hologram would",
-                       description="Write a folder with index.html: moving the pointer, a "
-                       "finger or the arrow keys changes the view; the camera and the "
-                       "render's provenance are shown beside it. No server is needed.")
-    _add_common(p)
+    p = _add_frames_command(sub, "view", cmd_view,
+                            help="write a static web page that shows the views as a "
+                            "hologram would",
+                            description="Write a folder with index.html: moving the "
+                            "pointer, a finger or the arrow keys changes the view; the camera "
+                            "and the render's provenance are shown beside it. No server is "
+                            "needed.")
     p.add_argument("--title", help="page title")
-    p.set_defaults(func=cmd_view)
 
 
 @_terminable
@@ -211,9 +222,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     views = parse_views(args.views, available, frames.views)
     index = write_viewer(frames, views, args.output, post, title=args.title,
                          overwrite=args.overwrite, progress=_progress(args))
-    if _progress(args):
-        print(f"viewer written to {index} (open it in a browser)")
-    return 0
+    return _done(args, f"viewer written to {index} (open it in a browser)")
 
 
 # ---------------------------------------------------------------- hook
