@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -50,6 +52,41 @@ def assert_plate_exposed_once(sp: SimulatedPrinter, frames) -> None:
     assert max(seen.values()) == 1, [k for k, n in seen.items() if n > 1]
     assert all(p.closed is not None and not p.moved for p in physical)
     assert shutter_intervals(sp.sims[sp.shutter].events())[-1][1] is not None
+
+
+def wait_until(ready: Callable[[], bool], what: str, timeout: float = 30.0,
+               poll: float = 0.005) -> None:
+    """Poll ``ready()`` until true; fail the test, naming ``what``, after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not ready():
+        if time.monotonic() >= deadline:
+            pytest.fail(f"{what} within {timeout:g} s")
+        time.sleep(poll)
+
+
+@contextlib.contextmanager
+def expose_process(frames, sp: SimulatedPrinter, journal,
+                   stderr: int = subprocess.DEVNULL) -> Iterator[subprocess.Popen]:
+    """``holostream -q expose`` of ``frames`` on ``sp`` in its own process (to signal it),
+    killed on the way out if it still runs."""
+    job = subprocess.Popen(
+        [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames.path),
+         "--printer", str(sp.printer_path), "--journal", str(journal)],
+        stdout=subprocess.DEVNULL, stderr=stderr)
+    try:
+        yield job
+    finally:
+        if job.poll() is None:
+            job.kill()
+        job.wait(10)
+
+
+def shutter_open_in(sp: SimulatedPrinter, exposure: int) -> Callable[[], bool]:
+    """Whether the GRBL shutter is open for the ``exposure``-th time (1-based)."""
+    def ready() -> bool:
+        opened = shutter_intervals(sp.sims["grbl"].events())
+        return len(opened) >= exposure and opened[-1][1] is None
+    return ready
 
 
 def test_full_rainbow_job(tmp_path, frames100):
@@ -151,25 +188,14 @@ def test_fault_stops_safely_and_resume_completes(tmp_path, frames4, case):
 def test_sigkill_mid_exposure_needs_an_explicit_decision(tmp_path, frames4, capsys):
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.1, 0.1, 0.1)) as sp:
-        job = subprocess.Popen(
-            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames4.path),
-             "--printer", str(sp.printer_path), "--journal", str(journal)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
-                lines = journal.read_text().splitlines() if journal.exists() else []
-                last = json.loads(lines[-1]) if lines else {}
-                opened = shutter_intervals(sp.sims["grbl"].events())
-                if last.get("event") == "start" and last["i"] == 2 and opened \
-                        and opened[-1][1] is None:
-                    break
-                time.sleep(0.005)
-            else:
-                pytest.fail("the job never reached exposure 3")
+        def exposing_3() -> bool:
+            lines = journal.read_text().splitlines() if journal.exists() else []
+            last = json.loads(lines[-1]) if lines else {}
+            return last.get("event") == "start" and last["i"] == 2 \
+                and shutter_open_in(sp, 1)()
+        with expose_process(frames4, sp, journal) as job:
+            wait_until(exposing_3, "the job did not reach exposure 3")
             os.kill(job.pid, signal.SIGKILL)
-        finally:
-            job.wait(10)
         time.sleep(0.3)  # the controller finishes the dwell it was given and closes
         assert shutter_intervals(sp.sims["grbl"].events())[-1][1] is not None
         capsys.readouterr()
@@ -186,18 +212,10 @@ def test_sigkill_mid_exposure_needs_an_explicit_decision(tmp_path, frames4, caps
 def test_sigterm_closes_the_shutter_and_records_the_fault(tmp_path, frames4):
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.2, 0.2, 0.2)) as sp:
-        job = subprocess.Popen(
-            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames4.path),
-             "--printer", str(sp.printer_path), "--journal", str(journal)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            opened = shutter_intervals(sp.sims["grbl"].events())
-            if len(opened) >= 2 and opened[-1][1] is None:
-                break
-            time.sleep(0.005)
-        job.send_signal(signal.SIGTERM)
-        _, err = job.communicate(timeout=20)
+        with expose_process(frames4, sp, journal, stderr=subprocess.PIPE) as job:
+            wait_until(shutter_open_in(sp, 2), "the job did not reach exposure 2")
+            job.send_signal(signal.SIGTERM)
+            _, err = job.communicate(timeout=20)
         assert job.returncode == 3
         assert b"terminated by a signal" in err and b"--assume-exposed" in err
         opened = shutter_intervals(sp.sims["grbl"].events())
@@ -303,27 +321,12 @@ def test_a_wrong_port_fails_fast_and_leaves_no_journal(tmp_path, frames4, capsys
 def test_two_quick_ctrl_c_still_close_the_shutter_and_record_the_fault(tmp_path, frames4):
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4, exposure=(0.3, 0.3, 0.3)) as sp:
-        job = subprocess.Popen(
-            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames4.path),
-             "--printer", str(sp.printer_path), "--journal", str(journal)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        try:
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
-                opened = shutter_intervals(sp.sims["grbl"].events())
-                if len(opened) >= 2 and opened[-1][1] is None:
-                    break
-                time.sleep(0.005)
-            else:
-                pytest.fail("the job never reached exposure 2")
+        with expose_process(frames4, sp, journal, stderr=subprocess.PIPE) as job:
+            wait_until(shutter_open_in(sp, 2), "the job did not reach exposure 2")
             job.send_signal(signal.SIGINT)
             time.sleep(0.003)  # the second lands while the shutter is being closed
             job.send_signal(signal.SIGINT)
             _, err = job.communicate(timeout=20)
-        finally:
-            if job.poll() is None:
-                job.kill()
-                job.wait(10)
         assert job.returncode == 3, err
         assert b"interrupted (Ctrl-C)" in err and b"before the job started" not in err
         assert b"shutter closed" in err
@@ -347,18 +350,19 @@ def test_simulators_do_not_outlive_a_killed_print_demo(tmp_path, frames4, how):
 
     def events(path):
         return [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+
+    def all_logged(event: str) -> bool:
+        return all(any(e["event"] == event for e in events(p)) for p in logs)
+
+    def started() -> bool:
+        assert demo.poll() is None, "the demo ended before it could be killed"
+        return all_logged("ready")
     try:
-        deadline = time.monotonic() + 30
-        while not all(any(e["event"] == "ready" for e in events(p)) for p in logs):
-            assert time.monotonic() < deadline, "the simulators never started"
-            assert demo.poll() is None, "the demo ended before it could be killed"
-            time.sleep(0.005)
+        wait_until(started, "the simulators did not start")
         demo.send_signal(getattr(signal, how))
         demo.wait(20)
-        deadline = time.monotonic() + 10
-        while not all(any(e["event"] == "exit" for e in events(p)) for p in logs):
-            assert time.monotonic() < deadline, [events(p)[-1] for p in logs]
-            time.sleep(0.02)
+        wait_until(lambda: all_logged("exit"), "the simulators did not exit", timeout=10,
+                   poll=0.02)
     finally:
         if demo.poll() is None:
             demo.kill()
@@ -402,10 +406,8 @@ def test_the_documented_by_hand_recipe_works(tmp_path):
                 background.append(subprocess.Popen(words, stdout=subprocess.DEVNULL,
                                                    stderr=subprocess.DEVNULL))
                 log = Path(words[words.index("--log") + 1])
-                deadline = time.monotonic() + 20
-                while '"ready"' not in (log.read_text() if log.exists() else ""):
-                    assert time.monotonic() < deadline, command
-                    time.sleep(0.01)
+                wait_until(lambda log=log: '"ready"' in (log.read_text() if log.exists() else ""),
+                           f"{command} did not log ready", timeout=20, poll=0.01)
                 continue
             done = subprocess.run(words, capture_output=True, text=True, timeout=60)
             assert done.returncode == 0, (command, done.stderr)
