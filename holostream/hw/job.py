@@ -300,23 +300,12 @@ class ExposureJob:
         self.stopping = self.faulted = True
         shutter = stage = "unknown"
         rig = self.rig
-        if rig is not None and not rig.is_open(rig.shutter):
-            shutter = "not opened"
-        elif rig is not None:
-            try:
-                rig.shutter.close_shutter()
-                shutter = "closed"
-            except Exception as err:  # noqa: BLE001 - report, keep going to stop motion
-                log.error("%s", err if "shutter" in str(err)
-                          else f"could not confirm the shutter closed: {err}")
-        if rig is not None and not rig.is_open(rig.stage):
-            stage = "not opened"
-        elif rig is not None:
-            try:
-                rig.stage.stop()
-                stage = "stopped"
-            except Exception as err:  # noqa: BLE001
-                log.error("could not stop the stage: %s", err)
+        if rig is not None:
+            shutter = _make_safe(rig, rig.shutter, rig.shutter.close_shutter, "closed",
+                                 lambda err: str(err) if "shutter" in str(err)
+                                 else f"could not confirm the shutter closed: {err}")
+            stage = _make_safe(rig, rig.stage, rig.stage.stop, "stopped",
+                               lambda err: f"could not stop the stage: {err}")
         if not isinstance(exc, HolostreamError | KeyboardInterrupt | Interrupted):
             log.error("unexpected error in the exposure job", exc_info=exc)
         e = self.current
@@ -355,6 +344,21 @@ class ExposureJob:
             err.exit_code = exc.exit_code
             return err
         return JobFault(message)
+
+
+def _make_safe(rig: Rig, device: Any, action: Callable[[], None], done: str,
+               failure: Callable[[Exception], str]) -> str:
+    """What became of ``device`` after ``action`` (close the shutter, stop the stage):
+    ``done``; ``"not opened"`` if its port never was; ``"unknown"`` if ``action`` failed
+    (logged as ``failure(err)``; a fault carries on making the other device safe)."""
+    if not rig.is_open(device):
+        return "not opened"
+    try:
+        action()
+    except Exception as err:  # noqa: BLE001 - report, keep going to the other device
+        log.error("%s", failure(err))
+        return "unknown"
+    return done
 
 
 def _describe(exc: BaseException) -> str:
