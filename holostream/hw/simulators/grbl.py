@@ -212,6 +212,16 @@ class GrblSim(PtyServer):
         for target in targets:
             self.queue_move(tuple(target), self.feed if self.motion_mode == "G1" else None)
 
+    def _halt(self) -> None:
+        """Drop motion, queued lines, timers and homing; outputs off."""
+        self.moves, self.held = [], []
+        self.queue.clear()
+        self.busy_until = 0.0
+        self.timers.clear()
+        self.homing = False
+        self.set_flood(False)
+        self.set_spindle("M5", 0.0)
+
     def soft_reset(self) -> None:
         t = self.now()
         moving = any(m.end > t for m in self.moves) or self.homing
@@ -220,14 +230,8 @@ class GrblSim(PtyServer):
             if moving:
                 self.log("stop", pos=pos, reason="reset")
             self.mpos = pos
-        self.moves, self.held = [], []
-        self.queue.clear()
+        self._halt()
         self._rx.clear()
-        self.busy_until = 0.0
-        self.timers.clear()
-        self.homing = False
-        self.set_flood(False)
-        self.set_spindle("M5", 0.0)
         self.motion_mode, self.absolute, self.feed = "G0", True, 0.0
         self.update_beam()
         alarm = moving or self.state == "Alarm" or self.critical
@@ -255,13 +259,7 @@ class GrblSim(PtyServer):
         if self.moves:
             self.mpos = self.position(t)
             self.log("stop", pos=self.mpos, reason="alarm")
-        self.moves, self.held = [], []
-        self.queue.clear()
-        self.busy_until = 0.0
-        self.timers.clear()
-        self.homing = False
-        self.set_flood(False)
-        self.set_spindle("M5", 0.0)
+        self._halt()
         self.critical = True
         self.set_state("Alarm")
         self.reply(f"ALARM:{int(code or 1)}")
