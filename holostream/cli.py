@@ -89,11 +89,16 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--box", type=int, choices=[3, 5], help="3-D box filter of 3 or 5 voxels")
     q.add_argument("--window", help="clip values to LO:HI")
     q.add_argument("--out-dtype", help="store dtype (default: the input's)")
+    x = p.add_argument_group("execution")
+    _add_execution(x)
+    x.add_argument("--restart", action="store_true",
+                   help="discard an interrupted ingest of this output instead of resuming it")
     p.set_defaults(func=_cmd_ingest)
 
 
 def _cmd_ingest(args: argparse.Namespace) -> int:
     from holostream.store.ingest import ingest
+    from holostream.store.limits import parse_size
     from holostream.store.preprocess import PreprocessParams
     from holostream.store.readers import ReaderOptions
 
@@ -140,7 +145,9 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     pre = PreprocessParams.from_dict(params)
     store = ingest(args.src, args.output, reader=reader, preprocess=pre,
                    overwrite=args.overwrite, compressor=compressor,
-                   progress=not args.quiet)
+                   progress=not args.quiet, restart=args.restart, workers=args.workers,
+                   scheduler=args.scheduler,
+                   memory_limit=parse_size(args.memory_limit) if args.memory_limit else None)
     if not args.quiet:
         from holostream.info import format_info
 
@@ -191,7 +198,7 @@ def _add_gradient(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_gradient)
 
 
-def _add_execution(p: argparse.ArgumentParser) -> None:
+def _add_execution(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     p.add_argument("--memory-limit", help="bound for the whole process, e.g. 1GiB")
     p.add_argument("--workers", type=int, help="run on a local Dask cluster of N processes")
     p.add_argument("--scheduler", metavar="ADDRESS",

@@ -34,6 +34,29 @@ class Histogram:
             idx = plane.ravel().astype(np.int64) + self.offset if self.offset else plane.ravel()
             self.counts += np.bincount(idx, minlength=self.counts.size)
 
+    def merge(self, other: Histogram) -> None:
+        """Add the counts and range of ``other`` (a histogram of other planes)."""
+        self.lo = min(self.lo, other.lo)
+        self.hi = max(self.hi, other.hi)
+        if self.exact and other.counts is not None:
+            self.counts += other.counts
+
+    def to_parts(self) -> dict[str, np.ndarray]:
+        """Compact arrays (range, non-zero counts) to save a task's part; see :meth:`from_parts`."""
+        out = {"range": np.array([self.lo, self.hi], np.float64)}
+        if self.exact:
+            nz = np.flatnonzero(self.counts)
+            out.update(bins=nz.astype(np.int64), counts=self.counts[nz])
+        return out
+
+    @classmethod
+    def from_parts(cls, dtype: np.dtype, parts: dict[str, np.ndarray]) -> Histogram:
+        h = cls(dtype)
+        h.lo, h.hi = (float(v) for v in parts["range"])
+        if h.exact:
+            h.counts[parts["bins"]] = parts["counts"]
+        return h
+
     @property
     def needs_second_pass(self) -> bool:
         return not self.exact

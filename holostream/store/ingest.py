@@ -1,27 +1,35 @@
-"""Ingest: a scan, read and preprocessed plane by plane, into a new volume store."""
+"""Ingest: a scan, read and preprocessed plane by plane, into a new volume store.
+
+:func:`ingest` runs as tasks of consecutive planes (see :mod:`holostream.store.ingest_tasks`)
+in this process, or on a Dask cluster, writing into a partial store at a fixed place
+(``.NAME.partial`` beside the output) with a done marker per task and a record of its
+exact inputs: an interrupted ingest resumes when run again with the same inputs, and is
+refused (``--restart`` discards it) when they changed.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import shutil
-import struct
-import uuid
-import zlib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-from holostream.errors import HolostreamError, InputError
+import numpy as np
+
+from holostream.errors import HolostreamError, InputError, Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
-from holostream.store.limits import check_volume_size
+from holostream.store import ingest_tasks as tasks
+from holostream.store.histogram import Histogram
+from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
+from holostream.store.ingest_tasks import naming as _naming
+from holostream.store.limits import check_volume_size, human_size
 from holostream.store.readers import ReaderOptions, exists, open_source
 from holostream.store.source import PlaneSource
 from holostream.store.volume import DEFAULT_COMPRESSOR, VolumeStore, VolumeWriter, check_output
 
-#: errors that libraries raise on corrupt files, turned into one-line input errors
-_READ_ERRORS = (ValueError, OSError, EOFError, zlib.error, struct.error, KeyError, IndexError)
-
-
-def _naming(exc: InputError, where: str | Path | None) -> InputError:
-    """``exc``, or the same error naming ``where`` when it names no file (a stage's)."""
-    return exc if exc.path is not None or where is None else InputError(str(exc), where)
+log = logging.getLogger("holostream")
 
 
 def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = False,
@@ -50,14 +58,26 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
     return VolumeStore(out)
 
 
+def partial_ingest_path(out: str | Path) -> Path:
+    """Where an ingest into ``out`` keeps its partial store (fixed, so it can be resumed)."""
+    out = Path(out)
+    return out.absolute().parent / f".{out.name}.partial"
+
+
 def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = None,
            preprocess: object | None = None, overwrite: bool = False,
-           compressor: str = DEFAULT_COMPRESSOR, progress: bool = True) -> VolumeStore:
+           compressor: str = DEFAULT_COMPRESSOR, progress: bool = True,
+           memory_limit: int | None = None, workers: int | None = None,
+           scheduler: str | None = None, restart: bool = False) -> VolumeStore:
     """Read ``src`` (any supported format), preprocess it and write a volume store.
 
     ``reader`` tells the reader what the file cannot (raw shapes, DICOM series ...);
     ``preprocess`` is a :class:`~holostream.store.preprocess.PreprocessParams`.
-    Nothing is left at ``out`` unless the whole volume was written.
+    ``memory_limit`` bytes bound each process that runs tasks (planned, or refused with
+    the minimum); ``workers`` starts a local Dask cluster of that many processes,
+    ``scheduler`` uses a running one. Nothing is published at ``out`` unless the whole
+    volume was written; an interrupted ingest resumes from its partial store, ``restart``
+    discards it.
     """
     from holostream.store.preprocess import PreprocessParams, build_pipeline
 
@@ -68,20 +88,174 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     opts = reader or ReaderOptions()
     opts.out_dir = str(out.absolute().parent)
     params = preprocess if preprocess is not None else PreprocessParams()
-    scratch = out.absolute().parent / f".{out.name}.scratch-{uuid.uuid4().hex[:8]}"
+    limit = memory_limit
+    if workers is not None and workers < 1:
+        raise ParameterError(f"--workers must be at least 1, not {workers}")
+    execution = (workers, scheduler) if workers or scheduler else None
+    partial = partial_ingest_path(out)
+    if limit is not None:
+        tasks.settle_allocator()
     try:
         source = open_source(src, opts)
     except HolostreamError:
         raise
     except _READ_ERRORS as exc:
         raise InputError(f"cannot read: {exc}", src) from exc
+    pipeline: PlaneSource | None = None
+    owned = False  # the partial store is this run's to delete on an error
     try:
+        record = tasks.ingest_record(src, opts, params, compressor, source)
+        key = tasks.record_key(record)
+        state = _resume_state(partial, out, record, key, restart)
+        owned = True
+        if state is None:  # plan before any pass over the volume
+            planning = dataclasses.replace(params, auto_crop=None, crop_margin=0)
+            try:
+                plan = tasks.plan_memory(build_pipeline(source, planning, partial / "_scratch"),
+                                         limit, params.reorient_band)
+            except InputError as exc:
+                raise _naming(exc, src) from None
+            resolved = {k: plan[k] for k in ("reorient_band", "reorient_stack") if k in plan}
+            resolved["transpose_path"] = str(partial / "_scratch" / "transpose.zarr")
+            state = {"key": key, "record": record, "resolved": resolved,
+                     "planned_peak": plan["planned_peak"]}
+            partial.mkdir()
+            tasks.save_state(partial, state)
+            (log.info if limit else log.debug)(
+                "ingest planned: peak %s%s (base %s%s)", human_size(plan["planned_peak"]),
+                f" within {human_size(limit)}" if limit else "", human_size(plan["base"]),
+                "".join(f", {k.replace('_', ' ')} {plan[k]}"
+                        for k in ("reorient_band", "reorient_stack") if k in plan))
+        else:
+            log.warning("resuming the interrupted ingest in %s", partial)
         try:
-            pipeline = build_pipeline(source, params, scratch)
+            pipeline = build_pipeline(source, params, partial / "_scratch", state["resolved"])
         except InputError as exc:
             raise _naming(exc, src) from None
-        return write_volume(pipeline, out, overwrite=overwrite, compressor=compressor,
-                            progress=progress, where=src)
+        _settle(pipeline, partial, state, src)
+        return _write(pipeline, out, partial, state, src, opts, params, overwrite=overwrite,
+                      compressor=compressor, progress=progress, execution=execution)
+    except (KeyboardInterrupt, Interrupted) as exc:
+        if partial.is_dir():
+            raise Interrupted(f"ingest interrupted; finished planes are kept in {partial.name}: "
+                              "run the same command again to resume", out) from None
+        raise exc
+    except BaseException:
+        if owned:
+            shutil.rmtree(partial, ignore_errors=True)
+        raise
     finally:
+        tasks.release_pipelines()
+        if pipeline is not None:
+            pipeline.close()
         source.close()
-        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _resume_state(partial: Path, out: Path, record: dict[str, Any], key: str,
+                  restart: bool) -> dict[str, Any] | None:
+    """The state of an interrupted ingest to resume; refuses one of other inputs."""
+    if not partial.exists():
+        return None
+    state = tasks.load_state(partial)
+    if restart or state is None:  # nothing recorded yet: nothing finished either
+        shutil.rmtree(partial)
+        return None
+    if state["key"] != key:
+        what = tasks.first_difference(state.get("record", {}), record)
+        raise StoreError(f"an interrupted ingest with other inputs is in {partial.name} "
+                         f"({what} changed); use --restart to discard it", out)
+    return state
+
+
+def _settle(pipeline: PlaneSource, partial: Path, state: dict[str, Any], src: str) -> None:
+    """Run the prior passes (auto-crop box, scratch transpose) and record their results."""
+    from holostream.store.preprocess import Crop, Reorient, Stage
+
+    s = pipeline
+    while isinstance(s, Stage):
+        if isinstance(s, Crop) and s.provenance.params["preprocess_stages"][-1].get(
+                "mode") == "auto" and state["resolved"].get("crop_box") is None:
+            state["resolved"]["crop_box"] = [list(b) for b in s.box]
+            tasks.save_state(partial, state)
+        if isinstance(s, Reorient) and not s.plan.streams:
+            try:
+                s._ensure_temp()
+            except InputError as exc:
+                raise _naming(exc, src) from None
+        s = s.source
+
+
+def _write(pipeline: PlaneSource, out: Path, partial: Path, state: dict[str, Any], src: str,
+           opts: ReaderOptions, params: Any, *, overwrite: bool, compressor: str,
+           progress: bool, execution: tuple[int | None, str | None] | None) -> VolumeStore:
+    nz = pipeline.shape[0]
+    check_volume_size(pipeline.shape, pipeline.dtype, src, out.absolute().parent)
+    size = state.get("task_planes")
+    todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size)
+    if size is None:
+        state["task_planes"] = todo_tasks[0][1] - todo_tasks[0][0]
+        tasks.save_state(partial, state)
+    recipe = tasks.Recipe(src=src, reader=opts, params=params, resolved=state["resolved"],
+                          partial=str(partial), dtype=np.dtype(pipeline.dtype).name)
+    with VolumeWriter(out, pipeline.shape, pipeline.dtype, pipeline.geometry,
+                      modality=pipeline.modality, provenance=pipeline.provenance,
+                      description=pipeline.description, overwrite=overwrite,
+                      compressor=compressor, partial=partial) as writer:
+        todo = [t for t in todo_tasks if tasks.load_marker(partial, f"planes-{t[0]}") is None]
+        if len(todo) < len(todo_tasks):
+            log.info("resuming: %d of %d tasks already done", len(todo_tasks) - len(todo),
+                     len(todo_tasks))
+        _run(f"writing {out.name}", todo, nz, progress, execution,
+             lambda k0, k1, on_plane: tasks.plane_task(recipe, k0, k1, on_plane),
+             lambda: tasks.adopt_pipeline(recipe, pipeline))
+        for k0, _ in todo_tasks:
+            m = tasks.load_marker(partial, f"planes-{k0}")
+            if m is None:
+                raise StoreError(f"the task of planes {k0}.. left no marker", partial)
+            hist = Histogram.from_parts(pipeline.dtype, m)
+            writer.record(k0, [bytes(d) for d in m["digests"]], hist)
+        h = writer.histogram
+        if h.needs_second_pass:
+            h.start_fixed()
+            assert h.edges is not None and h.binned is not None
+            edges = h.edges
+            todo = [t for t in todo_tasks if tasks.load_marker(partial, f"hist-{t[0]}") is None]
+            _run(f"histogram of {out.name}", todo, nz, progress, execution,
+                 lambda k0, k1, on_plane: tasks.hist_task(str(partial), k0, k1, edges), None)
+            for k0, _ in todo_tasks:
+                m = tasks.load_marker(partial, f"hist-{k0}")
+                if m is None:
+                    raise StoreError(f"the histogram task of planes {k0}.. left no marker",
+                                     partial)
+                h.binned += m["counts"]
+    return VolumeStore(out)
+
+
+def _run(label: str, todo: list[tuple[int, int]], nz: int, progress: bool,
+         execution: tuple[int | None, str | None] | None, task: Callable[[int, int, Any], int],
+         adopt: Callable[[], None] | None) -> None:
+    """Run ``task(k0, k1, on_plane)`` for each of ``todo``: here, in order, or on a Dask
+    cluster; progress in planes."""
+    done = nz - sum(k1 - k0 for k0, k1 in todo)
+    with Progress(label, nz, enabled=progress) as bar:
+        bar.update(done)
+        if not todo:
+            return
+        if execution is None:
+            if adopt is not None:
+                adopt()
+            for k0, k1 in todo:
+                task(k0, k1, bar.update)
+            return
+        from distributed import as_completed
+
+        from holostream.cluster import cluster_client
+
+        with cluster_client(workers=execution[0], scheduler=execution[1]) as client:
+            futures = [client.submit(task, k0, k1, None, key=f"ingest-{label}-{k0}",
+                                     pure=False) for k0, k1 in todo]
+            sizes = {f.key: k1 - k0 for f, (k0, k1) in zip(futures, todo, strict=True)}
+            for fut in as_completed(futures):
+                fut.result()  # raises the task's error here
+                bar.update(sizes[fut.key])
+

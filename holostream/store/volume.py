@@ -22,7 +22,7 @@ import zarr
 from zarr.codecs import BloscCodec
 
 from holostream import __version__
-from holostream.errors import StoreError
+from holostream.errors import Interrupted, StoreError
 from holostream.store.histogram import Histogram
 from holostream.store.source import Geometry, Provenance
 
@@ -84,6 +84,26 @@ def _is_ours(path: Path) -> bool:
     return isinstance(fmt, str) and fmt.startswith("holostream")
 
 
+def plane_digest(plane: np.ndarray) -> bytes:
+    """SHA-256 of one plane's bytes (C order); the content key combines these in order."""
+    return hashlib.sha256(np.ascontiguousarray(plane)).digest()
+
+
+def content_key(shape: tuple[int, ...], dtype: np.dtype, geometry: Geometry,
+                digests: list[bytes]) -> str:
+    """The content key: SHA-256 of shape, dtype, geometry and the planes' digests in order
+    (so planes hashed by separate tasks give the key of a serial write)."""
+    h = hashlib.sha256(json.dumps([list(shape), np.dtype(dtype).str,
+                                   geometry.to_attrs()]).encode())
+    for d in digests:
+        h.update(d)
+    return h.hexdigest()[:32]
+
+
+#: what an ingest keeps inside its partial store, removed when the store is published
+WORK_ENTRIES = ("_scratch", "_done", "_ingest.json")
+
+
 def publish(tmp: Path, final: Path) -> None:
     """Move a finished temporary store into place, replacing an older one of ours."""
     trash = None
@@ -99,13 +119,17 @@ class VolumeWriter:
     """Write a new volume store plane by plane; publish on success, delete on failure.
 
     ``with VolumeWriter(path, shape, dtype, geometry) as w: w.write_plane(k, plane)``.
-    Value range, histogram and content key are computed while writing.
+    Value range, histogram and content key are computed while writing. With ``partial``
+    (a fixed path) the writer is resumable: an existing partial store there is reopened,
+    planes written by other processes are added with :meth:`record`, and an interruption
+    (Ctrl-C) keeps the partial store.
     """
 
     def __init__(self, path: str | Path, shape: tuple[int, int, int], dtype: np.dtype | str,
                  geometry: Geometry, *, modality: str | None = None,
                  provenance: Provenance | None = None, description: str = "",
-                 overwrite: bool = False, compressor: str = DEFAULT_COMPRESSOR) -> None:
+                 overwrite: bool = False, compressor: str = DEFAULT_COMPRESSOR,
+                 partial: str | Path | None = None) -> None:
         self.final = Path(path)
         check_output(self.final, overwrite)
         self.shape = tuple(int(n) for n in shape)
@@ -115,35 +139,37 @@ class VolumeWriter:
         self.provenance = provenance or Provenance(format="unknown")
         self.description = description
         self.compressor = compressor
-        self.tmp = partial_path(self.final)
+        self.resumable = partial is not None
+        self.tmp = Path(partial) if partial is not None else partial_path(self.final)
         self.scratch = self.tmp / "_scratch"
         self._written = np.zeros(self.shape[0], bool)
-        self._hash = hashlib.sha256()
-        self._hash.update(json.dumps([self.shape, self.dtype.str, geometry.to_attrs()]).encode())
-        self._next_hash = 0
+        self._digests: list[bytes] = [b""] * self.shape[0]
         self._hist = Histogram(self.dtype)
         self._group: zarr.Group | None = None
         self._data: zarr.Array | None = None
 
     def __enter__(self) -> VolumeWriter:
-        self.tmp.mkdir()
+        if self.resumable and (self.tmp / "data" / "zarr.json").is_file():
+            self._group = zarr.open_group(self.tmp, mode="r+")
+            self._data = self._group["data"]  # type: ignore[assignment]
+            return self
+        self.tmp.mkdir(exist_ok=self.resumable)
         try:
-            self._group = zarr.open_group(self.tmp, mode="w", zarr_format=3)
+            # a resumable partial store already holds the ingest's record and scratch
+            self._group = zarr.open_group(self.tmp, mode="a" if self.resumable else "w",
+                                          zarr_format=3)
             self._group.attrs["holostream"] = _marker("volume", complete=False)
             self._data = self._group.create_array(
                 "data", shape=self.shape, chunks=(1, *self.shape[1:]), dtype=self.dtype,
                 compressors=blosc(self.compressor, self.dtype.itemsize), fill_value=0,
-                dimension_names=("z", "y", "x"))
+                dimension_names=("z", "y", "x"), overwrite=self.resumable)
         except BaseException:
             shutil.rmtree(self.tmp, ignore_errors=True)
             raise
         return self
 
     def write_plane(self, k: int, plane: np.ndarray) -> None:
-        """Store plane ``k`` (planes must arrive in order for the content key)."""
-        if k != self._next_hash:
-            raise StoreError(f"planes must be written in order (got {k}, expected "
-                             f"{self._next_hash})", self.final)
+        """Store plane ``k`` (in any order)."""
         plane = np.ascontiguousarray(plane, dtype=self.dtype)
         if plane.shape != self.shape[1:]:
             raise StoreError(f"plane {k} has shape {plane.shape}, expected {self.shape[1:]}",
@@ -153,12 +179,26 @@ class VolumeWriter:
             self._data[k] = plane
         except OSError as exc:
             raise StoreError(f"cannot write plane {k}: {exc.strerror or exc}", self.final) from exc
-        self._hash.update(plane.tobytes())
-        self._next_hash += 1
+        self._digests[k] = plane_digest(plane)
         self._hist.add(plane)
         self._written[k] = True
 
+    def record(self, k0: int, digests: list[bytes], hist: Histogram) -> None:
+        """Count planes ``k0 .. k0 + len(digests) - 1`` that a task wrote into ``data``
+        itself: their digests and their part of the histogram."""
+        for i, d in enumerate(digests):
+            self._digests[k0 + i] = d
+        self._written[k0:k0 + len(digests)] = True
+        self._hist.merge(hist)
+
+    @property
+    def histogram(self) -> Histogram:
+        """The histogram so far (a caller may fill its fixed bins for float data)."""
+        return self._hist
+
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if self.resumable and isinstance(exc, KeyboardInterrupt | Interrupted):
+            return  # keep the finished planes: the same command resumes
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
             return
@@ -174,12 +214,17 @@ class VolumeWriter:
             raise StoreError(f"{missing.size} planes were not written (first: {missing[0]})",
                              self.final)
         assert self._group is not None and self._data is not None
-        if self._hist.needs_second_pass:
+        if self._hist.needs_second_pass and self._hist.binned is None:
             self._hist.start_fixed()
             for k in range(self.shape[0]):
                 self._hist.add_fixed(self._data[k])
-        shutil.rmtree(self.scratch, ignore_errors=True)
-        key = self._hash.hexdigest()[:32]
+        for entry in WORK_ENTRIES:
+            path = self.tmp / entry
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+        key = content_key(self.shape, self.dtype, self.geometry, self._digests)
         self._data.attrs.update({"key": key, "complete": True})
         attrs = {
             **self.geometry.to_attrs(),

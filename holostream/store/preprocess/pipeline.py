@@ -216,12 +216,20 @@ class PreprocessParams:
 
 
 def build_pipeline(source: PlaneSource, params: PreprocessParams,
-                   scratch_dir: str | Path) -> PlaneSource:
+                   scratch_dir: str | Path, resolved: Mapping[str, Any] | None = None
+                   ) -> PlaneSource:
     """Chain the stages ``params`` asks for over ``source`` (see the module doc for the
     order). The returned source's provenance records every stage and, under
     ``params["preprocess"]``, all parameters. Auto-crop reads the volume once when the
     pipeline is built; an out-of-core reorientation writes a temporary array under
-    ``scratch_dir`` (removed by ``close()``)."""
+    ``scratch_dir`` (removed by ``close()``).
+
+    ``resolved`` carries what an earlier build of the same pipeline settled, so that the
+    tasks of one ingest (and a resumed one) rebuild it without a pass over the volume:
+    ``crop_box`` (the auto-crop's box), ``transpose_path`` (a fixed, shared scratch
+    transpose), ``reorient_band`` / ``reorient_stack`` (the memory plan's sizes). None of
+    them changes a value of the output."""
+    res = dict(resolved or {})
     in_dtype = np.dtype(source.dtype)
     s: PlaneSource = source
 
@@ -284,8 +292,10 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
         plan = parse_axes_spec(params.axes)
     notes: list[str] = []
     if plan is not None and not plan.is_identity:
-        s = Reorient(s, plan, scratch_dir=Path(scratch_dir), band=params.reorient_band,
-                     label=label, angle=angle)
+        s = Reorient(s, plan, scratch_dir=Path(scratch_dir),
+                     band=res.get("reorient_band") or params.reorient_band, label=label,
+                     angle=angle, stack=res.get("reorient_stack"),
+                     transpose_path=res.get("transpose_path"))
     elif plan is not None:
         notes.append(f"already in the {label} view: no reorientation" if label
                      else "axes spec z,y,x: no reorientation")
@@ -293,6 +303,11 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
     # 5. crop
     if params.crop is not None:
         s = Crop(s, resolve_box(parse_crop(params.crop), s.shape))
+    elif params.auto_crop is not None and res.get("crop_box") is not None:
+        (z0, z1), (y0, y1), (x0, x1) = res["crop_box"]
+        s = Crop(s, ((z0, z1), (y0, y1), (x0, x1)),
+                 {"mode": "auto", "threshold": float(params.auto_crop),
+                  "margin": int(params.crop_margin)})
     elif params.auto_crop is not None:
         s = Crop.auto(s, params.auto_crop, params.crop_margin)
 

@@ -153,12 +153,26 @@ def reoriented_geometry(geometry: Geometry, shape: tuple[int, int, int],
                     axes=axes, positions=None)  # type: ignore[arg-type]
 
 
+#: the file that marks a fixed-path scratch transpose as complete
+DONE_FILE = "transpose-complete"
+
+
+def transpose_done(path: str | Path) -> bool:
+    """True when the scratch transpose at ``path`` was written completely."""
+    return (Path(path) / DONE_FILE).is_file()
+
+
 class Reorient(Stage):
     """Permute and flip the index axes (see the module doc for the two paths)."""
 
     def __init__(self, source: PlaneSource, plan: Reorientation,
                  scratch_dir: str | Path | None = None, band: int | None = None,
-                 label: str | None = None, angle: float = 0.0) -> None:
+                 label: str | None = None, angle: float = 0.0, stack: int | None = None,
+                 transpose_path: str | Path | None = None) -> None:
+        """``stack`` input planes per scratch chunk (default: up to 8 within
+        :data:`BAND_BUDGET`); ``transpose_path``: a fixed place for the scratch array,
+        kept (not deleted on close) and reused when complete, so that several processes
+        of one ingest, or a resumed one, share one copy."""
         super().__init__(source)
         if not source.geometry.is_uniform():
             raise ParameterError("reorientation needs evenly spaced planes: resample along z "
@@ -173,8 +187,13 @@ class Reorient(Stage):
             raise ParameterError(f"reorientation band must be at least 1 plane, not {band}")
         self.band = min(int(band), self.shape[0])
         in_plane = source.plane_nbytes
-        self.stack = max(1, min(WINDOW_PLANES, BAND_BUDGET // max(1, in_plane), source.shape[0]))
+        if stack is None:
+            stack = max(1, min(WINDOW_PLANES, BAND_BUDGET // max(1, in_plane)))
+        if int(stack) < 1:
+            raise ParameterError(f"reorientation stack must be at least 1 plane, not {stack}")
+        self.stack = min(int(stack), source.shape[0])
         self.scratch_dir = None if scratch_dir is None else Path(scratch_dir)
+        self.transpose_path = None if transpose_path is None else Path(transpose_path)
         if not plan.streams and self.scratch_dir is None:
             raise ParameterError("this reorientation moves the planes' axis in-plane and "
                                  "needs a scratch directory")
@@ -221,20 +240,30 @@ class Reorient(Stage):
 
         src = self.source
         q = self.plan.perm[0]
+        if self.transpose_path is not None and transpose_done(self.transpose_path):
+            self._temp = zarr.open_array(str(self.transpose_path), mode="r")
+            return
         need = int(np.prod(src.shape)) * self.dtype.itemsize
+        assert self.scratch_dir is not None or self.transpose_path is not None
+        if self.transpose_path is not None:
+            self.scratch_dir = self.transpose_path.parent
         assert self.scratch_dir is not None
         self.scratch_dir.mkdir(parents=True, exist_ok=True)
         free = disk_free(self.scratch_dir)
         if need > free:
             raise StoreError(f"reorientation needs {human_size(need)} of scratch space, only "
                              f"{human_size(free)} free", self.scratch_dir)
-        self._tmpdir = Path(tempfile.mkdtemp(prefix="reorient-", dir=self.scratch_dir))
-        self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._tmpdir), True)
+        if self.transpose_path is None:
+            self._tmpdir = Path(tempfile.mkdtemp(prefix="reorient-", dir=self.scratch_dir))
+            self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._tmpdir), True)
+            target = self._tmpdir / "transpose.zarr"
+        else:
+            target = self.transpose_path
         chunks = [self.stack, src.shape[1], src.shape[2]]
         chunks[q] = self.band
         try:
             temp = zarr.create_array(
-                store=str(self._tmpdir / "transpose.zarr"), shape=src.shape,
+                store=str(target), shape=src.shape, overwrite=True,
                 chunks=tuple(chunks), dtype=self.dtype, fill_value=0,
                 compressors=BloscCodec(cname="lz4", clevel=1, shuffle="shuffle"))
             buf = np.empty((self.stack,) + src.shape[1:], self.dtype)
@@ -244,6 +273,8 @@ class Reorient(Stage):
                     buf[i] = src.read_plane(k0 + i)
                 temp[k0:k0 + n] = buf[:n]
             del buf
+            if self.transpose_path is not None:
+                (self.transpose_path / DONE_FILE).write_text("done\n")
         except BaseException:
             self._cleanup()
             raise
