@@ -2,7 +2,8 @@
 a same-run baseline that only copies the planes into a Zarr array.
 
     python scripts/bench_ingest.py [--shape 512,1024,1024] [--repeat-planes 4]
-        [--raw FILE] [--workdir DIR] [--runs 1] [--keep] [-- EXTRA INGEST OPTIONS]
+        [--raw FILE] [--workdir DIR] [--runs 1] [--keep]
+        [--scale [--workers 2] [--cap 120MiB]] [-- EXTRA INGEST OPTIONS]
 
 Without ``--raw`` a phantom of ``--shape`` (uint16, 1 GiB by default) is generated plane
 by plane with ``scripts/make_phantom.py`` (which see for ``--repeat-planes``). Then, each
@@ -15,6 +16,11 @@ peak RSS of that process alone):
 - ingest: ``python -m holostream.cli -q ingest RAW --format raw --shape ... -o OUT``
   (plus the extra options), i.e. the whole pipeline: reader, stages, histogram,
   content key, publish.
+
+With ``--scale``, also (issue 5): the same ingest with ``--workers N`` (a local Dask
+cluster; its wall time includes starting the cluster, printed apart) as a ratio to the
+serial one, checked to give the same content key; and a capped ingest
+(``--memory-limit CAP``) with its peak RSS against the cap.
 
 Throughput is input bytes / wall time, in MB/s (10^6 bytes). The raw file was just
 written, so both read it from the page cache: the numbers are the processing cost, not
@@ -99,6 +105,50 @@ def _du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
+def _key(store: Path) -> str:
+    import json
+
+    return json.loads((store / "zarr.json").read_text())["attributes"]["content_key"]
+
+
+def cluster_start_s(workers: int) -> float:
+    """Wall time to start and stop a LocalCluster of ``workers`` (in a child)."""
+    code = ("from holostream.cluster import cluster_client\n"
+            f"with cluster_client(workers={workers}): pass\n")
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def scale_runs(ingest_cmd: list[str], store_out: Path, work: Path, serial: Run, nbytes: int,
+               workers: int, cap: str) -> None:
+    """The --workers and --memory-limit runs of issue 5, against the serial ingest."""
+    from holostream.store.limits import parse_size
+
+    mib = 1 << 20
+    key = _key(store_out)
+    par_out = work / "par.zarr"
+    cmd = [*ingest_cmd[:ingest_cmd.index("-o")], "-o", str(par_out), "--workers", str(workers)]
+    shutil.rmtree(par_out, ignore_errors=True)
+    par = run_measured(cmd, work / "rusage")
+    start = cluster_start_s(workers)
+    same = _key(par_out) == key
+    print(f"ingest --workers {workers}: {par.wall_s:.2f} s wall (of which ~{start:.1f} s "
+          f"starting the cluster), {par.mbps(nbytes):.0f} MB/s; content key "
+          f"{'identical' if same else 'DIFFERENT'}")
+    print(f"ratio --workers {workers} / serial wall time: {par.wall_s / serial.wall_s:.2f}x "
+          f"({(par.wall_s - start) / serial.wall_s:.2f}x without the cluster start)")
+    shutil.rmtree(par_out, ignore_errors=True)
+    cap_out = work / "cap.zarr"
+    cmd = [*ingest_cmd[:ingest_cmd.index("-o")], "-o", str(cap_out), "--memory-limit", cap]
+    capped = run_measured(cmd, work / "rusage")
+    limit = parse_size(cap)
+    print(f"ingest --memory-limit {cap}: {capped.wall_s:.2f} s wall, peak RSS "
+          f"{capped.peak_rss / mib:.1f} MiB ({capped.peak_rss / limit:.0%} of the cap); "
+          f"content key {'identical' if _key(cap_out) == key else 'DIFFERENT'}")
+    shutil.rmtree(cap_out, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--copy-planes"]:  # the baseline child
@@ -117,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workdir", type=Path, help="folder for the files (default: a temp dir)")
     ap.add_argument("--runs", type=int, default=1, help="alternating runs; fastest reported")
     ap.add_argument("--keep", action="store_true", help="keep the generated files")
+    ap.add_argument("--scale", action="store_true", help="also --workers and a capped ingest")
+    ap.add_argument("--workers", type=int, default=2, help="workers of the --scale run")
+    ap.add_argument("--cap", default="120MiB", help="--memory-limit of the --scale run")
     args = ap.parse_args(argv)
     shape = tuple(int(v) for v in args.shape.split(","))
     if len(shape) != 3 or args.runs < 1:
@@ -165,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
               f"array {_du(copy_out) / mib:.0f} MiB")
         print(f"ratio ingest / baseline wall time: {ing.wall_s / base.wall_s:.2f}x "
               f"(throughput {ing.mbps(nbytes) / base.mbps(nbytes):.0%} of the baseline)")
+        if args.scale:
+            scale_runs(ingest_cmd, store_out, work, ing, nbytes, args.workers, args.cap)
     finally:
         if args.keep:
             print(f"files kept in {work}")
