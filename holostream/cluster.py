@@ -14,8 +14,21 @@ from holostream.errors import ParameterError
 log = logging.getLogger("holostream")
 
 
+def worker_threads(workers: int) -> int:
+    """Numba threads of each worker of a local cluster of ``workers`` processes: the
+    cores shared out."""
+    return max(1, (os.cpu_count() or 1) // max(workers, 1))
+
+
+def cluster_size(scheduler: str) -> int:
+    """Worker processes of the running cluster at ``scheduler`` (at least one)."""
+    with cluster_client(scheduler=scheduler, announce=False) as client:
+        return max(1, len(client.scheduler_info().get("workers", {})))
+
+
 @contextlib.contextmanager
-def cluster_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
+def cluster_client(workers: int | None = None, scheduler: str | None = None, *,
+                   announce: bool = True) -> Iterator[Any]:
     """A ``distributed.Client``: on a new ``LocalCluster`` of ``workers`` processes (one
     thread each; the sweep kernel uses the cores it is given), or on ``scheduler``."""
     try:
@@ -36,13 +49,14 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None) -> 
     else:
         if workers is None or workers < 1:
             raise ParameterError(f"--workers must be at least 1, not {workers}")
-        threads = max(1, (os.cpu_count() or 1) // workers)
+        threads = worker_threads(workers)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.CRITICAL,
                                env={"NUMBA_NUM_THREADS": str(threads),
                                     "OMP_NUM_THREADS": str(threads)})
         client = Client(cluster)
-    print(f"Dask dashboard: {client.dashboard_link}", flush=True)
+    if announce:
+        print(f"Dask dashboard: {client.dashboard_link}", flush=True)
     try:
         yield client
     finally:

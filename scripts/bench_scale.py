@@ -187,7 +187,7 @@ def make_store(path: Path, size: int) -> None:
     from holostream.store.ingest import write_volume
     from holostream.store.volume import open_volume
 
-    if not (path.exists() and open_volume(path).has("opacity")):
+    if not (path.exists() and open_volume(path).has("data")):  # a store is published whole
         t = time.perf_counter()
         shutil.rmtree(path, ignore_errors=True)
         write_volume(PhantomSource((size, size, size)), path, progress=False)

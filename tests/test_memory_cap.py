@@ -26,9 +26,10 @@ from holostream.store.ingest import write_volume
 
 MiB = 1 << 20
 SIZE, VIEWS = 256, 100
-#: room above the base for the chains: 100 views x 32 rows (two chains: ~69 MiB with the
-#: decode buffers) does not fit, 50 views x 32 rows (~50 MiB) does (planner.py's model)
-ROOM = 56 * MiB
+#: room above the base for the chains: 100 views x 32 rows (one chain at a time: ~54 MiB
+#: with the decode buffers) does not fit, 50 views x 32 rows (~45 MiB) does (planner.py's
+#: model)
+ROOM = 50 * MiB
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,21 @@ renders"):
 - per **chain** (a view group × a row band) that holds its state: colour and coverage of
   the group's views for the band, the slabs it holds (the one swept and ``prefetch``
   loaded ahead: opacity and gradient as float32, occupancy, and data for tissue
-  colours), and a frame write or a checkpoint's buffer; ``min(threads, chains)`` chains
-  hold state at once (Dask starts another chain on a thread that has nothing of the
-  running ones to do: traced, never more);
+  colours), and a frame write or a checkpoint's buffer; ``concurrent`` chains hold
+  state at once: the graph starts a chain only when the one ``concurrent`` before it
+  has written its frames (render.py, ``build_graph``), so the planner may choose one
+  chain at a time, with the other thread loading ahead, for bands twice as tall;
 - per **load** in flight (one per thread): the whole chunks zarr decodes to slice a
   band (whole planes for one-plane chunks, a band's inner chunks for sharded arrays), a
   few planes per call;
 - **once**: the sweep kernel's scratch (one call at a time per process; per numba
   thread a colour cache bounded by ``COLOUR_CACHE_BYTES`` and O(X + W) per view), and
   the graph's tasks beyond :data:`GRAPH_TASKS`.
+
+With ``--workers N`` the limit is per worker process (as Dask's ``LocalCluster``
+``memory_limit``): the planner plans one worker (one Dask thread, one chain at a time, its
+own base: :data:`WORKER_OVERHEAD` more than the render process's) and the graph runs
+``N`` chains at once, one a worker.
 
 The render sets glibc's malloc first (:func:`settle_allocator`) so that freed buffers do
 not stay resident in per-thread heaps. The planner prefers fewer passes over the volume:
@@ -54,6 +60,9 @@ BASE_OVERHEAD = 200 << 20
 #: buffers, Dask's scheduler, thread stacks, small-object heap growth (measured at most
 #: ~24 MiB above the model at 256³ and 512³, perf notes); the rest is the margin
 RUNTIME_OVERHEAD = 48 << 20
+#: a Dask worker process holds this much more than the render process the planner
+#: measures (distributed's worker, nanny comms, its event loop; measured in perf notes)
+WORKER_OVERHEAD = 64 << 20
 #: bytes of Dask graph and scheduler state per task (measured 1.5-6 KB a task built),
 #: charged beyond the first ``GRAPH_TASKS`` tasks, which the runtime allowance covers
 TASK_BYTES = 4 << 10
@@ -79,8 +88,10 @@ WRITE_BYTES = 4 << 20
 CHECKPOINT_BUFFER = 1 << 20
 #: a chain skips a checkpoint while its last one ended less than this many times that
 #: one's duration ago, so checkpoints cost at most ~1/CHECKPOINT_RATIO of a chain's time
-#: (a 100-view 512² state: 0.55 s each, 17 % of the render when every 4th slab wrote one)
-CHECKPOINT_RATIO = 10
+#: beyond its first (a 100-view 512² state: 0.55 s each, 17 % of the render when every
+#: 4th slab wrote one; at 10, 136 checkpoints of 200 MiB still took ~27 s of a 140 s
+#: 1024³ render: perf notes); a kill loses at most ~RATIO checkpoint times a chain
+CHECKPOINT_RATIO = 50
 #: the smallest frame-store chunk (one view x one band) the planner makes before it splits
 #: the views: zarr spends ~0.5-1 ms on each chunk written or read, the time to decode
 #: ~0.5 MB, and consumers read one view at a time
@@ -153,6 +164,15 @@ class Plan:
     peak: int = 0
     limit: int = 0
     parts: dict = field(default_factory=dict)
+    #: chains holding state at once per process (0: ``threads``, plans made before it)
+    concurrent: int = 0
+    #: processes the chains run in (``--workers``); the peak is per process
+    processes: int = 1
+
+    @property
+    def lanes(self) -> int:
+        """Chains running at once in the whole render."""
+        return (self.concurrent or self.threads) * self.processes
 
     @property
     def groups(self) -> int:
@@ -165,11 +185,14 @@ class Plan:
     def describe(self) -> str:
         text = (f"plan: {self.groups} view group(s) of {self.group}, {self.bands} row "
                 f"band(s) of {self.band}, slabs of {self.slab} planes, prefetch "
-                f"{self.prefetch}, {self.threads} thread(s), ~{human_size(self.bytes_per_chain)} "
-                f"per chain")
+                f"{self.prefetch}, {self.threads} thread(s), {self.concurrent or self.threads} "
+                f"chain(s) at once, ~{human_size(self.bytes_per_chain)} per chain")
+        if self.processes > 1:
+            text += f", in each of {self.processes} worker processes"
         if self.peak:
             text += (f"; planned peak {human_size(self.peak)} of a "
-                     f"{human_size(self.limit)} limit")
+                     f"{human_size(self.limit)} limit"
+                     + (" per worker" if self.processes > 1 else ""))
         return text
 
     def to_attrs(self) -> dict:
@@ -182,9 +205,9 @@ def planes_per_read(chunk_bytes: int, slab: int) -> int:
 
 
 def chain_bytes(group: int, band: int, width: int, nx: int, ny: int, slab: int,
-                prefetch: int, with_data: bool, *, copy_state: bool = False) -> int:
-    """Bytes one chain holds at its peak: its state (twice where a step copies it, on a
-    cluster), the slabs it holds (swept + prefetched), the tissue index of the swept
+                prefetch: int, with_data: bool) -> int:
+    """Bytes one chain holds at its peak: its state (a step updates it in place, on a
+    cluster too), the slabs it holds (swept + prefetched), the tissue index of the swept
     slab, and a frame write (``WRITE_BYTES`` or one view, and the encoding) or a
     checkpoint's buffer."""
     state = group * band * width * 16  # colour (3 x float32) + coverage (float32)
@@ -194,7 +217,7 @@ def chain_bytes(group: int, band: int, width: int, nx: int, ny: int, slab: int,
     tissue = slab * voxels * TISSUE_VOXEL if with_data else 0
     write = 2 * min(state, max(WRITE_BYTES, band * width * 16))
     checkpoint = min(state, CHECKPOINT_BUFFER)
-    return state * (2 if copy_state else 1) + slabs + tissue + max(write, checkpoint)
+    return state + slabs + tissue + max(write, checkpoint)
 
 
 def decoded_rows(height: int, chunk_rows: int, y0: int, y1: int) -> int:
@@ -221,16 +244,16 @@ def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
 def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
               band: int, slab: int, *, prefetch: int, threads: int, base: int,
               with_data: bool, chunk_rows: int | None = None, numba_threads: int = 2,
-              copy_state: bool = False) -> Footprint:
-    """The planned peak of a render split into groups of ``group`` views and bands of
-    ``band`` rows, with ``threads`` Dask threads."""
+              concurrent: int | None = None) -> Footprint:
+    """The planned peak of a render (process) split into groups of ``group`` views and
+    bands of ``band`` rows, with ``threads`` Dask threads and ``concurrent`` (default
+    ``threads``) chains holding state at once."""
     chains = math.ceil(views / group) * math.ceil(height / band)
     slabs = max(1, math.ceil((nz - 1) / max(slab - 1, 1)))
     return Footprint(
         base=base,
-        chain=chain_bytes(group, band, width, nx, height, slab, prefetch, with_data,
-                          copy_state=copy_state),
-        chains=min(threads, chains),
+        chain=chain_bytes(group, band, width, nx, height, slab, prefetch, with_data),
+        chains=min(concurrent or threads, chains),
         decode=decode_bytes(nx, max(decoded_rows(height, chunk_rows or height, y, min(
             y + band, height)) for y in range(0, height, band)), slab),
         loads=threads,
@@ -271,41 +294,58 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
                 with_data: bool = False, group: int | None = None,
                 band: int | None = None, nz: int | None = None,
                 chunk_rows: int | None = None, numba_threads: int | None = None,
-                copy_state: bool = False) -> Plan:
-    """Choose view-group size and band height so the whole process stays within
-    ``memory_limit`` (bytes; default half the available memory). ``group``/``band``
-    force a split (tests, tuning). ``nz`` is the volume's planes (graph size),
-    ``chunk_rows`` the rows zarr decodes to read a band of a plane (default: whole
-    planes). Raises :class:`ParameterError` saying the minimum when even one row of
-    one view does not fit."""
+                processes: int = 1, base: int | None = None
+                ) -> Plan:
+    """Choose view-group size, band height and chains at once so the whole process
+    stays within ``memory_limit`` (bytes; default half the available memory; with
+    ``processes`` > 1 worker processes of ``threads`` Dask threads each, the limit and
+    the plan are per worker). Splits are tried in order of preference, and for each,
+    ``threads`` chains at once down to one: a taller band beats more chains at once;
+    a split into fewer chains than ``processes`` is not made (a worker would idle).
+    ``group``/``band`` force a split (tests, tuning). ``nz`` is the volume's planes
+    (graph size), ``chunk_rows`` the rows zarr decodes to read a band of a plane
+    (default: whole planes). ``base`` replaces the measured process (planning on
+    paper). Raises :class:`ParameterError` saying the minimum when even one row of one
+    view does not fit."""
     limit = memory_limit or default_limit()
-    base = max(BASE_OVERHEAD, current_rss() + RUNTIME_OVERHEAD)
+    if base is None:
+        base = max(BASE_OVERHEAD, current_rss() + RUNTIME_OVERHEAD)
+        if processes > 1:
+            base += WORKER_OVERHEAD
     nz = nz or 2 * slab
     if numba_threads is None:
         import numba
 
         numba_threads = numba.get_num_threads()
 
-    def fp(g: int, b: int, s: int) -> Footprint:
+    def fp(g: int, b: int, s: int, c: int) -> Footprint:
         return footprint(views, height, width, nx, nz, g, b, s, prefetch=prefetch,
                          threads=threads, base=base, with_data=with_data,
                          chunk_rows=chunk_rows, numba_threads=numba_threads,
-                         copy_state=copy_state)
+                         concurrent=c)
 
     if group is not None or band is not None:
         g, b, s = group or views, band or height, slab
         g, b = max(1, min(g, views)), max(1, min(b, height))
-        chosen = fp(g, b, s)
+        c = next((c for c in range(threads, 0, -1) if fp(g, b, s, c).total <= limit), 1)
+        chosen = fp(g, b, s, c)
     else:
-        chosen, g, b, s, smallest = None, views, height, slab, None
+        chosen, g, b, s, c, smallest = None, views, height, slab, threads, None
+        splits = _splits(views, height, width, chunk_rows or height)
+        # every worker process needs a chain of its own
+        splits = [(g, b) for g, b in splits if math.ceil(views / g) * math.ceil(height / b)
+                  >= processes] or splits[-1:]
         for s in _halvings(slab, 2):
-            for g, b in _splits(views, height, width, chunk_rows or height):
-                f = fp(g, b, s)
-                if f.total <= limit:
-                    chosen = f
+            for g, b in splits:
+                for c in range(threads, 0, -1):
+                    f = fp(g, b, s, c)
+                    if f.total <= limit:
+                        chosen = f
+                        break
+                    if smallest is None or f.total < smallest.total:
+                        smallest = f
+                if chosen is not None:
                     break
-                if smallest is None or f.total < smallest.total:
-                    smallest = f
             if chosen is not None:
                 break
         if chosen is None:
@@ -313,7 +353,8 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
                                  f"row band; the minimum for this render is "
                                  f"{human_size(smallest.total)} ({smallest.describe()})")
     plan = Plan(views, height, g, b, s, prefetch, threads, chosen.chain, limit - base,
-                peak=chosen.total, limit=limit, parts=asdict(chosen))
+                peak=chosen.total, limit=limit, parts=asdict(chosen), concurrent=chosen.chains,
+                processes=processes)
     log.info(plan.describe())
     log.info("planned peak: %s", chosen.describe())
     return plan

@@ -256,6 +256,11 @@ def _token(state: Any) -> None:
     return None
 
 
+def _after(value: Any, *_done: Any) -> Any:
+    """``value``, once the tasks given after it are done (orders chains)."""
+    return value
+
+
 def _init_state(init: str | None, v0: int, v1: int, y0: int, y1: int, width: int
                 ) -> tuple[np.ndarray, np.ndarray]:
     shape = (v1 - v0, y1 - y0, width)
@@ -274,8 +279,6 @@ def _step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray] | No
         return state
     color, coverage = state
     _settle_process()
-    if ctx.get("copy_state"):  # on a cluster a retried task must find its input intact
-        color, coverage = color.copy(), coverage.copy()
     if ctx.get("numba_threads"):
         import numba
 
@@ -333,7 +336,13 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
                 ) -> tuple[list[Any], list[dict]]:
     """The delayed write tasks of every unfinished chain (resuming each from its last
     checkpoint), and the table of all chains. ``units``, if given, receives the progress
-    each pending step and write stands for (views × planes it advances) and the total."""
+    each pending step and write stands for (views × planes it advances) and the total.
+
+    At most ``plan.lanes`` chains hold state at once: a chain's state is made only once
+    the chain ``lanes`` before it has written its frames, and its first loads start once
+    that chain's last step is done (they overlap its write); otherwise idle threads would
+    load the first slabs of every chain ahead. A step updates its state in place, on a
+    cluster too: a state has one consumer, and a lost worker loses it with its copy."""
     units = {} if units is None else units
     nz, ny, nx = store.shape
     spv = int(params.samples_per_voxel)
@@ -344,13 +353,13 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
     with_data = bool(params.shading.tissue_colours)
     ctx = {"shape": store.shape, "spacing": store.spacing, "shading": params.shading,
            "spv": spv, "correction": bool(params.opacity_correction),
-           "a_max": float(params.a_max), "samples": (k_lo * spv, j_hi),
-           "copy_state": cluster}
+           "a_max": float(params.a_max), "samples": (k_lo * spv, j_hi)}
     pmax = np.asarray(store.array("plane_max")[:])
     slabs = slabs_for(nz, params.slab, (k_lo, k_hi))
     units["total"] = camera.views * -(-ny // plan.band) * (k_hi - k_lo)
     src = str(store.path)
-    tasks, writes = [], []
+    tasks, writes, lasts = [], [], []
+    lanes = plan.lanes if cluster or plan.concurrent else 0  # 0: plans made before lanes
     for v0 in range(0, camera.views, plan.group):
         v1 = min(v0 + plan.group, camera.views)
         cam = camera.select(np.arange(v0, v1))
@@ -361,12 +370,18 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
             if name in done:
                 continue
             resume_at = latest_checkpoint(frames_path, name, (v1 - v0, y1 - y0, camera.width))
+            ahead = len(writes) >= lanes > 0  # the chain `lanes` before this one
+            gate = lasts[-lanes] if ahead else None
+            first = str(frames_path) if resume_at >= 0 else init
+            if ahead:
+                first = dask.delayed(_after, pure=True)(first, writes[-lanes],
+                                                        dask_key_name=f"after-{name}")
             if resume_at >= 0:
-                state = dask.delayed(_restore, pure=True)(str(frames_path), name,
+                state = dask.delayed(_restore, pure=True)(first, name,
                                                           dask_key_name=f"restore-{name}")
             else:
                 state = dask.delayed(_init_state, pure=True)(
-                    init, v0, v1, y0, y1, camera.width, dask_key_name=f"init-{name}")
+                    first, v0, v1, y0, y1, camera.width, dask_key_name=f"init-{name}")
             tokens: list[Any] = [None] * len(slabs)
             for i, (k0, k1) in enumerate(slabs):
                 if i <= resume_at:
@@ -375,7 +390,7 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
                     slab = None
                 else:
                     j = i - 1 - params.prefetch
-                    after = tokens[j] if j > resume_at else None
+                    after = tokens[j] if j > resume_at else gate
                     slab = dask.delayed(_load, pure=True)(
                         src, k0, k1, y0, y1, with_data, after,
                         dask_key_name=f"load-{name}-{k0}")
@@ -394,6 +409,7 @@ def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: R
             writes.append(dask.delayed(_write, pure=True)(
                 state, frames=str(frames_path), name=name, v0=v0, v1=v1, y0=y0, y1=y1,
                 dask_key_name=f"write-{name}"))
+            lasts.append(tokens[-1])
     return writes, tasks
 
 
@@ -437,7 +453,13 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     if init is not None:
         _check_init(init, camera)
     cluster = workers is not None or scheduler is not None
-    plan = _plan(store, camera, params, memory_limit=memory_limit, threads=workers or threads,
+    processes = 1
+    if cluster:  # the limit and the plan are per worker process (one Dask thread each)
+        from holostream.cluster import cluster_size
+
+        processes = workers if workers is not None else cluster_size(scheduler)
+    plan = _plan(store, camera, params, memory_limit=memory_limit,
+                 threads=1 if cluster else threads, processes=processes,
                  group=group, band=band, cluster=cluster)
     key = render_key(store, camera, params, init)
     attrs = {"render_key": key, "camera": camera_attrs(camera),
@@ -474,7 +496,7 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
 
 def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
           memory_limit: int | None, threads: int, group: int | None, band: int | None,
-          cluster: bool) -> Plan:
+          cluster: bool, processes: int = 1) -> Plan:
     """The planner's split, after warming up what a render holds whatever its split (the
     allocator's setting, zarr's codecs and event loop, the compiled sweep kernel: ~50 MiB
     once loaded), so that the process it measures is the one that renders."""
@@ -484,11 +506,14 @@ def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
     chunk_rows = int(store.array("gradient").chunks[1])  # inner chunks, if sharded
     import numba
 
+    from holostream.cluster import worker_threads
+
     return plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
                        prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
                        with_data=bool(params.shading.tissue_colours), group=group, band=band,
-                       nz=nz, chunk_rows=chunk_rows, copy_state=cluster,
-                       numba_threads=numba.get_num_threads())
+                       nz=nz, chunk_rows=chunk_rows, processes=processes,
+                       numba_threads=worker_threads(processes) if cluster
+                       else numba.get_num_threads())
 
 
 def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> None:
