@@ -377,6 +377,52 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- plan
+
+def _add_plan(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plan", help="print the memory planner's split of a render, no store "
+                       "needed", description="Print the plan the memory planner would make "
+                       "for rendering a volume of a given shape: view groups, row bands, "
+                       "chains and tasks, bytes read per load (decoded, and compressed at "
+                       "the head phantom's ratios) and the planned peak by part.")
+    p.add_argument("--shape", required=True, metavar="Z,Y,X", help="volume shape in voxels")
+    p.add_argument("--views", type=int, required=True, help="number of views")
+    p.add_argument("--width", type=int, required=True, help="image columns")
+    p.add_argument("--height", type=int, help="image rows (default: Y)")
+    p.add_argument("--memory-limit", help="bound for the render process, or for each worker "
+                   "process with --workers (default: half the available memory)")
+    p.add_argument("--workers", type=int, help="plan for N worker processes (the limit is "
+                   "per worker)")
+    p.add_argument("--cores", type=int, help="cores of a machine (default: this one's)")
+    p.add_argument("--slab", type=int, default=16, help="planes per slab (default 16)")
+    p.add_argument("--band-rows", type=int, help="rows a whole chunk decodes to, if the "
+                   "arrays are sharded (default: whole planes)")
+    p.set_defaults(func=_cmd_plan)
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    import os
+
+    from holostream.plan import describe, paper_plan
+    from holostream.store.limits import parse_size
+
+    shape = _ints(args.shape, (3,), "--shape")
+    for flag in ("views", "width", "height", "workers", "cores", "band_rows"):
+        value = getattr(args, flag)
+        if value is not None and value < 1:
+            raise ParameterError(f"--{flag.replace('_', '-')} must be at least 1, not {value}")
+    if args.slab < 2:
+        raise ParameterError(f"--slab must be at least 2, not {args.slab}")
+    if not args.verbose:  # the plan is the output; the planner's log lines repeat it
+        logging.getLogger("holostream").setLevel(logging.WARNING)
+    plan = paper_plan(shape, args.views, args.width, height=args.height,
+                      memory_limit=parse_size(args.memory_limit) if args.memory_limit
+                      else None, workers=args.workers, slab=args.slab,
+                      cores=args.cores or os.cpu_count() or 1, chunk_rows=args.band_rows)
+    print("\n".join(describe(plan, shape, args.width, chunk_rows=args.band_rows)))
+    return 0
+
+
 # ---------------------------------------------------------------- demo
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
@@ -419,8 +465,8 @@ def _add_hardware(sub: argparse._SubParsersAction) -> None:
 
 
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render, _add_outputs,
-    _add_hardware]
+    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render, _add_plan,
+    _add_outputs, _add_hardware]
 
 
 def build_parser() -> argparse.ArgumentParser:
