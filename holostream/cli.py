@@ -501,7 +501,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet
                         else logging.INFO, format="%(message)s", stream=sys.stderr)
-    for noisy in ("distributed", "bokeh", "tornado", "asyncio"):
+    for noisy in ("distributed", "bokeh", "tornado", "asyncio", "botocore", "aiobotocore",
+                  "s3fs", "fsspec"):
         logging.getLogger(noisy).setLevel(logging.DEBUG if args.verbose else logging.ERROR)
     signal.signal(signal.SIGTERM, _terminate)  # stop as cleanly as on Ctrl-C
     try:

@@ -167,7 +167,7 @@ def plot_histogram(store: VolumeStore, png: str | Path, size: tuple[int, int] = 
     draw.line([margin, h - margin, w - margin, h - margin], fill="black")
     draw.text((margin, h - margin + 5), f"{edges[0]:g}", fill="black")
     draw.text((w - margin - 40, h - margin + 5), f"{edges[-1]:g}", fill="black")
-    draw.text((margin, 5), f"{Path(store.path).name}: value histogram (log counts)",
+    draw.text((margin, 5), f"{store.path.name}: value histogram (log counts)",
               fill="black")
     png = Path(png)
     img.save(png)

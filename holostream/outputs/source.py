@@ -8,6 +8,7 @@ import numpy as np
 
 from holostream.errors import ParameterError, StoreError
 from holostream.store.frames import FrameStore, partial_frames_path
+from holostream.store.location import Location, locate
 
 
 def format_ranges(views: list[int], limit: int = 12) -> str:
@@ -24,18 +25,20 @@ def format_ranges(views: list[int], limit: int = 12) -> str:
     return ", ".join(text)
 
 
-def open_source(path: str | Path, allow_partial: bool = False) -> tuple[FrameStore, list[int]]:
+def open_source(path: str | Path | Location, allow_partial: bool = False
+                ) -> tuple[FrameStore, list[int]]:
     """Open a frame store; return it and the views that can be exported.
 
     An incomplete store (an interrupted render's partial folder) is refused with the
     list of its missing views, unless ``allow_partial``: then only complete views are
     returned (and none at all is an error).
     """
-    path = Path(path)
+    path = locate(path)
     try:
         frames = FrameStore(path)
     except StoreError as exc:
-        partial = path if ".partial" in path.name else partial_frames_path(path)
+        partial = path if isinstance(path, Path) and ".partial" in path.name else \
+            partial_frames_path(path)
         if not partial.exists() or not (partial / "zarr.json").exists():
             raise
         try:

@@ -35,8 +35,16 @@ from holostream.raycast.transfer import (
     opacity_plane,
     percentile_from_histogram,
 )
-from holostream.store.derived import DerivedWriter, derive_key, done_payload, mark_done
+from holostream.store.derived import (
+    DerivedWriter,
+    derive_key,
+    done_payload,
+    interrupted_attrs,
+    mark_done,
+)
 from holostream.store.limits import human_size
+from holostream.store.location import Location, locate
+from holostream.store.location import open_array as open_zarr_array
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
@@ -192,18 +200,22 @@ def _halo(gparams: GradientParams, cparams: ClassifyParams | None = None) -> int
 
 
 @functools.lru_cache(maxsize=64)
-def _open_cached(path: str, mode: str, stamp: tuple[int, int]) -> Any:
-    import zarr
-
-    return zarr.open_array(path, mode=mode)
+def _open_cached(path: str, mode: str, stamp: object) -> Any:
+    return open_zarr_array(path, mode=mode)
 
 
 def open_array(path: str, mode: str = "r") -> Any:
     """A zarr array, opened once per process while its metadata file is unchanged
-    (opening costs ~1 ms; slab tasks open arrays thousands of times)."""
+    (opening costs ~1 ms; slab tasks open arrays thousands of times). On an object store
+    the metadata object's ETag tells (one HEAD request instead of a GET)."""
+    meta = locate(f"{path}/zarr.json")
+    stamp: object
     try:
-        st = os.stat(f"{path}/zarr.json")
-        stamp = (st.st_mtime_ns, st.st_ino)
+        if isinstance(meta, Location):
+            stamp = meta.stamp()
+        else:
+            st = os.stat(meta)
+            stamp = (st.st_mtime_ns, st.st_ino)
     except OSError:
         stamp = (0, 0)
     return _open_cached(path, mode, stamp)
@@ -524,12 +536,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
 
 def _resumed_slab(store: VolumeStore, key: str) -> int | None:
     """The slab size of an interrupted opacity pass of this key (its chunks depend on it)."""
-    meta = store.path / f"_partial_opacity_{key[:16]}" / "zarr.json"
-    if not meta.is_file():
-        return None
-    import json
-
-    slab = json.loads(meta.read_text()).get("attributes", {}).get("slab")
+    attrs = interrupted_attrs(store, "opacity", key)
+    slab = attrs.get("slab") if attrs else None
     return int(slab) if slab else None
 
 

@@ -32,7 +32,7 @@ from holostream import __version__
 from holostream.errors import Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera, PrinterGeometry
-from holostream.raycast.derive import ClassifyParams, classify, require_classified
+from holostream.raycast.derive import ClassifyParams, classify, open_array, require_classified
 from holostream.raycast.kernel import sample_count, sweep_slab
 from holostream.raycast.planner import (
     CHECKPOINT_BUFFER,
@@ -46,6 +46,7 @@ from holostream.raycast.planner import (
 )
 from holostream.raycast.shading import Shading
 from holostream.store.frames import DONE_DIR, FrameStore, FrameWriter, open_frames
+from holostream.store.location import Location, atomic_writer, locate, open_group
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
@@ -147,8 +148,6 @@ def _load(store: str, k0: int, k1: int, y0: int, y1: int, with_data: bool,
           _after: Any = None) -> dict[str, np.ndarray]:
     """Rows ``y0:y1`` of planes ``k0:k1``: opacity and gradient (as float32, the kernel's
     type, so a step never converts a copy), occupancy (and data)."""
-    import zarr
-
     _settle_process()
 
     def rd(name: str, dtype: Any = None) -> np.ndarray:
@@ -156,7 +155,7 @@ def _load(store: str, k0: int, k1: int, y0: int, y1: int, with_data: bool,
         # in one call would hold every plane of the slab decoded at once (16 gradient
         # planes of 1024²: 295 MiB, against 34 MiB plane by plane), while small planes
         # read one by one pay zarr's per-call overhead (256²: 1.9 against 0.7 ms a plane)
-        arr = zarr.open_array(f"{store}/{name}", mode="r")
+        arr = open_array(f"{store}/{name}", mode="r")  # opened once while unchanged
         out = np.empty((k1 - k0, y1 - y0, *arr.shape[2:]), dtype or arr.dtype)
         n = planes_per_read(decoded_rows(arr.shape[1], arr.chunks[1], y0, y1)
                             * math.prod(arr.chunks[2:]) * arr.dtype.itemsize, k1 - k0)
@@ -192,8 +191,8 @@ def _log_task(kind: str, name: str, k0: int) -> None:
             f.write(f"{kind} {name} {k0}\n")
 
 
-def checkpoint_path(frames: str | Path, name: str) -> Path:
-    return Path(frames) / CKPT_DIR / f"{name}.npz"
+def checkpoint_path(frames: str | Path | Location, name: str) -> Path | Location:
+    return locate(frames) / CKPT_DIR / f"{name}.npz"
 
 
 def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
@@ -208,21 +207,18 @@ def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
         return state
     path = checkpoint_path(frames, name)
     path.parent.mkdir(exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
     arrays = {"color": state[0], "coverage": state[1], "index": np.asarray(index, np.int64)}
-    with open(tmp, "wb") as f:
-        with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
-            for key, arr in arrays.items():
-                arr = arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)
-                with z.open(f"{key}.npy", "w", force_zip64=True) as entry:
-                    np.lib.format.write_array_header_1_0(
-                        entry, np.lib.format.header_data_from_array_1_0(arr))
-                    data = memoryview(arr.reshape(-1)).cast("B")
-                    for i in range(0, len(data), CHECKPOINT_BUFFER):
-                        entry.write(data[i:i + CHECKPOINT_BUFFER])
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    # a synced sibling renamed over it, or one upload
+    with atomic_writer(path) as f, \
+            zipfile.ZipFile(f, "w", zipfile.ZIP_STORED, allowZip64=True) as z:
+        for key, arr in arrays.items():
+            arr = arr if arr.flags.c_contiguous else np.ascontiguousarray(arr)
+            with z.open(f"{key}.npy", "w", force_zip64=True) as entry:
+                np.lib.format.write_array_header_1_0(
+                    entry, np.lib.format.header_data_from_array_1_0(arr))
+                data = memoryview(arr.reshape(-1)).cast("B")
+                for i in range(0, len(data), CHECKPOINT_BUFFER):
+                    entry.write(data[i:i + CHECKPOINT_BUFFER])
     end = time.monotonic()
     _LAST_CHECKPOINT[name] = (end, end - start)
     return state
@@ -233,17 +229,17 @@ _LAST_CHECKPOINT: dict[str, tuple[float, float]] = {}
 
 
 def _restore(frames: str, name: str) -> tuple[np.ndarray, np.ndarray]:
-    with np.load(checkpoint_path(frames, name)) as z:
+    with checkpoint_path(frames, name).open("rb") as f, np.load(f) as z:
         return (np.ascontiguousarray(z["color"]), np.ascontiguousarray(z["coverage"]))
 
 
-def latest_checkpoint(frames: str | Path, name: str, shape: tuple[int, int, int]) -> int:
+def latest_checkpoint(frames: str | Path | Location, name: str, shape: tuple[int, int, int]) -> int:
     """The slab index a chain's checkpoint reached, or -1 (none, or not this chain's)."""
     path = checkpoint_path(frames, name)
     if not path.is_file():
         return -1
     try:
-        with np.load(path) as z:
+        with path.open("rb") as f, np.load(f) as z:
             if z["coverage"].shape != shape or z["color"].shape != (*shape, 3):
                 return -1
             return int(z["index"])
@@ -298,17 +294,15 @@ def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: 
     (``WRITE_BYTES``): zarr encodes a call's chunks concurrently, and 100 views of
     128 × 1024 written at once held ~20 MiB of buffers, one view ~1 MiB; but one call per
     view of a short band costs ~3 ms a view."""
-    import zarr
-
     color, coverage = state
-    group = zarr.open_group(frames, mode="r+")
+    group = open_group(frames, mode="r+")
     c_arr, a_arr = group["color"], group["coverage"]
     n = max(1, WRITE_BYTES // max(coverage[0].nbytes * 4, 1))
     for i in range(0, v1 - v0, n):
         e = min(i + n, v1 - v0)
         c_arr[v0 + i:v0 + e, y0:y1] = color[i:e]
         a_arr[v0 + i:v0 + e, y0:y1] = coverage[i:e]
-    done = Path(frames) / DONE_DIR
+    done = locate(frames) / DONE_DIR
     done.mkdir(exist_ok=True)
     (done / name).write_text("done\n")
     checkpoint_path(frames, name).unlink(missing_ok=True)
@@ -330,9 +324,10 @@ def slabs_for(nz: int, slab: int, planes: tuple[int, int]) -> list[tuple[int, in
         k0 = k1 - 1
 
 
-def build_graph(store: VolumeStore, frames_path: Path, camera: Camera, params: RenderParams,
-                plan: Plan, init: str | None, done: set[str], *, checkpoint_every: int = 4,
-                cluster: bool = False, units: dict[str, int] | None = None
+def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: Camera,
+                params: RenderParams, plan: Plan, init: str | None, done: set[str], *,
+                checkpoint_every: int = 4, cluster: bool = False,
+                units: dict[str, int] | None = None
                 ) -> tuple[list[Any], list[dict]]:
     """The delayed write tasks of every unfinished chain (resuming each from its last
     checkpoint), and the table of all chains. ``units``, if given, receives the progress
@@ -441,7 +436,7 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     ``scheduler`` is the address of a running Dask scheduler.
     """
     params = params or RenderParams()
-    out = Path(out)
+    out = locate(out)
     _settle_process()  # before zarr's and Dask's threads start (memory planner)
     _ensure_classified(store_path, classify_params, progress)
     store = open_volume(store_path)

@@ -4,17 +4,24 @@ A derived array is written under a temporary name inside the store and renamed o
 old one only when complete, so a failure (bad parameters, full disk, Ctrl-C) leaves the
 previous array intact and current. Each array records its key, its inputs' keys and its
 parameters; :meth:`VolumeStore.status` compares them to tell current from stale.
+
+On an object store (a :class:`~holostream.store.location.Location`), where a rename
+copies every chunk, the arrays are written in place under their own names, created with
+``complete: false`` and this pass's key, and marked complete last (the first array of a
+pass last of all); readers treat an incomplete array as missing. A failed pass there
+leaves the array missing rather than the previous one current.
 """
 
 from __future__ import annotations
 
 import errno
 import hashlib
+import io
 import json
 import os
-import shutil
 import tempfile
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +29,7 @@ import numpy as np
 import zarr
 
 from holostream.errors import StoreError
+from holostream.store.location import Location, locate, open_array, rmtree, write_atomic
 from holostream.store.volume import VolumeStore, blosc
 
 DONE_DIR = "_done"
@@ -36,6 +44,11 @@ def derive_key(kind: str, inputs: dict[str, str | None], params: dict[str, Any])
 
 def check_writable(store: VolumeStore) -> None:
     """Refuse early, with a clear message, a store whose folder cannot take new files."""
+    if isinstance(store.path, Location):
+        probe = store.path / f".holostream-probe-{uuid.uuid4().hex[:8]}"
+        probe.write_bytes(b"")  # access denied, or no such bucket: one line naming it
+        probe.unlink(missing_ok=True)
+        return
     try:
         fd, probe = tempfile.mkstemp(dir=store.path, prefix=".holostream-probe-")
     except OSError as exc:
@@ -71,11 +84,16 @@ class DerivedWriter:
         """The temporary array's name inside the store (what slab tasks write to)."""
         return self._tmp_name(name)
 
+    @property
+    def in_place(self) -> bool:
+        """Whether the arrays are written under their own names (object stores)."""
+        return isinstance(self.store.path, Location)
+
     def _tmp_name(self, name: str) -> str:
-        return f"_partial_{name}_{self.tag}"
+        return name if self.in_place else f"_partial_{name}_{self.tag}"
 
     @property
-    def marker_dir(self) -> Path:
+    def marker_dir(self) -> Path | Location:
         return self.store.path / self._tmp_name(next(iter(self.specs))) / DONE_DIR
 
     @property
@@ -86,22 +104,24 @@ class DerivedWriter:
     def __enter__(self) -> dict[str, zarr.Array]:
         check_writable(self.store)
         keep = {self._tmp_name(name) for name in self.specs}
-        _remove_leftovers(self.store.path, keep)
-        if all((self.store.path / n / "zarr.json").is_file() for n in keep):
+        if not self.in_place:
+            _remove_leftovers(self.store.path, keep)
+        if self._resumable():
             self.resumed = True
             for name in self.specs:
-                self.arrays[name] = zarr.open_array(self.store.path / self._tmp_name(name),
-                                                    mode="r+")
+                self.arrays[name] = open_array(self.store.path / self._tmp_name(name),
+                                               mode="r+")
             return self.arrays
         try:
             for name, spec in self.specs.items():
                 dtype = np.dtype(spec["dtype"])
-                shutil.rmtree(self.store.path / self._tmp_name(name), ignore_errors=True)
+                rmtree(self.store.path / self._tmp_name(name))
                 self.arrays[name] = self.store.group.create_array(
                     self._tmp_name(name), shape=spec["shape"], chunks=spec["chunks"],
                     dtype=dtype, fill_value=spec.get("fill_value", 0),
                     compressors=blosc(spec.get("compressor", self.compressor), dtype.itemsize),
-                    dimension_names=spec.get("dims"))
+                    dimension_names=spec.get("dims"),
+                    attributes={"key": spec["key"], "complete": False})
         except BaseException as exc:
             self._cleanup()
             if isinstance(exc, OSError):
@@ -109,13 +129,24 @@ class DerivedWriter:
             raise
         return self.arrays
 
+    def _resumable(self) -> bool:
+        """Whether an interrupted pass of this key left its arrays (in place: every array
+        carries this key and the first, marked complete last, is not complete)."""
+        if not self.in_place:
+            return all((self.store.path / self._tmp_name(n) / "zarr.json").is_file()
+                       for n in self.specs)
+        attrs = [_array_attrs(self.store.path / n) for n in self.specs]
+        return all(a is not None and a.get("key") == spec["key"]
+                   for a, spec in zip(attrs, self.specs.values(), strict=True)) \
+            and not attrs[0].get("complete", False)  # type: ignore[union-attr]
+
     def _cleanup(self) -> None:
         # a task still running on another thread may write one more chunk after the
         # failure that stopped the stage: remove until the folder stays gone
         for name in self.specs:
             path = self.store.path / self._tmp_name(name)
             for _ in range(50):
-                shutil.rmtree(path, ignore_errors=True)
+                rmtree(path)
                 time.sleep(0.02)
                 if not path.exists():
                     break
@@ -130,19 +161,22 @@ class DerivedWriter:
                 raise _os_error(exc, self.store.path) from exc
             return
         try:
-            for name, spec in self.specs.items():
+            # the first array last: in place, its completeness stands for the whole pass
+            for name, spec in reversed(self.specs.items()):
                 self.arrays[name].attrs.update({**spec.get("attrs", {}), "key": spec["key"],
                                                 "inputs": spec.get("inputs", {}),
                                                 "params": spec.get("params", {}),
                                                 "complete": True})
-            shutil.rmtree(self.marker_dir, ignore_errors=True)
+            rmtree(self.marker_dir)
+            if self.in_place:
+                return
             for name in self.specs:
                 final = self.store.path / name
                 trash = self.store.path / f"_old_{name}_{self.tag}"
                 if final.exists():
                     final.rename(trash)
                 (self.store.path / self._tmp_name(name)).rename(final)
-                shutil.rmtree(trash, ignore_errors=True)
+                rmtree(trash)
         except OSError as err:
             self._cleanup()
             raise _os_error(err, self.store.path) from err
@@ -153,24 +187,43 @@ def _remove_leftovers(path: Path, keep: set[str] = frozenset()) -> None:
     ``_old_*``), except those in ``keep``."""
     for p in path.iterdir():
         if p.is_dir() and p.name.startswith(("_partial_", "_old_")) and p.name not in keep:
-            shutil.rmtree(p, ignore_errors=True)
+            rmtree(p)
 
 
-def mark_done(marker_dir: str | Path, slab: str, payload: np.ndarray | None = None) -> None:
+def _array_attrs(folder: Path | Location) -> dict[str, Any] | None:
+    try:
+        return dict(json.loads((folder / "zarr.json").read_text()).get("attributes", {}))
+    except (OSError, ValueError):
+        return None
+
+
+def interrupted_attrs(store: VolumeStore, name: str, key: str) -> dict[str, Any] | None:
+    """The attributes of array ``name`` as an interrupted pass of ``key`` left it, or
+    ``None`` when there is no such pass."""
+    if isinstance(store.path, Location):
+        attrs = _array_attrs(store.path / name)
+        if attrs is None or attrs.get("key") != key or attrs.get("complete", False):
+            return None
+        return attrs
+    return _array_attrs(store.path / f"_partial_{name}_{key[:16]}")
+
+
+def mark_done(marker_dir: str | Path | Location, slab: str,
+              payload: np.ndarray | None = None) -> None:
     """Record a finished slab (with an optional small result, e.g. a histogram)."""
-    d = Path(marker_dir)
+    d = locate(marker_dir)
     d.mkdir(exist_ok=True)
     if payload is None:
         (d / slab).write_text("done\n")
         return
-    tmp = d / f".{slab}.tmp.npy"
-    np.save(tmp, payload)
-    os.replace(tmp, d / f"{slab}.npy")
+    buf = io.BytesIO()
+    np.save(buf, payload)
+    write_atomic(d / f"{slab}.npy", buf.getvalue())
 
 
-def done_payload(marker_dir: str | Path, slab: str) -> np.ndarray | None:
-    path = Path(marker_dir) / f"{slab}.npy"
-    return np.load(path) if path.is_file() else None
+def done_payload(marker_dir: str | Path | Location, slab: str) -> np.ndarray | None:
+    path = locate(marker_dir) / f"{slab}.npy"
+    return np.load(io.BytesIO(path.read_bytes())) if path.is_file() else None
 
 
 def _os_error(exc: OSError, where: Path) -> StoreError:

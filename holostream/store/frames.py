@@ -7,12 +7,13 @@ never write the same chunk. Attributes hold every view's camera, the render
 parameters, the volume store's keys and which tasks are complete. While a render runs
 the store lives under a hidden ``.NAME.partial`` folder beside its final path (fixed,
 so an interrupted render can be found and resumed); it is renamed into place only
-when every task is done.
+when every task is done. On an object store (where a rename copies every object) the
+partial store is the final place itself, marked ``complete: false`` until the render
+finishes: readers refuse it as incomplete, and the same command resumes it.
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -21,20 +22,37 @@ import zarr
 
 from holostream import __version__
 from holostream.errors import StoreError
-from holostream.store.volume import _marker, _open_checked, blosc, check_output, publish
+from holostream.store.location import Location, locate, open_group, rmtree
+from holostream.store.volume import (
+    _marker,
+    _open_checked,
+    blosc,
+    check_output,
+    interrupted,
+    publish,
+)
 
 KIND = "frames"
 DONE_DIR = "_done"
 
 
-def _done_markers(folder: Path) -> set[str]:
+def _done_markers(folder: Path | Location) -> set[str]:
     d = folder / DONE_DIR
     return {p.name for p in d.iterdir()} if d.is_dir() else set()
 
 
-def partial_frames_path(final: str | Path) -> Path:
-    final = Path(final)
+def partial_frames_path(final: str | Path | Location) -> Path | Location:
+    """Where a render into ``final`` keeps its partial store: a hidden sibling, or on an
+    object store ``final`` itself."""
+    final = locate(final)
+    if isinstance(final, Location):
+        return final
     return final.parent / f".{final.name}.partial"
+
+
+def _is_partial(path: Path | Location) -> bool:
+    """Whether the partial place of a render holds an interrupted render."""
+    return interrupted(path, KIND) if isinstance(path, Location) else path.exists()
 
 
 class FrameWriter:
@@ -47,7 +65,7 @@ class FrameWriter:
     def __init__(self, path: str | Path, views: int, height: int, width: int,
                  band: int, attrs: dict[str, Any], *, overwrite: bool = False,
                  resume: bool = False, compressor: str = "lz4") -> None:
-        self.final = Path(path)
+        self.final = locate(path)
         self.tmp = partial_frames_path(self.final)
         self.shape = (int(views), int(height), int(width))
         if min(self.shape) <= 0:
@@ -55,17 +73,17 @@ class FrameWriter:
         self.band = max(1, min(int(band), self.shape[1]))
         self.attrs = dict(attrs)
         self.resumed = False
-        check_output(self.final, overwrite)
-        if resume and self.tmp.exists():
-            group = zarr.open_group(self.tmp, mode="r+")
+        check_output(self.final, overwrite, KIND)
+        if resume and _is_partial(self.tmp):
+            group = open_group(self.tmp, mode="r+")
             old = group.attrs.get("render_key")
             if old != self.attrs.get("render_key"):
                 raise StoreError("an interrupted render of different inputs or parameters "
                                  "is in the way (use --restart to discard it)", self.tmp)
             self.group, self.resumed = group, True
         else:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            self.group = zarr.open_group(self.tmp, mode="w", zarr_format=3)
+            rmtree(self.tmp)
+            self.group = open_group(self.tmp, mode="w", zarr_format=3)
             self.group.attrs.update({**self.attrs, "holostream": _marker(KIND, False),
                                      "done": [], "software": __version__})
             v, h, w = self.shape
@@ -103,30 +121,37 @@ class FrameWriter:
         """Mark the store complete and move it into place."""
         self.group.attrs.update({**(extra or {}), "done": sorted(self.done),
                                  "holostream": _marker(KIND, True)})
-        shutil.rmtree(self.tmp / DONE_DIR, ignore_errors=True)
-        shutil.rmtree(self.tmp / "_checkpoints", ignore_errors=True)
-        if self.final.exists():
-            check_output(self.final, overwrite=True)
+        rmtree(self.tmp / DONE_DIR)
+        rmtree(self.tmp / "_checkpoints")
+        if self.final != self.tmp and self.final.exists():
+            check_output(self.final, overwrite=True, kind=KIND)
         publish(self.tmp, self.final)
         return FrameStore(self.final)
 
     @staticmethod
     def discard_partial(final: str | Path) -> None:
-        """Delete an interrupted render's partial store (``--restart``)."""
-        shutil.rmtree(partial_frames_path(final), ignore_errors=True)
+        """Delete an interrupted render's partial store (``--restart``); on an object store
+        never a finished one (that is ``--overwrite``'s)."""
+        partial = partial_frames_path(final)
+        if not isinstance(partial, Location) or interrupted(partial, KIND):
+            rmtree(partial)
 
 
 class FrameStore:
     """An open, complete frame store; read views one at a time."""
 
-    def __init__(self, path: str | Path, allow_partial: bool = False) -> None:
-        self.path = Path(path)
-        if allow_partial and not self.path.exists() and partial_frames_path(self.path).exists():
-            self.path = partial_frames_path(self.path)
-        if allow_partial and ".partial" in self.path.name:
-            self.group = zarr.open_group(self.path, mode="r")
+    def __init__(self, path: str | Path | Location, allow_partial: bool = False) -> None:
+        self.path = locate(path)
+        if isinstance(self.path, Location):  # a partial store there is the store itself
+            self.group = _open_checked(self.path, KIND, "r", allow_incomplete=allow_partial)
         else:
-            self.group = _open_checked(self.path, KIND, "r")
+            if allow_partial and not self.path.exists() and \
+                    partial_frames_path(self.path).exists():
+                self.path = partial_frames_path(self.path)
+            if allow_partial and ".partial" in self.path.name:
+                self.group = zarr.open_group(self.path, mode="r")
+            else:
+                self.group = _open_checked(self.path, KIND, "r")
         self.attrs: dict[str, Any] = dict(self.group.attrs)
         self.color = self.group["color"]
         self.coverage = self.group["coverage"]

@@ -25,6 +25,7 @@ from holostream.store.histogram import Histogram
 from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
 from holostream.store.ingest_tasks import naming as _naming
 from holostream.store.limits import check_volume_size, human_size
+from holostream.store.location import Location, locate
 from holostream.store.readers import ReaderOptions, exists, open_source
 from holostream.store.source import PlaneSource
 from holostream.store.volume import DEFAULT_COMPRESSOR, VolumeStore, VolumeWriter, check_output
@@ -36,9 +37,10 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
                  compressor: str = DEFAULT_COMPRESSOR, progress: bool = True,
                  where: str | Path | None = None) -> VolumeStore:
     """Drain ``source`` plane by plane into a new volume store at ``out``."""
-    out = Path(out)
+    out = locate(out)
     check_output(out, overwrite)
-    check_volume_size(source.shape, source.dtype, where or out, out.absolute().parent)
+    check_volume_size(source.shape, source.dtype, where or out,
+                      None if isinstance(out, Location) else out.absolute().parent)
     with VolumeWriter(out, source.shape, source.dtype, source.geometry,
                       modality=source.modality, provenance=source.provenance,
                       description=source.description, overwrite=overwrite,
@@ -81,7 +83,14 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     """
     from holostream.store.preprocess import PreprocessParams, build_pipeline
 
-    src, out = str(src), Path(out)
+    target = locate(out)
+    if isinstance(target, Location):
+        if workers is not None or scheduler is not None:
+            raise ParameterError("--workers/--scheduler ingest writes a local store; ingest "
+                                 "into an object store runs in this process", target)
+        return _ingest_to_url(str(src), target, reader, preprocess, overwrite=overwrite,
+                              compressor=compressor, progress=progress)
+    src, out = str(src), target  # a local path (also from a file:// URL)
     check_output(out, overwrite)
     if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
         raise InputError("no such file or folder", src)
@@ -259,3 +268,38 @@ def _run(label: str, todo: list[tuple[int, int]], nz: int, progress: bool,
                 fut.result()  # raises the task's error here
                 bar.update(sizes[fut.key])
 
+
+def _ingest_to_url(src: str, out: Location, reader: ReaderOptions | None,
+                   preprocess: object | None, *, overwrite: bool, compressor: str,
+                   progress: bool) -> VolumeStore:
+    """Ingest into an object store (a URL): one streaming pass written in place and marked
+    complete last (a rename there would copy every object); an interrupted one is
+    replaced by the next run. Scratch arrays (reorientation) stay on the local disk."""
+    import tempfile
+
+    from holostream.store.preprocess import PreprocessParams, build_pipeline
+
+    check_output(out, overwrite)
+    if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
+        raise InputError("no such file or folder", src)
+    opts = reader or ReaderOptions()
+    params = preprocess if preprocess is not None else PreprocessParams()
+    try:
+        source = open_source(src, opts)
+    except HolostreamError:
+        raise
+    except _READ_ERRORS as exc:
+        raise InputError(f"cannot read: {exc}", src) from exc
+    try:
+        with tempfile.TemporaryDirectory(prefix="holostream-scratch-") as scratch:
+            try:
+                pipeline = build_pipeline(source, params, Path(scratch) / "_scratch")
+            except InputError as exc:
+                raise _naming(exc, src) from None
+            try:
+                return write_volume(pipeline, out, overwrite=overwrite, compressor=compressor,
+                                    progress=progress, where=src)
+            finally:
+                pipeline.close()
+    finally:
+        source.close()

@@ -24,6 +24,7 @@ from zarr.codecs import BloscCodec
 from holostream import __version__
 from holostream.errors import Interrupted, StoreError
 from holostream.store.histogram import Histogram
+from holostream.store.location import Location, locate, open_group, rmtree
 from holostream.store.source import Geometry, Provenance
 
 FORMAT = "holostream-volume"
@@ -50,14 +51,21 @@ def _marker(kind: str, complete: bool) -> dict[str, Any]:
             "version": FORMAT_VERSION, "complete": complete, "software": __version__}
 
 
-def partial_path(final: Path) -> Path:
-    """A hidden sibling of ``final`` to write into before publishing."""
+def partial_path(final: Path | Location) -> Path | Location:
+    """A hidden sibling of ``final`` to write into before publishing (on an object store
+    ``final`` itself: a store there is written in place and marked complete last)."""
+    if isinstance(final, Location):
+        return final
     return final.parent / f".{final.name}.partial-{uuid.uuid4().hex[:8]}"
 
 
-def check_output(path: Path, overwrite: bool, kind: str = "volume") -> None:
+def check_output(path: str | Path | Location, overwrite: bool, kind: str = "volume") -> None:
     """Refuse an output that exists (unless ``overwrite`` and it is ours) or whose folder
     cannot be written."""
+    path = locate(path)
+    if isinstance(path, Location):
+        _check_remote_output(path, overwrite, kind)
+        return
     if path.exists():
         if not overwrite:
             raise StoreError("output exists (use --overwrite to replace it)", path)
@@ -75,7 +83,33 @@ def check_output(path: Path, overwrite: bool, kind: str = "volume") -> None:
     os.unlink(probe)
 
 
-def _is_ours(path: Path) -> bool:
+def _check_remote_output(loc: Location, overwrite: bool, kind: str) -> None:
+    """:func:`check_output` on an object store, where a store is written in place: an
+    interrupted write of this kind may be replaced (it is what a local partial folder is)."""
+    loc.check_root()
+    if loc.exists() and not interrupted(loc, kind):
+        if not overwrite:
+            raise StoreError("output exists (use --overwrite to replace it)", loc)
+        if not _is_ours(loc):
+            raise StoreError("output exists and is not a holostream store; refusing to "
+                             "replace it", loc)
+    probe = loc.parent / f".holostream-probe-{uuid.uuid4().hex[:8]}"
+    probe.write_bytes(b"")  # a real probe: credentials may allow reads only
+    probe.unlink(missing_ok=True)
+
+
+def interrupted(path: Path | Location, kind: str = "volume") -> bool:
+    """Whether ``path`` holds a ``kind`` store whose write began and did not finish."""
+    try:
+        meta = json.loads((path / "zarr.json").read_text())
+    except (OSError, ValueError):
+        return False
+    marker = meta.get("attributes", {}).get("holostream")
+    return isinstance(marker, dict) and marker.get("format") == _marker(kind, False)["format"] \
+        and not marker.get("complete", False)
+
+
+def _is_ours(path: Path | Location) -> bool:
     try:
         meta = json.loads((path / "zarr.json").read_text())
     except (OSError, ValueError):
@@ -104,8 +138,10 @@ def content_key(shape: tuple[int, ...], dtype: np.dtype, geometry: Geometry,
 WORK_ENTRIES = ("_scratch", "_done", "_ingest.json")
 
 
-def publish(tmp: Path, final: Path) -> None:
+def publish(tmp: Path | Location, final: Path | Location) -> None:
     """Move a finished temporary store into place, replacing an older one of ours."""
+    if tmp == final:
+        return  # written in place (object stores): its marker says it is complete
     trash = None
     if final.exists():
         trash = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:8]}"
@@ -130,7 +166,7 @@ class VolumeWriter:
                  provenance: Provenance | None = None, description: str = "",
                  overwrite: bool = False, compressor: str = DEFAULT_COMPRESSOR,
                  partial: str | Path | None = None) -> None:
-        self.final = Path(path)
+        self.final = locate(path)
         check_output(self.final, overwrite)
         self.shape = tuple(int(n) for n in shape)
         self.dtype = np.dtype(dtype)
@@ -140,7 +176,8 @@ class VolumeWriter:
         self.description = description
         self.compressor = compressor
         self.resumable = partial is not None
-        self.tmp = Path(partial) if partial is not None else partial_path(self.final)
+        self.tmp = partial_path(self.final) if partial is None or \
+            isinstance(self.final, Location) else Path(partial)
         self.scratch = self.tmp / "_scratch"
         self._written = np.zeros(self.shape[0], bool)
         self._digests: list[bytes] = [b""] * self.shape[0]
@@ -149,22 +186,24 @@ class VolumeWriter:
         self._data: zarr.Array | None = None
 
     def __enter__(self) -> VolumeWriter:
+        if isinstance(self.tmp, Location) and not (self.resumable and interrupted(self.tmp)):
+            self.tmp.rmtree()  # in place: the store --overwrite replaces, or a failed write
         if self.resumable and (self.tmp / "data" / "zarr.json").is_file():
-            self._group = zarr.open_group(self.tmp, mode="r+")
+            self._group = open_group(self.tmp, mode="r+")
             self._data = self._group["data"]  # type: ignore[assignment]
             return self
         self.tmp.mkdir(exist_ok=self.resumable)
         try:
             # a resumable partial store already holds the ingest's record and scratch
-            self._group = zarr.open_group(self.tmp, mode="a" if self.resumable else "w",
-                                          zarr_format=3)
+            self._group = open_group(self.tmp, mode="a" if self.resumable else "w",
+                                     zarr_format=3)
             self._group.attrs["holostream"] = _marker("volume", complete=False)
             self._data = self._group.create_array(
                 "data", shape=self.shape, chunks=(1, *self.shape[1:]), dtype=self.dtype,
                 compressors=blosc(self.compressor, self.dtype.itemsize), fill_value=0,
                 dimension_names=("z", "y", "x"), overwrite=self.resumable)
         except BaseException:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+            rmtree(self.tmp)
             raise
         return self
 
@@ -200,12 +239,12 @@ class VolumeWriter:
         if self.resumable and isinstance(exc, KeyboardInterrupt | Interrupted):
             return  # keep the finished planes: the same command resumes
         if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+            rmtree(self.tmp)
             return
         try:
             self._finish()
         except BaseException:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+            rmtree(self.tmp)
             raise
 
     def _finish(self) -> None:
@@ -221,7 +260,7 @@ class VolumeWriter:
         for entry in WORK_ENTRIES:
             path = self.tmp / entry
             if path.is_dir():
-                shutil.rmtree(path, ignore_errors=True)
+                rmtree(path)
             else:
                 path.unlink(missing_ok=True)
         key = content_key(self.shape, self.dtype, self.geometry, self._digests)
@@ -258,8 +297,8 @@ class ArrayStatus:
 class VolumeStore:
     """An open, complete volume store. Read planes or row bands of its arrays."""
 
-    def __init__(self, path: str | Path, mode: str = "r") -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | Path | Location, mode: str = "r") -> None:
+        self.path = locate(path)
         self.group = _open_checked(self.path, "volume", mode)
         self.attrs: dict[str, Any] = dict(self.group.attrs)
         missing = [k for k in ("spacing", "content_key", "histogram", "value_range")
@@ -363,15 +402,18 @@ def _array_order(name: str) -> tuple[int, str]:
     return (order.index(name) if name in order else len(order), name)
 
 
-def _open_checked(path: Path, kind: str, mode: str) -> zarr.Group:
+def _open_checked(path: Path | Location, kind: str, mode: str,
+                  allow_incomplete: bool = False) -> zarr.Group:
     label = "volume store" if kind == "volume" else f"{kind} store"
     if not path.exists():
+        if isinstance(path, Location):
+            path.check_root()
         raise StoreError(f"no such {label}", path)
     if ".partial-" in path.name:
         raise StoreError(f"incomplete {label} (an interrupted write); run the stage again",
                          path)
     try:
-        group = zarr.open_group(path, mode=mode)
+        group = open_group(path, mode=mode)
     except Exception as exc:  # zarr raises several types for foreign folders
         raise StoreError(f"not a {label} (not a Zarr group: {type(exc).__name__})",
                          path) from None
@@ -379,7 +421,7 @@ def _open_checked(path: Path, kind: str, mode: str) -> zarr.Group:
     expected = FORMAT if kind == "volume" else f"holostream-{kind}"
     if not isinstance(marker, dict) or marker.get("format") != expected:
         raise StoreError(f"not a {label} (a Zarr group holostream did not write)", path)
-    if not marker.get("complete", False):
+    if not marker.get("complete", False) and not allow_incomplete:
         raise StoreError(f"incomplete {label} (an interrupted write); run the stage again",
                          path)
     if int(marker.get("version", 0)) > FORMAT_VERSION:
@@ -388,6 +430,6 @@ def _open_checked(path: Path, kind: str, mode: str) -> zarr.Group:
     return group
 
 
-def open_volume(path: str | Path, mode: str = "r") -> VolumeStore:
+def open_volume(path: str | Path | Location, mode: str = "r") -> VolumeStore:
     """Open a complete volume store (``mode='r+'`` to add derived arrays)."""
     return VolumeStore(path, mode)
