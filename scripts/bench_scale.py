@@ -9,7 +9,7 @@ The volume: an N³ uint16 head phantom (``holostream.phantom``) written plane by
 then classified (``ct-bone``): 2 GiB of data at N = 1024. Jobs, each in its own process
 (``python -m holostream.cli render ...`` for the renders), each reporting its own peak
 RSS, ``VmHWM`` of /proc/self/status as it exits (``ru_maxrss`` would count the process
-it was started from; see tests/memtools.py):
+it was started from; see holostream/memstat.py):
 
 - **capped**: 100 views of N × N (``--width N``) with ``--memory-limit LIMIT``;
 - **generous**: the same render with ``--memory-limit GENEROUS``; its frames must equal
@@ -44,30 +44,9 @@ from pathlib import Path
 
 import numpy as np
 
-MIB = 1 << 20
+from holostream.memstat import WRAPPER, vmhwm
 
-#: runs a module or code as __main__ and writes its VmHWM and CPU time (user + system,
-#: all threads) to argv[1] as it exits
-WRAPPER = r"""
-import runpy, sys
-report, kind, target, *rest = sys.argv[1:]
-def peak():
-    for line in open("/proc/self/status"):
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) * 1024
-try:
-    if kind == "module":
-        sys.argv = [target, *rest]
-        runpy.run_module(target, run_name="__main__")
-    else:
-        sys.argv = ["-c", *rest]
-        exec(compile(target, "<child>", "exec"), {"__name__": "__main__"})
-finally:
-    import json, os
-    t = os.times()
-    with open(report, "w") as f:
-        f.write(json.dumps({"peak": peak(), "cpu": t.user + t.system}))
-"""
+MIB = 1 << 20
 
 IO_FLOOR = r"""
 import json, sys, time
@@ -152,7 +131,7 @@ def run_job(report: Path, argv: list[str], poll_children: bool = False) -> dict:
             while proc.poll() is None:
                 try:
                     for child in parent.children(recursive=True):
-                        hwm = _hwm(child.pid)
+                        hwm = vmhwm(child.pid)
                         if hwm:
                             children[child.pid] = (" ".join(child.cmdline()[1:3])[:60], hwm)
                 except (psutil.Error, OSError):
@@ -168,17 +147,6 @@ def run_job(report: Path, argv: list[str], poll_children: bool = False) -> dict:
                          f"{stderr[-3000:]}")
     return {"seconds": seconds, **json.loads(report.read_text()), "stdout": stdout,
             "stderr": stderr, "children": children}
-
-
-def _hwm(pid: int) -> int:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
 
 
 def make_store(path: Path, size: int) -> None:

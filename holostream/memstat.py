@@ -1,0 +1,44 @@
+"""Peak memory of a process as the operating system counts it, for the memory tests and
+benchmarks (tests/memtools.py, scripts/bench_scale.py).
+
+``ru_maxrss`` of a child started from a large process (pytest after many tests) includes
+the parent's resident memory at fork time (Linux keeps the old image's peak at exec), so
+it over-reports. ``VmHWM`` in ``/proc/PID/status`` is the high-water mark of the
+process's current address space, which exec starts afresh.
+"""
+
+from __future__ import annotations
+
+
+def vmhwm(pid: int | str = "self") -> int:
+    """``VmHWM`` of a process in bytes; 0 if it is gone (or not on Linux)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+#: runs a module (``module NAME ARGS``) or code (``code TEXT ARGS``) as __main__ and, as
+#: it exits, writes ``{"peak": VmHWM bytes, "cpu": user + system seconds}`` (JSON) to the
+#: file named first: ``python -c WRAPPER REPORT KIND TARGET ARGS...``
+WRAPPER = r"""
+import runpy, sys
+report, kind, target, *rest = sys.argv[1:]
+try:
+    if kind == "module":
+        sys.argv = [target, *rest]
+        runpy.run_module(target, run_name="__main__")
+    else:
+        sys.argv = ["-c", *rest]
+        exec(compile(target, "<child>", "exec"), {"__name__": "__main__"})
+finally:
+    import json, os
+    from holostream.memstat import vmhwm
+    t = os.times()
+    with open(report, "w") as f:
+        f.write(json.dumps({"peak": vmhwm(), "cpu": t.user + t.system}))
+"""
