@@ -96,9 +96,7 @@ def local(scan: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Pat
     ingest(scan, vol, progress=False)
     classify(vol, _cparams(), progress=False)
     frames = tmp / "frames.zarr"
-    r = subprocess.run(_render_cmd(vol, frames, tmp, "-q"), capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 0, r.stderr
+    render(vol, frames, _params(), group=12, band=8, progress=False)
     return {"vol": vol, "frames": frames, "tmp": tmp}
 
 
