@@ -2,16 +2,19 @@
 
 :func:`ingest` runs as tasks of consecutive planes (see :mod:`holostream.store.ingest_tasks`)
 in this process, or on a Dask cluster, writing into a partial store at a fixed place
-(``.NAME.partial`` beside the output) with a done marker per task and a record of its
+(``.NAME.partial`` beside a local output; on an object store the output URL itself,
+marked ``complete: false`` until done) with a done marker per task and a record of its
 exact inputs: an interrupted ingest resumes when run again with the same inputs, and is
 refused (``--restart`` discards it) when they changed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import shutil
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -25,10 +28,17 @@ from holostream.store.histogram import Histogram
 from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
 from holostream.store.ingest_tasks import naming as _naming
 from holostream.store.limits import check_volume_size, human_size
-from holostream.store.location import Location, locate
+from holostream.store.location import Location, locate, rmtree
 from holostream.store.readers import ReaderOptions, exists, open_source
 from holostream.store.source import PlaneSource
-from holostream.store.volume import DEFAULT_COMPRESSOR, VolumeStore, VolumeWriter, check_output
+from holostream.store.volume import (
+    DEFAULT_COMPRESSOR,
+    VolumeStore,
+    VolumeWriter,
+    check_output,
+    interrupted,
+    start_in_place,
+)
 
 log = logging.getLogger("holostream")
 
@@ -60,10 +70,14 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
     return VolumeStore(out)
 
 
-def partial_ingest_path(out: str | Path) -> Path:
-    """Where an ingest into ``out`` keeps its partial store (fixed, so it can be resumed)."""
-    out = Path(out)
-    return out.absolute().parent / f".{out.name}.partial"
+def partial_ingest_path(out: str | Path | Location) -> Path | Location:
+    """Where an ingest into ``out`` keeps its partial store (fixed, so it can be resumed):
+    ``.NAME.partial`` beside a local ``out``; on an object store ``out`` itself, marked
+    ``complete: false`` until the ingest finishes (a rename there would copy every object)."""
+    target = locate(out)
+    if isinstance(target, Location):
+        return target
+    return target.absolute().parent / f".{target.name}.partial"
 
 
 def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = None,
@@ -77,25 +91,22 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     ``preprocess`` is a :class:`~holostream.store.preprocess.PreprocessParams`.
     ``memory_limit`` bytes bound each process that runs tasks (planned, or refused with
     the minimum); ``workers`` starts a local Dask cluster of that many processes,
-    ``scheduler`` uses a running one. Nothing is published at ``out`` unless the whole
-    volume was written; an interrupted ingest resumes from its partial store, ``restart``
-    discards it.
+    ``scheduler`` uses a running one. ``out`` may be a URL (tasks then write into it
+    wherever they run). Nothing is published at ``out`` (on an object store: marked
+    complete) unless the whole volume was written; an interrupted ingest resumes from its
+    partial store, ``restart`` discards it.
     """
     from holostream.store.preprocess import PreprocessParams, build_pipeline
 
-    target = locate(out)
-    if isinstance(target, Location):
-        if workers is not None or scheduler is not None:
-            raise ParameterError("--workers/--scheduler ingest writes a local store; ingest "
-                                 "into an object store runs in this process", target)
-        return _ingest_to_url(str(src), target, reader, preprocess, overwrite=overwrite,
-                              compressor=compressor, progress=progress)
-    src, out = str(src), target  # a local path (also from a file:// URL)
+    out = locate(out)
+    remote = isinstance(out, Location)
+    src = str(src)
     check_output(out, overwrite)
     if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
         raise InputError("no such file or folder", src)
     opts = reader or ReaderOptions()
-    opts.out_dir = str(out.absolute().parent)
+    if not remote:
+        opts.out_dir = str(out.absolute().parent)
     params = preprocess if preprocess is not None else PreprocessParams()
     limit = memory_limit
     if workers is not None and workers < 1:
@@ -112,7 +123,16 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
         raise InputError(f"cannot read: {exc}", src) from exc
     pipeline: PlaneSource | None = None
     owned = False  # the partial store is this run's to delete on an error
+    local_scratch: str | None = None
     try:
+        # scratch (an out-of-core reorientation's transpose): in the partial store, where
+        # every worker sees it; into an object store without a cluster, on the local disk
+        if remote and execution is None:
+            local_scratch = tempfile.mkdtemp(prefix="holostream-scratch-")
+            scratch: Path | Location = Path(local_scratch)
+        else:
+            scratch = partial / "_scratch"
+        transpose = str(scratch / "transpose.zarr")
         record = tasks.ingest_record(src, opts, params, compressor, source)
         key = tasks.record_key(record)
         state = _resume_state(partial, out, record, key, restart)
@@ -120,15 +140,18 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
         if state is None:  # plan before any pass over the volume
             planning = dataclasses.replace(params, auto_crop=None, crop_margin=0)
             try:
-                plan = tasks.plan_memory(build_pipeline(source, planning, partial / "_scratch"),
+                plan = tasks.plan_memory(build_pipeline(source, planning, str(scratch),
+                                                        {"transpose_path": transpose}),
                                          limit, params.reorient_band)
             except InputError as exc:
                 raise _naming(exc, src) from None
             resolved = {k: plan[k] for k in ("reorient_band", "reorient_stack") if k in plan}
-            resolved["transpose_path"] = str(partial / "_scratch" / "transpose.zarr")
             state = {"key": key, "record": record, "resolved": resolved,
                      "planned_peak": plan["planned_peak"]}
-            partial.mkdir()
+            if isinstance(partial, Location):
+                start_in_place(partial)
+            else:
+                partial.mkdir()
             tasks.save_state(partial, state)
             (log.info if limit else log.debug)(
                 "ingest planned: peak %s%s (base %s%s)", human_size(plan["planned_peak"]),
@@ -137,46 +160,69 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
                         for k in ("reorient_band", "reorient_stack") if k in plan))
         else:
             log.warning("resuming the interrupted ingest in %s", partial)
+        state["resolved"]["transpose_path"] = transpose  # this run's: not an input
         try:
-            pipeline = build_pipeline(source, params, partial / "_scratch", state["resolved"])
+            pipeline = build_pipeline(source, params, str(scratch), state["resolved"])
         except InputError as exc:
             raise _naming(exc, src) from None
         _settle(pipeline, partial, state, src)
-        return _write(pipeline, out, partial, state, src, opts, params, overwrite=overwrite,
-                      compressor=compressor, progress=progress, execution=execution)
+        return _write(pipeline, out, partial, state, src, opts, params, str(scratch),
+                      overwrite=overwrite, compressor=compressor, progress=progress,
+                      execution=execution)
     except (KeyboardInterrupt, Interrupted) as exc:
-        if partial.is_dir():
-            raise Interrupted(f"ingest interrupted; finished planes are kept in {partial.name}: "
+        if _partial_exists(partial):
+            where = "the store (marked incomplete)" if remote else partial.name
+            raise Interrupted(f"ingest interrupted; finished planes are kept in {where}: "
                               "run the same command again to resume", out) from None
         raise exc
     except BaseException:
         if owned:
-            shutil.rmtree(partial, ignore_errors=True)
+            _discard(partial)
         raise
     finally:
         tasks.release_pipelines()
         if pipeline is not None:
             pipeline.close()
         source.close()
+        if local_scratch is not None:
+            shutil.rmtree(local_scratch, ignore_errors=True)
 
 
-def _resume_state(partial: Path, out: Path, record: dict[str, Any], key: str,
-                  restart: bool) -> dict[str, Any] | None:
+def _partial_exists(partial: Path | Location) -> bool:
+    """Whether an interrupted ingest is there (on an object store: a volume store there
+    marked incomplete; a complete one is an output, not a partial store)."""
+    return interrupted(partial) if isinstance(partial, Location) else partial.exists()
+
+
+def _discard(partial: Path | Location) -> None:
+    """Delete a failed ingest's partial store (never a complete store at a URL)."""
+    if isinstance(partial, Path):
+        shutil.rmtree(partial, ignore_errors=True)
+        return
+    with contextlib.suppress(HolostreamError, OSError):  # keep the original error
+        if interrupted(partial):
+            partial.rmtree()
+
+
+def _resume_state(partial: Path | Location, out: Path | Location, record: dict[str, Any],
+                  key: str, restart: bool) -> dict[str, Any] | None:
     """The state of an interrupted ingest to resume; refuses one of other inputs."""
-    if not partial.exists():
+    if not _partial_exists(partial):
         return None
     state = tasks.load_state(partial)
     if restart or state is None:  # nothing recorded yet: nothing finished either
-        shutil.rmtree(partial)
+        rmtree(partial)
         return None
     if state["key"] != key:
         what = tasks.first_difference(state.get("record", {}), record)
-        raise StoreError(f"an interrupted ingest with other inputs is in {partial.name} "
+        where = "at this URL" if isinstance(partial, Location) else f"in {partial.name}"
+        raise StoreError(f"an interrupted ingest with other inputs is {where} "
                          f"({what} changed); use --restart to discard it", out)
     return state
 
 
-def _settle(pipeline: PlaneSource, partial: Path, state: dict[str, Any], src: str) -> None:
+def _settle(pipeline: PlaneSource, partial: Path | Location, state: dict[str, Any],
+            src: str) -> None:
     """Run the prior passes (auto-crop box, scratch transpose) and record their results."""
     from holostream.store.preprocess import Crop, Reorient, Stage
 
@@ -194,18 +240,21 @@ def _settle(pipeline: PlaneSource, partial: Path, state: dict[str, Any], src: st
         s = s.source
 
 
-def _write(pipeline: PlaneSource, out: Path, partial: Path, state: dict[str, Any], src: str,
-           opts: ReaderOptions, params: Any, *, overwrite: bool, compressor: str,
-           progress: bool, execution: tuple[int | None, str | None] | None) -> VolumeStore:
+def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location,
+           state: dict[str, Any], src: str, opts: ReaderOptions, params: Any, scratch: str,
+           *, overwrite: bool, compressor: str, progress: bool,
+           execution: tuple[int | None, str | None] | None) -> VolumeStore:
     nz = pipeline.shape[0]
-    check_volume_size(pipeline.shape, pipeline.dtype, src, out.absolute().parent)
+    check_volume_size(pipeline.shape, pipeline.dtype, src,
+                      None if isinstance(out, Location) else out.absolute().parent)
     size = state.get("task_planes")
     todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size)
     if size is None:
         state["task_planes"] = todo_tasks[0][1] - todo_tasks[0][0]
         tasks.save_state(partial, state)
     recipe = tasks.Recipe(src=src, reader=opts, params=params, resolved=state["resolved"],
-                          partial=str(partial), dtype=np.dtype(pipeline.dtype).name)
+                          partial=str(partial), dtype=np.dtype(pipeline.dtype).name,
+                          scratch=scratch)
     with VolumeWriter(out, pipeline.shape, pipeline.dtype, pipeline.geometry,
                       modality=pipeline.modality, provenance=pipeline.provenance,
                       description=pipeline.description, overwrite=overwrite,
@@ -268,38 +317,3 @@ def _run(label: str, todo: list[tuple[int, int]], nz: int, progress: bool,
                 fut.result()  # raises the task's error here
                 bar.update(sizes[fut.key])
 
-
-def _ingest_to_url(src: str, out: Location, reader: ReaderOptions | None,
-                   preprocess: object | None, *, overwrite: bool, compressor: str,
-                   progress: bool) -> VolumeStore:
-    """Ingest into an object store (a URL): one streaming pass written in place and marked
-    complete last (a rename there would copy every object); an interrupted one is
-    replaced by the next run. Scratch arrays (reorientation) stay on the local disk."""
-    import tempfile
-
-    from holostream.store.preprocess import PreprocessParams, build_pipeline
-
-    check_output(out, overwrite)
-    if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
-        raise InputError("no such file or folder", src)
-    opts = reader or ReaderOptions()
-    params = preprocess if preprocess is not None else PreprocessParams()
-    try:
-        source = open_source(src, opts)
-    except HolostreamError:
-        raise
-    except _READ_ERRORS as exc:
-        raise InputError(f"cannot read: {exc}", src) from exc
-    try:
-        with tempfile.TemporaryDirectory(prefix="holostream-scratch-") as scratch:
-            try:
-                pipeline = build_pipeline(source, params, Path(scratch) / "_scratch")
-            except InputError as exc:
-                raise _naming(exc, src) from None
-            try:
-                return write_volume(pipeline, out, overwrite=overwrite, compressor=compressor,
-                                    progress=progress, where=src)
-            finally:
-                pipeline.close()
-    finally:
-        source.close()

@@ -8,6 +8,8 @@ source itself from its path, rebuilds the pipeline from the recipe, reads, prepr
 and writes its own planes (one plane per chunk: tasks never share a chunk) into the
 partial store, and leaves a done marker holding its planes' digests and its part of the
 histogram, so the content key and histogram do not depend on how the work was split.
+The partial store, its record and its markers may be at a URL (an object store, where
+a store is written in place): tasks are given its ``str`` and open it themselves.
 
 Memory (:func:`plan_memory`): what a process running tasks holds is its base (the
 interpreter, numpy, zarr, scipy: measured as the current RSS) plus, per stage, the planes
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import io
 import json
 import os
 import struct
@@ -33,6 +36,7 @@ import numpy as np
 from holostream.errors import HolostreamError, InputError, ParameterError, StoreError
 from holostream.store.histogram import Histogram
 from holostream.store.limits import WINDOW_PLANES, human_size
+from holostream.store.location import Location, locate, open_array, write_atomic
 from holostream.store.readers import ReaderOptions, open_source
 from holostream.store.source import PlaneSource
 
@@ -77,11 +81,13 @@ class Recipe:
     resolved: dict[str, Any]
     partial: str
     dtype: str
+    #: where the pipeline may keep scratch (``partial/_scratch``, or a local folder)
+    scratch: str
 
     @property
     def ident(self) -> str:
         doc = json.dumps([self.src, asdict(self.reader), self.params.to_dict(), self.resolved,
-                          self.partial], sort_keys=True, default=str)
+                          self.partial, self.scratch], sort_keys=True, default=str)
         return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
 
@@ -110,8 +116,7 @@ def _pipeline(recipe: Recipe) -> PlaneSource:
         except READ_ERRORS as exc:
             raise InputError(f"cannot read: {exc}", recipe.src) from exc
         try:
-            pipe = build_pipeline(source, recipe.params, Path(recipe.partial) / "_scratch",
-                                  recipe.resolved)
+            pipe = build_pipeline(source, recipe.params, recipe.scratch, recipe.resolved)
         except InputError as exc:
             raise naming(exc, recipe.src) from None
         cache = {recipe.ident: pipe}
@@ -137,9 +142,7 @@ def log_task(kind: str, k0: int) -> None:
 
 
 def _open_data(partial: str) -> Any:
-    import zarr
-
-    return zarr.open_array(f"{partial}/data", mode="r+")
+    return open_array(locate(partial) / "data", mode="r+")
 
 
 def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
@@ -185,21 +188,23 @@ def hist_task(partial: str, k0: int, k1: int, edges: np.ndarray) -> int:
 
 
 def _save_marker(partial: str, name: str, **arrays: np.ndarray) -> None:
-    d = Path(partial) / DONE_DIR
+    """Write a task's marker whole or not at all (a renamed file, or one object)."""
+    d = locate(partial) / DONE_DIR
     d.mkdir(exist_ok=True)
-    tmp = d / f".{name}.tmp.npz"
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, d / f"{name}.npz")
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    write_atomic(d / f"{name}.npz", buf.getvalue())
 
 
-def load_marker(partial: str | Path, name: str) -> dict[str, np.ndarray] | None:
+def load_marker(partial: str | Path | Location, name: str) -> dict[str, np.ndarray] | None:
     """A task's marker (``None`` when the task has not finished)."""
-    path = Path(partial) / DONE_DIR / f"{name}.npz"
-    if not path.is_file():
+    path = locate(partial) / DONE_DIR / f"{name}.npz"
+    try:
+        data = path.read_bytes()  # one request on an object store
+    except FileNotFoundError:
         return None
     try:
-        with np.load(path) as z:
+        with np.load(io.BytesIO(data)) as z:
             return {k: z[k] for k in z.files}
     except (OSError, ValueError, zlib.error):
         return None  # torn by a kill: the task runs again
@@ -247,7 +252,8 @@ def first_difference(old: dict[str, Any], new: dict[str, Any]) -> str:
     return "the record"
 
 
-def load_state(partial: Path) -> dict[str, Any] | None:
+def load_state(partial: Path | Location) -> dict[str, Any] | None:
+    """The record an ingest saved in its partial store (``None``: none, or unreadable)."""
     try:
         state = json.loads((partial / STATE_FILE).read_text())
     except (OSError, ValueError):
@@ -255,10 +261,9 @@ def load_state(partial: Path) -> dict[str, Any] | None:
     return state if isinstance(state, dict) and "key" in state else None
 
 
-def save_state(partial: Path, state: dict[str, Any]) -> None:
-    tmp = partial / f".{STATE_FILE}.tmp"
-    tmp.write_text(json.dumps(state, indent=1, default=str))
-    os.replace(tmp, partial / STATE_FILE)
+def save_state(partial: Path | Location, state: dict[str, Any]) -> None:
+    """Save the ingest's record whole (a renamed file, or one object)."""
+    write_atomic(partial / STATE_FILE, json.dumps(state, indent=1, default=str).encode())
 
 
 # ---------------------------------------------------------------- memory

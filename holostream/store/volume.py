@@ -98,6 +98,15 @@ def _check_remote_output(loc: Location, overwrite: bool, kind: str) -> None:
     probe.unlink(missing_ok=True)
 
 
+def start_in_place(loc: Location, kind: str = "volume") -> None:
+    """Begin a store written in place on an object store: what is there goes (the caller
+    checked that it may), then the group is marked ``complete: false``, so the place reads
+    as an interrupted write (resumable, refused by readers) until it is finished."""
+    loc.rmtree()
+    group = open_group(loc, mode="w", zarr_format=3)
+    group.attrs["holostream"] = _marker(kind, complete=False)
+
+
 def interrupted(path: Path | Location, kind: str = "volume") -> bool:
     """Whether ``path`` holds a ``kind`` store whose write began and did not finish."""
     try:

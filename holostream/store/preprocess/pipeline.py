@@ -292,7 +292,7 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
         plan = parse_axes_spec(params.axes)
     notes: list[str] = []
     if plan is not None and not plan.is_identity:
-        s = Reorient(s, plan, scratch_dir=Path(scratch_dir),
+        s = Reorient(s, plan, scratch_dir=scratch_dir,
                      band=res.get("reorient_band") or params.reorient_band, label=label,
                      angle=angle, stack=res.get("reorient_stack"),
                      transpose_path=res.get("transpose_path"))

@@ -33,6 +33,7 @@ import numpy as np
 
 from holostream.errors import ParameterError, StoreError
 from holostream.store.limits import WINDOW_PLANES, disk_free, human_size
+from holostream.store.location import Location, locate, open_array, zarr_store
 from holostream.store.preprocess.base import (
     Stage,
     as_vec3,
@@ -157,9 +158,9 @@ def reoriented_geometry(geometry: Geometry, shape: tuple[int, int, int],
 DONE_FILE = "transpose-complete"
 
 
-def transpose_done(path: str | Path) -> bool:
-    """True when the scratch transpose at ``path`` was written completely."""
-    return (Path(path) / DONE_FILE).is_file()
+def transpose_done(path: str | Path | Location) -> bool:
+    """True when the scratch transpose at ``path`` (a folder or URL) was written completely."""
+    return (locate(path) / DONE_FILE).is_file()
 
 
 class Reorient(Stage):
@@ -168,11 +169,11 @@ class Reorient(Stage):
     def __init__(self, source: PlaneSource, plan: Reorientation,
                  scratch_dir: str | Path | None = None, band: int | None = None,
                  label: str | None = None, angle: float = 0.0, stack: int | None = None,
-                 transpose_path: str | Path | None = None) -> None:
+                 transpose_path: str | Path | Location | None = None) -> None:
         """``stack`` input planes per scratch chunk (default: up to 8 within
-        :data:`BAND_BUDGET`); ``transpose_path``: a fixed place for the scratch array,
-        kept (not deleted on close) and reused when complete, so that several processes
-        of one ingest, or a resumed one, share one copy."""
+        :data:`BAND_BUDGET`); ``transpose_path``: a fixed place for the scratch array (a
+        local folder or a URL), kept (not deleted on close) and reused when complete, so
+        that several processes of one ingest, or a resumed one, share one copy."""
         super().__init__(source)
         if not source.geometry.is_uniform():
             raise ParameterError("reorientation needs evenly spaced planes: resample along z "
@@ -192,11 +193,13 @@ class Reorient(Stage):
         if int(stack) < 1:
             raise ParameterError(f"reorientation stack must be at least 1 plane, not {stack}")
         self.stack = min(int(stack), source.shape[0])
-        self.scratch_dir = None if scratch_dir is None else Path(scratch_dir)
-        self.transpose_path = None if transpose_path is None else Path(transpose_path)
-        if not plan.streams and self.scratch_dir is None:
+        self.transpose_path = None if transpose_path is None else locate(transpose_path)
+        scratch = None if scratch_dir is None else locate(scratch_dir)
+        # a URL serves only as the place of a fixed transpose (temporaries are local)
+        self.scratch_dir = scratch if isinstance(scratch, Path) else None
+        if not plan.streams and self.scratch_dir is None and self.transpose_path is None:
             raise ParameterError("this reorientation moves the planes' axis in-plane and "
-                                 "needs a scratch directory")
+                                 "needs a local scratch directory or a transpose path")
         self._temp = None
         self._tmpdir: Path | None = None
         self._finalizer: weakref.finalize | None = None
@@ -241,29 +244,34 @@ class Reorient(Stage):
         src = self.source
         q = self.plan.perm[0]
         if self.transpose_path is not None and transpose_done(self.transpose_path):
-            self._temp = zarr.open_array(str(self.transpose_path), mode="r")
+            self._temp = open_array(self.transpose_path, mode="r")
             return
         need = int(np.prod(src.shape)) * self.dtype.itemsize
-        assert self.scratch_dir is not None or self.transpose_path is not None
-        if self.transpose_path is not None:
-            self.scratch_dir = self.transpose_path.parent
-        assert self.scratch_dir is not None
-        self.scratch_dir.mkdir(parents=True, exist_ok=True)
-        free = disk_free(self.scratch_dir)
-        if need > free:
-            raise StoreError(f"reorientation needs {human_size(need)} of scratch space, only "
-                             f"{human_size(free)} free", self.scratch_dir)
-        if self.transpose_path is None:
-            self._tmpdir = Path(tempfile.mkdtemp(prefix="reorient-", dir=self.scratch_dir))
-            self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._tmpdir), True)
-            target = self._tmpdir / "transpose.zarr"
+        target: Path | Location
+        if isinstance(self.transpose_path, Location):
+            target = self.transpose_path  # an object store: no local disk to check
         else:
-            target = self.transpose_path
+            if self.transpose_path is not None:
+                self.scratch_dir = self.transpose_path.parent
+            assert self.scratch_dir is not None
+            self.scratch_dir.mkdir(parents=True, exist_ok=True)
+            free = disk_free(self.scratch_dir)
+            if need > free:
+                raise StoreError(f"reorientation needs {human_size(need)} of scratch space, "
+                                 f"only {human_size(free)} free", self.scratch_dir)
+            if self.transpose_path is None:
+                self._tmpdir = Path(tempfile.mkdtemp(prefix="reorient-", dir=self.scratch_dir))
+                self._finalizer = weakref.finalize(self, shutil.rmtree, str(self._tmpdir),
+                                                   True)
+                target = self._tmpdir / "transpose.zarr"
+            else:
+                target = self.transpose_path
         chunks = [self.stack, src.shape[1], src.shape[2]]
         chunks[q] = self.band
         try:
             temp = zarr.create_array(
-                store=str(target), shape=src.shape, overwrite=True,
+                store=zarr_store(target) if isinstance(target, Location) else str(target),
+                shape=src.shape, overwrite=True,
                 chunks=tuple(chunks), dtype=self.dtype, fill_value=0,
                 compressors=BloscCodec(cname="lz4", clevel=1, shuffle="shuffle"))
             buf = np.empty((self.stack,) + src.shape[1:], self.dtype)
