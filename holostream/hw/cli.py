@@ -32,8 +32,14 @@ def printer_show(path: str | Path | None = None) -> str:
 
 
 def default_journal(frames: str | Path, mode: str) -> Path:
-    """``<frames>.<mode>.journal.jsonl`` beside the frame store."""
-    p = Path(frames).resolve()
+    """``<frames>.<mode>.journal.jsonl`` beside a local frame store; for a store at a URL
+    in the current folder (a journal is a local file: it is locked while a job runs)."""
+    from holostream.store.location import Location, locate
+
+    p = locate(frames)
+    if isinstance(p, Location):
+        return Path.cwd() / f"{p.name}.{mode}.journal.jsonl"
+    p = p.resolve()
     return p.parent / f"{p.name}.{mode}.journal.jsonl"
 
 
@@ -134,11 +140,18 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
 
 
 def open_frames(path: str | Path) -> FrameStore:
-    """The frame store at ``path``; an interrupted render is refused naming its missing
-    views (rather than as "no such frames store")."""
-    from holostream.store.frames import FrameStore, partial_frames_path
+    """The frame store at ``path`` (a folder or URL); an interrupted render is refused
+    naming its missing views (rather than as "no such frames store")."""
+    from holostream.store.frames import KIND, FrameStore, partial_frames_path
+    from holostream.store.location import Location, locate
+    from holostream.store.volume import interrupted
 
-    if not Path(path).exists() and partial_frames_path(path).exists():
+    final = locate(path)
+    if isinstance(final, Location):  # written in place there, marked complete last
+        unfinished = interrupted(final, KIND)
+    else:
+        unfinished = not final.exists() and partial_frames_path(final).exists()
+    if unfinished:
         try:
             partial = FrameStore(path, allow_partial=True)
             missing = partial.missing_views()
@@ -194,7 +207,7 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     e = subparsers.add_parser("expose", help="expose a frame store on the printer",
                               description="Plan the exposures of a plate from a frame store "
                               "and run them on the printer, journalled and resumable.")
-    e.add_argument("frames", help="frame store (a folder)")
+    e.add_argument("frames", help="frame store (a folder or a URL such as s3://bucket/f.zarr)")
     e.add_argument("--printer", help="printer description (TOML); default: the thesis's")
     e.add_argument("--port", action="append", metavar="NAME=PATH",
                    help="serial port of a controller (grbl, sc10, smc100); repeatable")
@@ -205,7 +218,8 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
                    help="with --resume: count an interrupted exposure as done")
     e.add_argument("--redo-last", action="store_true",
                    help="with --resume: expose an interrupted exposure again")
-    e.add_argument("--journal", help="journal file (default FRAMES.MODE.journal.jsonl)")
+    e.add_argument("--journal", help="journal file, always local (default "
+                   "FRAMES.MODE.journal.jsonl beside FRAMES; for a URL in this folder)")
     e.add_argument("--mode", choices=["rainbow", "achromatic"], default="rainbow")
     e.add_argument("--separation", choices=["red", "green", "blue"],
                    help="achromatic mode only: the separation to expose (default red)")
