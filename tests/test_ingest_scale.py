@@ -116,7 +116,7 @@ def _cli(*args: object, env: dict[str, str] | None = None) -> subprocess.Complet
                           capture_output=True, text=True, timeout=120, env=env)
 
 
-def _interrupt(args: list[str], log: Path, sig: int, after: int) -> subprocess.Popen:
+def interrupt_after(args: list[str], log: Path, sig: int, after: int) -> subprocess.Popen:
     """Start an ingest, send ``sig`` once ``after`` tasks are logged; the finished process."""
     env = {**os.environ, "HOLOSTREAM_TASK_LOG": str(log)}
     proc = subprocess.Popen([sys.executable, "-m", "holostream.cli", *args], env=env,
@@ -146,7 +146,7 @@ def test_kill_and_resume(tmp_path: Path) -> None:
     out = tmp_path / "resumed.zarr"
     args = ["-q", "ingest", *base, "-o", str(out)]
     log1, log2 = tmp_path / "run1.log", tmp_path / "run2.log"
-    proc = _interrupt(args, log1, signal.SIGKILL, after=2)
+    proc = interrupt_after(args, log1, signal.SIGKILL, after=2)
     assert proc.returncode == -signal.SIGKILL
     partial = partial_ingest_path(out)
     assert partial.is_dir() and not out.exists()
@@ -166,7 +166,7 @@ def test_kill_and_resume(tmp_path: Path) -> None:
     assert_same_store(out, whole)
 
     other = tmp_path / "other.zarr"
-    proc = _interrupt(["ingest", *base, "-o", str(other)], tmp_path / "run3.log",
+    proc = interrupt_after(["ingest", *base, "-o", str(other)], tmp_path / "run3.log",
                       signal.SIGINT, after=2)
     err = proc.stderr.read()
     assert proc.returncode == 130, err

@@ -1,6 +1,7 @@
-"""Stores at fsspec URLs: a real S3-compatible server (moto, its own process), ingest,
-info, classify, render, kill and resume, worker processes and exports on ``s3://``,
-``file://`` URLs, and the one-line errors of bad URLs."""
+"""Stores at fsspec URLs: a real S3-compatible server (moto, its own process), ingest
+(tasks, worker processes, kill and resume), info, classify, render, kill and resume,
+worker processes, exports and the exposure dry run on ``s3://``, ``file://`` URLs, and
+the one-line errors of bad URLs."""
 
 from __future__ import annotations
 
@@ -18,24 +19,32 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy import ndimage
+from test_ingest_scale import interrupt_after, make_raw, raw_args
 
 pytest.importorskip("s3fs", reason="s3fs is in the test extras")
 pytest.importorskip("moto.server", reason="moto[server] is in the test extras")
 
 from holostream.cli import main  # noqa: E402
 from holostream.errors import StoreError  # noqa: E402
+from holostream.hw.demo import synthetic_frames  # noqa: E402
 from holostream.raycast.derive import ClassifyParams, classify, require_classified  # noqa: E402
 from holostream.raycast.render import RenderParams, render  # noqa: E402
 from holostream.raycast.transfer import TransferFunction  # noqa: E402
 from holostream.store.frames import FrameWriter, open_frames  # noqa: E402
 from holostream.store.ingest import ingest  # noqa: E402
 from holostream.store.location import Location, locate  # noqa: E402
+from holostream.store.preprocess import PreprocessParams  # noqa: E402
+from holostream.store.readers import ReaderOptions  # noqa: E402
 from holostream.store.volume import open_volume  # noqa: E402
 
 BUCKET = "holo"
 TF = "0:0,1500:0,2200:0.4,4095:1"
 ARGS = ["--views", "24", "--width", "40", "--view-group", "12", "--band-rows", "8"]
 CONFIG = "[render]\nslab = 4\n[render.printer]\nviewing_distance = 80.0\n"
+#: a scan of 8 ingest tasks (64 planes of 512 x 32 after the reorientation), an
+#: out-of-core reorientation (a prior pass, its scratch transpose) and a 3-D box filter
+RAW_SHAPE = (32, 512, 512)
+PREPROCESS = ["--axes", "y,z,x", "--box", "3"]
 CREDENTIALS = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",
                "AWS_DEFAULT_REGION": "us-east-1"}
 
@@ -47,12 +56,18 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def moto_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The S3 server's request log (one line per request)."""
+    return tmp_path_factory.mktemp("moto") / "moto.log"
+
+
+@pytest.fixture(scope="module")
+def s3(moto_log: Path) -> Iterator[str]:
     """A moto S3 server in its own process, credentials and endpoint in the environment
     (inherited by subprocesses and cluster workers), and a bucket; yields the endpoint."""
     port = _free_port()
     endpoint = f"http://127.0.0.1:{port}"
-    log = (tmp_path_factory.mktemp("moto") / "moto.log").open("w")
+    log = moto_log.open("w")
     server = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1",
                                "-p", str(port)], stdout=log, stderr=subprocess.STDOUT)
     try:
@@ -186,6 +201,102 @@ def test_incomplete_derived_array_on_s3_is_refused_and_rebuilt(volume_url: str,
                           open_volume(local["vol"]).array("occupancy")[:])
 
 
+# ---------------------------------------------------------------- ingest tasks
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A raw scan of :data:`RAW_SHAPE`, and its serial ingest on the local disk."""
+    tmp = tmp_path_factory.mktemp("raw")
+    path = make_raw(tmp / "v.raw", RAW_SHAPE, repeat=16)
+    ingest(path, tmp / "serial.zarr", reader=ReaderOptions(format="raw", shape=RAW_SHAPE,
+                                                           dtype="uint16"),
+           preprocess=PreprocessParams(axes="y,z,x", box=3), progress=False)
+    return path, tmp / "serial.zarr"
+
+
+def _same_volume(a: str | Path, b: str | Path) -> None:
+    """Same data bit for bit, content key, histogram and value range; both complete."""
+    va, vb = open_volume(a), open_volume(b)
+    assert np.array_equal(va.data[:], vb.data[:])
+    for key in ("content_key", "histogram", "value_range", "shape", "spacing", "origin"):
+        assert va.attrs[key] == vb.attrs[key], key
+
+
+def _work_left(fs, key: str) -> list[str]:
+    return [n for n in ("_done", "_scratch", "_ingest.json") if fs.exists(f"{key}/{n}")]
+
+
+def test_ingest_to_s3_on_two_workers_equals_local_serial(s3: str, raw: tuple[Path, Path],
+                                                         moto_log: Path) -> None:
+    """Tasks on two worker processes write their planes straight into the URL; the
+    reorientation's scratch transpose is in the store at the URL, where both see it."""
+    url = f"s3://{BUCKET}/ingest-workers.zarr"
+    ingest(raw[0], url, reader=ReaderOptions(format="raw", shape=RAW_SHAPE, dtype="uint16"),
+           preprocess=PreprocessParams(axes="y,z,x", box=3), progress=False, workers=2)
+    _same_volume(url, raw[1])
+    assert _work_left(_s3fs(), f"{BUCKET}/ingest-workers.zarr") == []
+    puts = [line for line in moto_log.read_text().splitlines() if "PUT /" in line]
+    assert any("/ingest-workers.zarr/_scratch/transpose.zarr/c/" in p for p in puts)
+    assert any("/ingest-workers.zarr/_done/planes-" in p for p in puts)
+
+
+def _ingest_cli(*args: object, log: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "holostream.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "HOLOSTREAM_TASK_LOG": str(log)})
+
+
+def test_ingest_to_s3_killed_resumes_refuses_changes_and_restarts(
+        s3: str, raw: tuple[Path, Path], tmp_path: Path, moto_log: Path) -> None:
+    url = f"s3://{BUCKET}/ingest-killed.zarr"
+    key = f"{BUCKET}/ingest-killed.zarr"
+    base = [*raw_args(raw[0], RAW_SHAPE), *PREPROCESS]
+    log1, log2 = tmp_path / "run1.log", tmp_path / "run2.log"
+    proc = interrupt_after(["-q", "ingest", *base, "-o", url], log1, signal.SIGKILL, after=2)
+    assert proc.returncode == -signal.SIGKILL
+    finished = _lines(log1)
+    assert 2 <= len(finished) < 8
+    fs = _s3fs()
+    assert fs.exists(f"{key}/_ingest.json") and len(fs.ls(f"{key}/_done")) >= 2
+    with pytest.raises(StoreError, match="incomplete volume store"):
+        open_volume(url)  # written in place, marked complete: false
+
+    changed = _ingest_cli("-q", "ingest", *raw_args(raw[0], RAW_SHAPE), "--axes", "y,z,x",
+                          "--box", "5", "-o", url, log=tmp_path / "changed.log")
+    lines = changed.stderr.strip().splitlines()
+    assert changed.returncode == 2 and len(lines) == 1, changed.stderr
+    assert url in lines[0] and "preprocess option box changed" in lines[0]
+    assert "--restart" in lines[0]
+    assert len(fs.ls(f"{key}/_done")) >= len(finished)  # refused, not touched
+
+    rerun = _ingest_cli("ingest", *base, "-o", url, log=log2)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "resuming" in rerun.stderr
+    again = _lines(log2)
+    assert not set(finished) & set(again)  # no finished task was recomputed
+    assert len(set(finished) | set(again)) == 8 and len(again) == len(set(again))
+    _same_volume(url, raw[1])
+    assert _work_left(fs, key) == []
+    # without a cluster the scratch transpose is local: never uploaded
+    assert not any(f"PUT /{key}/_scratch/" in line for line in
+                   moto_log.read_text().splitlines())
+
+    # Ctrl-C keeps the finished planes; --restart discards them for other inputs
+    other = f"s3://{BUCKET}/ingest-restart.zarr"
+    proc = interrupt_after(["ingest", *base, "-o", other], tmp_path / "run3.log",
+                           signal.SIGINT, after=1)
+    err = proc.stderr.read()
+    assert proc.returncode == 130, err
+    assert "run the same command again to resume" in err.strip().splitlines()[-1]
+    fresh = _ingest_cli("-q", "ingest", *raw_args(raw[0], RAW_SHAPE), "--axes", "y,z,x",
+                        "--box", "5", "--restart", "-o", other, log=tmp_path / "run4.log")
+    assert fresh.returncode == 0, fresh.stderr
+    assert len(_lines(tmp_path / "run4.log")) == 8  # all of it, nothing of the old run
+    vol = open_volume(other)
+    assert vol.attrs["provenance"]["params"]["preprocess"]["box"] == 5
+    assert vol.shape == (512, 32, 512) and _work_left(fs, f"{BUCKET}/ingest-restart.zarr") == []
+
+
 # ---------------------------------------------------------------- renders
 
 def test_render_s3_to_s3_equals_local_and_exports(volume_url: str, local: dict[str, Path],
@@ -266,6 +377,30 @@ def test_two_worker_processes_render_from_s3_like_threads(volume_url: str,
     url = f"s3://{BUCKET}/workers.zarr"
     render(volume_url, url, _params(), group=12, band=8, progress=False, workers=2)
     assert _same_frames(url, local["frames"])
+
+
+# ---------------------------------------------------------------- exposure jobs
+
+def test_expose_dry_run_reads_frames_from_s3(s3: str, tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch,
+                                             capsys: pytest.CaptureFixture) -> None:
+    url = f"s3://{BUCKET}/expose.zarr"
+    synthetic_frames(url, views=100)
+    monkeypatch.chdir(tmp_path)
+    assert main(["expose", url, "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"300 exposures of {url}" in out and "no device was touched" in out
+    assert not list(tmp_path.iterdir())  # a dry run writes no journal
+    from holostream.hw.cli import default_journal
+
+    assert default_journal(url, "rainbow") == tmp_path / "expose.zarr.rainbow.journal.jsonl"
+    # an interrupted render there is refused naming its missing views
+    partial = f"s3://{BUCKET}/expose-partial.zarr"
+    tasks = [{"name": f"t{v}", "v0": v, "v1": v + 1, "y0": 0, "y1": 8} for v in range(4)]
+    writer = FrameWriter(partial, 4, 8, 8, band=8, attrs={"render_key": "k", "tasks": tasks})
+    writer.mark_done(["t0", "t2"])
+    err = _one_line_error(["expose", partial, "--dry-run"], capsys)
+    assert partial in err and "views 1, 3 (2 of 4) are missing" in err
 
 
 # ---------------------------------------------------------------- file:// and errors
