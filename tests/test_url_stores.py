@@ -394,6 +394,9 @@ def test_expose_dry_run_reads_frames_from_s3(s3: str, tmp_path: Path,
     from holostream.hw.cli import default_journal
 
     assert default_journal(url, "rainbow") == tmp_path / "expose.zarr.rainbow.journal.jsonl"
+    err = _one_line_error(["expose", url, "--dry-run", "--journal", f"s3://{BUCKET}/j.jsonl"],
+                          capsys)
+    assert "journal must be a local file" in err and f"s3://{BUCKET}/j.jsonl" in err
     # an interrupted render there is refused naming its missing views
     partial = f"s3://{BUCKET}/expose-partial.zarr"
     tasks = [{"name": f"t{v}", "v0": v, "v1": v + 1, "y0": 0, "y1": 8} for v in range(4)]

@@ -74,6 +74,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     from holostream.hw.plan import make_plan
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
+    from holostream.store.location import is_remote
 
     job: ExposureJob | None = None
     try:
@@ -86,6 +87,9 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
         plan = make_plan(store, printer, cal, mode=mode, separation=separation or "red",
                          serpentine=serpentine)
         plan.check_travel()
+        if journal and is_remote(journal):
+            raise ParameterError(f"the journal must be a local file (it is locked while the "
+                                 f"job runs), not a URL: {journal}")
         journal_path = Path(journal) if journal else default_journal(frames, mode)
         if dry_run:
             print(plan.summary())
