@@ -310,13 +310,15 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--turntable", metavar="DEG,...", help="orthographic views at these "
                    "angles instead of the stereogram's sheared views (|angle| <= 60)")
     p.add_argument("--planes", metavar="K0:K1", help="render only planes K0..K1 (multi-pass)")
-    p.add_argument("--memory-limit", help="bound for the whole process, e.g. 1GiB")
+    p.add_argument("--memory-limit", help="bound for the whole render process, e.g. 1GiB; "
+                   "with --workers or --scheduler, for each worker process")
     p.add_argument("--init-from", metavar="FRAMES", help="start from an earlier render's "
                    "colour and coverage (the part in front)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     p.add_argument("--restart", action="store_true",
                    help="discard an interrupted render in the way instead of resuming it")
-    p.add_argument("--workers", type=int, help="run on a local Dask cluster of N processes")
+    p.add_argument("--workers", type=int, help="run on a local Dask cluster of N processes "
+                   "(--memory-limit is then per worker)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on a Dask cluster, e.g. tcp://host:8786")
     p.add_argument("--view-group", type=int, help="views per sweep (default: the planner's)")

@@ -61,8 +61,9 @@ BASE_OVERHEAD = 200 << 20
 #: ~24 MiB above the model at 256³ and 512³, perf notes); the rest is the margin
 RUNTIME_OVERHEAD = 48 << 20
 #: a Dask worker process holds this much more than the render process the planner
-#: measures (distributed's worker, nanny comms, its event loop; measured in perf notes)
-WORKER_OVERHEAD = 64 << 20
+#: measures (distributed's worker, its comms and event loop): at 64 MiB a 1024³ worker
+#: peaked 8 MiB over its plan (863 against 855 MiB; perf notes), so 64 + ~30 of margin
+WORKER_OVERHEAD = 96 << 20
 #: bytes of Dask graph and scheduler state per task (measured 1.5-6 KB a task built),
 #: charged beyond the first ``GRAPH_TASKS`` tasks, which the runtime allowance covers
 TASK_BYTES = 4 << 10
