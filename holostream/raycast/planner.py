@@ -245,10 +245,11 @@ def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
 def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
               band: int, slab: int, *, prefetch: int, threads: int, base: int,
               with_data: bool, chunk_rows: int | None = None, numba_threads: int = 2,
-              concurrent: int | None = None) -> Footprint:
+              concurrent: int | None = None, with_graph: bool = True) -> Footprint:
     """The planned peak of a render (process) split into groups of ``group`` views and
     bands of ``band`` rows, with ``threads`` Dask threads and ``concurrent`` (default
-    ``threads``) chains holding state at once."""
+    ``threads``) chains holding state at once; ``with_graph`` False for a worker process
+    (the graph lives in the render process and the scheduler)."""
     chains = math.ceil(views / group) * math.ceil(height / band)
     slabs = max(1, math.ceil((nz - 1) / max(slab - 1, 1)))
     return Footprint(
@@ -259,7 +260,8 @@ def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
             y + band, height)) for y in range(0, height, band)), slab),
         loads=threads,
         kernel=kernel_bytes(group, width, nx, numba_threads),
-        graph=TASK_BYTES * max(0, chains * (4 * slabs + 3) - GRAPH_TASKS))
+        graph=TASK_BYTES * max(0, chains * (4 * slabs + 3) - GRAPH_TASKS) if with_graph
+        else 0)
 
 
 def _halvings(n: int, lo: int) -> list[int]:
@@ -323,7 +325,7 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
         return footprint(views, height, width, nx, nz, g, b, s, prefetch=prefetch,
                          threads=threads, base=base, with_data=with_data,
                          chunk_rows=chunk_rows, numba_threads=numba_threads,
-                         concurrent=c)
+                         concurrent=c, with_graph=processes == 1)
 
     if group is not None or band is not None:
         g, b, s = group or views, band or height, slab
