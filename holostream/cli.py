@@ -7,6 +7,7 @@ without a traceback; the exit code is non-zero (2 for bad input or parameters).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import signal
@@ -193,9 +194,16 @@ def _add_gradient(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", choices=["central", "forward"])
     p.add_argument("--smooth", type=int, choices=[3, 5], help="3-D box smoothing")
     p.add_argument("--gradient-dtype", dest="dtype", choices=["float32", "float16"])
+    _add_shard_rows(p)
     p.add_argument("--force", action="store_true", help="recompute even if current")
     _add_execution(p)
     p.set_defaults(func=_cmd_gradient)
+
+
+def _add_shard_rows(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--shard-rows", type=int, metavar="R",
+                   help="store each plane as one shard of R-row chunks, so a render's row "
+                   "bands decode only their rows (for large planes; see docs/scaling.md)")
 
 
 def _add_execution(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
@@ -219,7 +227,7 @@ def _gradient_params(args: argparse.Namespace) -> Any:
     from holostream.raycast.derive import GradientParams
 
     cfg = load_config(args.config, "gradient")
-    for key in ("method", "smooth", "dtype"):
+    for key in ("method", "smooth", "dtype", "shard_rows"):
         if getattr(args, key, None) is not None:
             cfg[key] = getattr(args, key)
     return GradientParams.from_dict(cfg)
@@ -249,13 +257,14 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
     p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
     p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
+    _add_shard_rows(p)
     p.add_argument("--force", action="store_true", help="recompute even if current")
     _add_execution(p)
     p.set_defaults(func=_cmd_classify)
 
 
 def _cmd_classify(args: argparse.Namespace) -> int:
-    from holostream.raycast.derive import ClassifyParams, classify
+    from holostream.raycast.derive import ClassifyParams, classify, stored_gradient_params
 
     cfg = load_config(args.config, "classify")
     if args.preset and args.tf is not None:
@@ -267,12 +276,16 @@ def _cmd_classify(args: argparse.Namespace) -> int:
     if "tf" not in cfg and "transfer_function" not in cfg:
         raise ParameterError("give a mapping: --tf \"value:opacity,...\", --preset NAME, or "
                              "tf in the [classify] table of --config")
-    for key in ("gradient_scale", "percentile", "smooth_opacity"):
+    for key in ("gradient_scale", "percentile", "smooth_opacity", "shard_rows"):
         if getattr(args, key) is not None:
             cfg[key] = getattr(args, key)
     params = ClassifyParams.from_dict(cfg)
-    result = classify(args.store, params, force=args.force, progress=not args.quiet,
-                      execution=_execution(args))
+    gradient = None
+    if params.shard_rows is not None:  # the gradient is read by the same bands
+        gradient = dataclasses.replace(stored_gradient_params(args.store),
+                                       shard_rows=params.shard_rows)
+    result = classify(args.store, params, gradient, force=args.force,
+                      progress=not args.quiet, execution=_execution(args))
     if params.gradient_scale == "off":
         g = "off"
     elif result.g_ref is None:

@@ -237,3 +237,31 @@ def test_render_takes_its_cameras_from_the_printer_description(store: Path,
     frames = open_frames(out)
     assert frames.attrs["printer"] == load_printer(printer).geometry.to_dict()
     assert frames.views == 7 and frames.attrs["printer"]["viewing_distance"] == 90.0
+
+
+def test_sharded_arrays_render_the_same_frames(store: Path, tmp_path: Path) -> None:
+    """``shard_rows``: planes stored as one shard of row chunks (the last one clipped);
+    same values, same frames for bands that do or do not line up with the chunks."""
+    from holostream.raycast.derive import GradientParams
+
+    sharded = tmp_path / "sharded.zarr"
+    write_volume(ArraySource(_volume(), Geometry(spacing=(1.2, 1.0, 0.9))), sharded,
+                 progress=False)
+    classify(sharded, ClassifyParams(tf=TF, shard_rows=5), GradientParams(shard_rows=5),
+             progress=False)
+    a, b = open_volume(store), open_volume(sharded)
+    for name in ("gradient", "opacity"):
+        assert b.array(name).chunks[1] == 5 and b.array(name).shards[1] == 15
+        assert a.array(name).shards is None
+        assert np.array_equal(a.array(name)[:], b.array(name)[:]), name
+    base = render(store, tmp_path / "a.zarr", _params(), progress=False)
+    for band in (12, 5, 7, 3):
+        other = render(sharded, tmp_path / f"s{band}.zarr", _params(), band=band,
+                       progress=False)
+        assert np.array_equal(base.color[:], other.color[:]), band
+        assert np.array_equal(base.coverage[:], other.coverage[:]), band
+    # the layout is part of the key: asking for another one recomputes, the default
+    # layout keeps the keys of stores made before the option existed
+    assert b.key_of("gradient") != a.key_of("gradient")
+    with pytest.raises(ParameterError, match="shard rows"):
+        ClassifyParams(tf=TF, shard_rows=0)

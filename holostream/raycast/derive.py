@@ -58,8 +58,12 @@ class GradientParams:
     method: str = "central"
     smooth: int | None = None
     dtype: str = "float32"
+    #: storage layout: planes stored as one shard each, in chunks of this many rows, so a
+    #: render's row band decodes only its rows (None: one plane per chunk)
+    shard_rows: int | None = None
 
     def __post_init__(self) -> None:
+        _check_shard_rows(self.shard_rows)
         if self.method not in METHODS:
             raise ParameterError(f"gradient method {self.method!r} is not one of {METHODS}")
         if self.smooth not in (None, 3, 5):
@@ -71,6 +75,13 @@ class GradientParams:
     def from_dict(cls, d: dict[str, Any]) -> GradientParams:
         return cls(**_known(cls, d, "gradient"))
 
+    def key_params(self) -> dict[str, Any]:
+        """What the gradient's key covers (the layout only when it is not the default)."""
+        d = asdict(self)
+        if d["shard_rows"] is None:
+            del d["shard_rows"]
+        return d
+
 
 @dataclass(frozen=True)
 class ClassifyParams:
@@ -81,8 +92,11 @@ class ClassifyParams:
     gradient_scale: str | float = "auto"
     percentile: float = 99.5
     smooth_opacity: int | None = None
+    #: storage layout of the opacity, as :attr:`GradientParams.shard_rows`
+    shard_rows: int | None = None
 
     def __post_init__(self) -> None:
+        _check_shard_rows(self.shard_rows)
         gs = self.gradient_scale
         if isinstance(gs, bool):
             raise ParameterError(f"gradient scale must be auto, off or a number, not {gs!r}")
@@ -111,8 +125,27 @@ class ClassifyParams:
         return cls(tf=TransferFunction.from_value(tf, colors), **_known(cls, d, "classify"))
 
     def key_params(self) -> dict[str, Any]:
-        return {"tf": self.tf.to_attrs(), "gradient_scale": self.gradient_scale,
-                "percentile": self.percentile, "smooth_opacity": self.smooth_opacity}
+        d = {"tf": self.tf.to_attrs(), "gradient_scale": self.gradient_scale,
+             "percentile": self.percentile, "smooth_opacity": self.smooth_opacity}
+        if self.shard_rows is not None:
+            d["shard_rows"] = self.shard_rows
+        return d
+
+
+def _check_shard_rows(rows: int | None) -> None:
+    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or rows < 1):
+        raise ParameterError(f"shard rows must be a positive whole number, not {rows!r}")
+
+
+def layout(shape: tuple[int, ...], shard_rows: int | None) -> dict[str, Any]:
+    """Chunking of a derived (Z, Y, ...) array: one plane per chunk, or with
+    ``shard_rows`` one plane per shard in chunks of that many rows (the shard rounded up
+    to whole chunks; zarr clips the last at the array's edge)."""
+    plane = (1, *shape[1:])
+    if shard_rows is None or shard_rows >= shape[1]:
+        return {"chunks": plane}
+    rows = -(-shape[1] // shard_rows) * shard_rows
+    return {"chunks": (1, shard_rows, *shape[2:]), "shards": (1, rows, *shape[2:])}
 
 
 def _known(cls: type, d: dict[str, Any], section: str) -> dict[str, Any]:
@@ -365,13 +398,14 @@ class _Planes(_DaskProgress):
 # ---------------------------------------------------------------- stages
 
 def gradient_key(store: VolumeStore, params: GradientParams) -> str:
-    return derive_key("gradient", {"data": store.content_key}, asdict(params))
+    return derive_key("gradient", {"data": store.content_key}, params.key_params())
 
 
 def _gradient_spec(store: VolumeStore, params: GradientParams, key: str) -> dict[str, Any]:
     nz, ny, nx = store.shape
-    return {"gradient": {"shape": (nz, ny, nx, 3), "chunks": (1, ny, nx, 3),
-                         "dtype": params.dtype, "key": key, "dims": ("z", "y", "x", "c"),
+    return {"gradient": {"shape": (nz, ny, nx, 3),
+                         **layout((nz, ny, nx, 3), params.shard_rows), "dtype": params.dtype,
+                         "key": key, "dims": ("z", "y", "x", "c"),
                          "inputs": {"data": store.content_key}, "params": asdict(params),
                          "attrs": {"components": ["x", "y", "z"], "units": "value per mm"}}}
 
@@ -470,7 +504,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     g_ref histogram)."""
     params = params or ClassifyParams()
     ex = execution or Execution()
-    gparams = gradient or _stored_gradient_params(path)
+    gparams = gradient or stored_gradient_params(path)
     store = open_volume(path, mode="r+")
     gkey = gradient_key(store, gparams)
     key = derive_key("opacity", {"data": store.content_key, "gradient": gkey},
@@ -507,7 +541,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     occ_chunk = _resumed_slab(store, key) or size
     slabs = plan_slabs(nz, 0, size=occ_chunk)
     spec = {
-        "opacity": {"shape": (nz, ny, nx), "chunks": (1, ny, nx), "dtype": "float32",
+        "opacity": {"shape": (nz, ny, nx), **layout((nz, ny, nx), params.shard_rows),
+                    "dtype": "float32",
                     "key": key, "inputs": inputs, "params": params.key_params(),
                     "attrs": attrs, "dims": ("z", "y", "x")},
         "occupancy": {"shape": (nz, ny, 2), "chunks": (occ_chunk, ny, 2), "dtype": "int32",
@@ -541,7 +576,7 @@ def _resumed_slab(store: VolumeStore, key: str) -> int | None:
     return int(slab) if slab else None
 
 
-def _stored_gradient_params(path: str | Path) -> GradientParams:
+def stored_gradient_params(path: str | Path) -> GradientParams:
     """The parameters of the stored gradient if there is one, else the defaults."""
     store = open_volume(path)
     if store.has("gradient"):

@@ -118,6 +118,7 @@ class DerivedWriter:
                 rmtree(self.store.path / self._tmp_name(name))
                 self.arrays[name] = self.store.group.create_array(
                     self._tmp_name(name), shape=spec["shape"], chunks=spec["chunks"],
+                    shards=spec.get("shards"),
                     dtype=dtype, fill_value=spec.get("fill_value", 0),
                     compressors=blosc(spec.get("compressor", self.compressor), dtype.itemsize),
                     dimension_names=spec.get("dims"),
