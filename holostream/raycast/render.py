@@ -191,21 +191,40 @@ def _log_task(kind: str, name: str, k0: int) -> None:
             f.write(f"{kind} {name} {k0}\n")
 
 
-def checkpoint_path(frames: str | Path | Location, name: str) -> Path | Location:
-    return locate(frames) / CKPT_DIR / f"{name}.npz"
+def checkpoint_path(frames: str | Path | Location, name: str, index: int) -> Path | Location:
+    """The checkpoint of chain ``name`` after slab ``index``. Each index has its own
+    file, so the one a resumed chain started from stays readable while the chain writes
+    newer ones: a restore that Dask recomputes (a lost worker) reads the state it was
+    planned for, never a later one."""
+    return locate(frames) / CKPT_DIR / f"{name}.{index:06d}.npz"
+
+
+def chain_checkpoints(frames: str | Path | Location, name: str) -> dict[int, Path | Location]:
+    """The checkpoint files of chain ``name`` by slab index."""
+    folder = locate(frames) / CKPT_DIR
+    if not folder.is_dir():
+        return {}
+    out = {}
+    for p in folder.iterdir():
+        stem, _, rest = p.name.partition(".")
+        index, _, ext = rest.partition(".")
+        if stem == name and ext == "npz" and index.isdigit():
+            out[int(index)] = p
+    return out
 
 
 def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
-                index: int) -> tuple[np.ndarray, np.ndarray]:
+                index: int, keep: int = -1) -> tuple[np.ndarray, np.ndarray]:
     """Save a chain's state after slab ``index`` (atomically) and pass it on: an ``.npz``
     written straight from the arrays' memory in pieces of ``CHECKPOINT_BUFFER`` (numpy's
-    savez copies through 16 MiB buffers). Skipped while the chain's last checkpoint in
-    this process is recent against its cost (``CHECKPOINT_RATIO``)."""
+    savez copies through 16 MiB buffers), then delete the chain's older checkpoints but
+    ``keep`` (the one this run resumed from). Skipped while the chain's last checkpoint
+    in this process is recent against its cost (``CHECKPOINT_RATIO``)."""
     start = time.monotonic()
     last = _LAST_CHECKPOINT.get(name)
     if last is not None and start - last[0] < CHECKPOINT_RATIO * last[1]:
         return state
-    path = checkpoint_path(frames, name)
+    path = checkpoint_path(frames, name, index)
     path.parent.mkdir(exist_ok=True)
     arrays = {"color": state[0], "coverage": state[1], "index": np.asarray(index, np.int64)}
     # a synced sibling renamed over it, or one upload
@@ -219,6 +238,9 @@ def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
                 data = memoryview(arr.reshape(-1)).cast("B")
                 for i in range(0, len(data), CHECKPOINT_BUFFER):
                     entry.write(data[i:i + CHECKPOINT_BUFFER])
+    for old, p in chain_checkpoints(frames, name).items():
+        if old < index and old != keep:
+            p.unlink(missing_ok=True)
     end = time.monotonic()
     _LAST_CHECKPOINT[name] = (end, end - start)
     return state
@@ -228,23 +250,28 @@ def _checkpoint(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
 _LAST_CHECKPOINT: dict[str, tuple[float, float]] = {}
 
 
-def _restore(frames: str, name: str) -> tuple[np.ndarray, np.ndarray]:
-    with checkpoint_path(frames, name).open("rb") as f, np.load(f) as z:
+def _restore(frames: str, name: str, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """The state of chain ``name`` after slab ``index``, from its checkpoint."""
+    path = checkpoint_path(frames, name, index)
+    with path.open("rb") as f, np.load(f) as z:
+        if int(z["index"]) != index:
+            raise StoreError(f"checkpoint {path.name} holds slab {int(z['index'])}, not "
+                             f"{index}; run again with --restart", path)
         return (np.ascontiguousarray(z["color"]), np.ascontiguousarray(z["coverage"]))
 
 
 def latest_checkpoint(frames: str | Path | Location, name: str, shape: tuple[int, int, int]) -> int:
-    """The slab index a chain's checkpoint reached, or -1 (none, or not this chain's)."""
-    path = checkpoint_path(frames, name)
-    if not path.is_file():
-        return -1
-    try:
-        with path.open("rb") as f, np.load(f) as z:
-            if z["coverage"].shape != shape or z["color"].shape != (*shape, 3):
-                return -1
-            return int(z["index"])
-    except (OSError, ValueError, KeyError):
-        return -1  # a checkpoint cut short by a kill: start the chain again
+    """The last slab index a chain's checkpoints reached, or -1 (none that is whole and
+    this chain's)."""
+    for index, path in sorted(chain_checkpoints(frames, name).items(), reverse=True):
+        try:
+            with path.open("rb") as f, np.load(f) as z:
+                if (z["coverage"].shape == shape and z["color"].shape == (*shape, 3)
+                        and int(z["index"]) == index):
+                    return index
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            pass  # a checkpoint cut short by a kill: try the one before
+    return -1
 
 
 def _token(state: Any) -> None:
@@ -305,7 +332,8 @@ def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: 
     done = locate(frames) / DONE_DIR
     done.mkdir(exist_ok=True)
     (done / name).write_text("done\n")
-    checkpoint_path(frames, name).unlink(missing_ok=True)
+    for path in chain_checkpoints(frames, name).values():
+        path.unlink(missing_ok=True)
     _log_task("write", name, 0)
     return name
 
@@ -372,7 +400,7 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
                 first = dask.delayed(_after, pure=True)(first, writes[-lanes],
                                                         dask_key_name=f"after-{name}")
             if resume_at >= 0:
-                state = dask.delayed(_restore, pure=True)(first, name,
+                state = dask.delayed(_restore, pure=True)(first, name, resume_at,
                                                           dask_key_name=f"restore-{name}")
             else:
                 state = dask.delayed(_init_state, pure=True)(
@@ -397,7 +425,7 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
                     f"step-{name}-{k0}"]
                 if checkpoint_every and (i + 1) % checkpoint_every == 0 and i < len(slabs) - 1:
                     state = dask.delayed(_checkpoint, pure=True)(
-                        state, frames=str(frames_path), name=name, index=i,
+                        state, frames=str(frames_path), name=name, index=i, keep=resume_at,
                         dask_key_name=f"checkpoint-{name}-{k0}")
                 tokens[i] = dask.delayed(_token, pure=True)(
                     state, dask_key_name=f"token-{name}-{k0}")
