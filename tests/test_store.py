@@ -119,6 +119,10 @@ def test_open_errors(tmp_path: Path) -> None:
     zarr.open_group(foreign, mode="w").create_array("data", shape=(2, 2, 2), dtype="u1")
     with pytest.raises(StoreError, match="holostream did not write"):
         open_volume(foreign)
+    other = zarr.open_group(tmp_path / "frames.zarr", mode="w")
+    other.attrs["holostream"] = {"format": "holostream-frames", "version": 1, "complete": True}
+    with pytest.raises(StoreError, match="not a volume store: it is a holostream frames store"):
+        open_volume(tmp_path / "frames.zarr")
     # an interrupted write: the marker says incomplete
     store = write_volume(ArraySource(_vol()), tmp_path / "v.zarr", progress=False)
     meta_path = store.path / "zarr.json"

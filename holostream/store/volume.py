@@ -429,6 +429,10 @@ def _open_checked(path: Path | Location, kind: str, mode: str,
     marker = group.attrs.get("holostream")
     expected = FORMAT if kind == "volume" else f"holostream-{kind}"
     if not isinstance(marker, dict) or marker.get("format") != expected:
+        other = marker.get("format") if isinstance(marker, dict) else None
+        if isinstance(other, str) and other.startswith("holostream-"):
+            raise StoreError(f"not a {label}: it is a holostream "
+                             f"{other.removeprefix('holostream-')} store", path)
         raise StoreError(f"not a {label} (a Zarr group holostream did not write)", path)
     if not marker.get("complete", False) and not allow_incomplete:
         raise StoreError(f"incomplete {label} (an interrupted write); run the stage again",
