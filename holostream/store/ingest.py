@@ -57,15 +57,7 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
                       compressor=compressor) as writer, \
             Progress(f"writing {out.name}", source.shape[0], enabled=progress) as bar:
         for k in range(source.shape[0]):
-            try:
-                plane = source.read_plane(k)
-            except InputError as exc:
-                raise _naming(exc, where) from None
-            except HolostreamError:
-                raise
-            except _READ_ERRORS as exc:
-                raise InputError(f"cannot read plane {k}: {exc}", where or "input") from exc
-            writer.write_plane(k, plane)
+            writer.write_plane(k, tasks.read_checked(source, k, where))
             bar.update()
     return VolumeStore(out)
 

@@ -236,28 +236,28 @@ def zarr_store(where: str | os.PathLike[str] | Location, read_only: bool = False
     return LocalStore(p, read_only=read_only)
 
 
-def open_group(where: str | os.PathLike[str] | Location, mode: str = "r", **kwargs: Any
-               ) -> Any:
-    """``zarr.open_group`` on a local path or a URL."""
+def _zarr_open(kind: str, where: str | os.PathLike[str] | Location, mode: str,
+               kwargs: dict[str, Any]) -> Any:
     import zarr
 
+    opener = zarr.open_group if kind == "group" else zarr.open_array
     p = locate(where)
     if isinstance(p, Location):
         kwargs.setdefault("zarr_format", 3)  # holostream's stores: no probes for v2 keys
-        return zarr.open_group(p.zarr_store(read_only=mode == "r"), mode=mode, **kwargs)
-    return zarr.open_group(p, mode=mode, **kwargs)
+        return opener(p.zarr_store(read_only=mode == "r"), mode=mode, **kwargs)
+    return opener(p, mode=mode, **kwargs)
+
+
+def open_group(where: str | os.PathLike[str] | Location, mode: str = "r", **kwargs: Any
+               ) -> Any:
+    """``zarr.open_group`` on a local path or a URL."""
+    return _zarr_open("group", where, mode, kwargs)
 
 
 def open_array(where: str | os.PathLike[str] | Location, mode: str = "r", **kwargs: Any
                ) -> Any:
     """``zarr.open_array`` on a local path or a URL."""
-    import zarr
-
-    p = locate(where)
-    if isinstance(p, Location):
-        kwargs.setdefault("zarr_format", 3)  # holostream's stores: no probes for v2 keys
-        return zarr.open_array(p.zarr_store(read_only=mode == "r"), mode=mode, **kwargs)
-    return zarr.open_array(p, mode=mode, **kwargs)
+    return _zarr_open("array", where, mode, kwargs)
 
 
 def rmtree(where: Path | Location) -> None:
