@@ -12,6 +12,7 @@ axes were the LPS axes (x along columns, y along rows, z along planes); its outp
 
 from __future__ import annotations
 
+import abc
 import copy
 from pathlib import Path
 from typing import Any
@@ -126,8 +127,9 @@ class Stage(PlaneSource):
             raise IndexError(f"plane {k} out of range 0..{self.shape[0] - 1}")
         return self._read(k)
 
-    def _read(self, k: int) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _read(self, k: int) -> np.ndarray:
+        """Plane ``k`` (in range) of this stage's output."""
 
     def close(self) -> None:
         self.source.close()
