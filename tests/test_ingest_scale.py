@@ -183,3 +183,42 @@ def test_kill_and_resume(tmp_path: Path) -> None:
     assert not partial_ingest_path(other).exists()
     g = zarr.open_group(other, mode="r")
     assert g.attrs["provenance"]["params"]["preprocess"]["box"] == 5
+
+
+def test_a_lost_worker_does_not_change_the_store(tmp_path: Path) -> None:
+    """Kill one of two worker processes mid-ingest: Dask reruns its tasks elsewhere and
+    the store equals the serial one bit for bit."""
+    import psutil
+
+    shape = (128, 512, 512)
+    raw = make_raw(tmp_path / "v.raw", shape, repeat=16)
+    reader = ReaderOptions(format="raw", shape=shape, dtype="uint16")
+    ingest(raw, tmp_path / "serial.zarr", reader=reader, preprocess=PreprocessParams(box=3),
+           progress=False)
+    log = tmp_path / "tasks.log"
+    out = tmp_path / "par.zarr"
+    env = {**os.environ, "HOLOSTREAM_TASK_LOG": str(log)}
+    proc = subprocess.Popen([sys.executable, "-m", "holostream.cli", "-q", "ingest",
+                             *raw_args(raw, shape), "--box", "3", "--workers", "2",
+                             "-o", str(out)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    parent = psutil.Process(proc.pid)
+
+    def workers() -> list[psutil.Process]:
+        try:  # the nannies live in the ingest's process; each spawns one worker process
+            return [k for k in parent.children() if "spawn_main" in " ".join(k.cmdline())]
+        except psutil.NoSuchProcess:
+            return []
+
+    t0 = time.monotonic()
+    while not (len(workers()) >= 2 and len(_tasks(log)) >= 1) and proc.poll() is None:
+        assert time.monotonic() - t0 < 120, "the ingest did not start its tasks"
+        time.sleep(0.005)
+    assert proc.poll() is None, "the ingest finished before a worker could be killed"
+    workers()[0].kill()
+    before = len(_tasks(log))
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert_same_store(tmp_path / "serial.zarr", out)
+    assert before < 8, "every task had finished before the kill"
+    assert len(set(_tasks(log))) == 8  # every task ran, some maybe twice
