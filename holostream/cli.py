@@ -188,7 +188,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _add_gradient(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("gradient", help="compute the gradient volume of a store",
                        description="Compute (or confirm current) the gradient volume: "
-                       "grey-level gradients in value per mm, one plane per chunk.")
+                       "grey-level gradients in value per mm, one plane per chunk (or per shard "
+                       "with --shard-rows).")
     p.add_argument("store")
     p.add_argument("--config", help="TOML parameter file; its [gradient] table")
     p.add_argument("--method", choices=["central", "forward"])

@@ -139,6 +139,16 @@ def _detect_dir(p: Path) -> str:
         return "dicom"
     if any(f.suffix.lower() in (".tif", ".tiff") for f in files):
         return "tiff"
+    if _is_slice_series(p):
+        return "raw-slices"
+    if find_dicom(p) is not None:
+        return "dicom"
+    raise _unrecognised(p, ": no DICOM, TIFF, Zarr or numbered slice files in it")
+
+
+def _is_slice_series(p: Path) -> bool:
+    """Whether ``p`` names a numbered raw slice series (its folder, or its prefix); a
+    series with a number twice is an error, not a no."""
     from holostream.store.readers.raw import RepeatedNumbers, numbered_series
 
     try:
@@ -146,12 +156,8 @@ def _detect_dir(p: Path) -> str:
     except RepeatedNumbers:
         raise
     except InputError:
-        pass
-    else:
-        return "raw-slices"
-    if find_dicom(p) is not None:
-        return "dicom"
-    raise _unrecognised(p, ": no DICOM, TIFF, Zarr or numbered slice files in it")
+        return False
+    return True
 
 
 def find_dicom(root: Path) -> Path | None:
@@ -184,17 +190,8 @@ def detect(path: str) -> str:
             return "hdf5"
         raise InputError("a ':/dataset' suffix needs an HDF5 file or a Zarr store", p)
     if not p.exists():
-        if p.parent.is_dir():
-            from holostream.store.readers.raw import RepeatedNumbers, numbered_series
-
-            try:
-                numbered_series(str(p))
-            except RepeatedNumbers:
-                raise
-            except InputError:
-                pass
-            else:
-                return "raw-slices"
+        if p.parent.is_dir() and _is_slice_series(p):
+            return "raw-slices"
         raise InputError("no such file or folder", p)
     if p.is_dir():
         return _detect_dir(p)
