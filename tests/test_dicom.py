@@ -294,18 +294,25 @@ def test_corrupt_compressed_data_fails_when_read(tmp_path: Path) -> None:
         src.read_plane(1)
 
 
-@pytest.mark.parametrize("syntax", [RLELossless, JPEG2000Lossless])
-def test_compressed_copy_decodes_identically(tmp_path: Path, syntax: str) -> None:
-    plain = make_series(tmp_path / "plain", [0, 1, 2], rows=64, cols=48)
-    (tmp_path / "packed").mkdir()
+def assert_compressed_copy_decodes_identically(plain: list[Path], packed: Path,
+                                               syntax: str) -> None:
+    """Compress the 3-slice series ``plain`` into ``packed`` with ``syntax``: the same
+    planes come out, and the syntax is recorded."""
+    packed.mkdir()
     for f in plain:
         ds = pydicom.dcmread(f)
         ds.compress(syntax)
-        ds.save_as(tmp_path / "packed" / f.name)
-    a, b = opened(tmp_path / "plain"), opened(tmp_path / "packed")
+        ds.save_as(packed / f.name)
+    a, b = opened(plain[0].parent), opened(packed)
     assert b.provenance.params["transfer_syntax"] == [str(syntax)]
     for k in range(3):
         np.testing.assert_array_equal(a.read_plane(k), b.read_plane(k))
+
+
+@pytest.mark.parametrize("syntax", [RLELossless, JPEG2000Lossless])
+def test_compressed_copy_decodes_identically(tmp_path: Path, syntax: str) -> None:
+    plain = make_series(tmp_path / "plain", [0, 1, 2], rows=64, cols=48)
+    assert_compressed_copy_decodes_identically(plain, tmp_path / "packed", syntax)
 
 
 def test_deflated_pacsman_slices(shared_data: Path, tmp_path: Path) -> None:
@@ -373,15 +380,7 @@ def test_jpeg_ls_lossless_round_trip(shared_data: Path, tmp_path: Path) -> None:
     """JPEG-LS Lossless decodes to the input exactly (pydicom's encoder needs pyjpegls)."""
     pytest.importorskip("jpeg_ls", reason="no JPEG-LS encoder (pyjpegls) installed")
     plain = _pacsman_8bit(shared_data, tmp_path)
-    (tmp_path / "jls").mkdir()
-    for f in plain:
-        ds = pydicom.dcmread(f)
-        ds.compress(JPEGLSLossless)
-        ds.save_as(tmp_path / "jls" / f.name)
-    a, b = opened(tmp_path / "plain"), opened(tmp_path / "jls")
-    assert b.provenance.params["transfer_syntax"] == [str(JPEGLSLossless)]
-    for k in range(3):
-        np.testing.assert_array_equal(a.read_plane(k), b.read_plane(k))
+    assert_compressed_copy_decodes_identically(plain, tmp_path / "jls", JPEGLSLossless)
 
 
 def test_undecodable_transfer_syntax_is_named(tmp_path: Path) -> None:
