@@ -1,5 +1,7 @@
-"""Peak memory of a process as the operating system counts it, for the memory tests and
-benchmarks (tests/memtools.py, scripts/bench_scale.py).
+"""Memory of a process as the operating system counts it: the peak (``VmHWM``) for the
+memory tests and benchmarks (tests/memtools.py, scripts/bench_scale.py), the current RSS
+and glibc's malloc settings for the stages that plan within ``--memory-limit``. Light
+to import (no numba, no zarr).
 
 ``ru_maxrss`` of a child started from a large process (pytest after many tests) includes
 the parent's resident memory at fork time (Linux keeps the old image's peak at exec), so
@@ -8,6 +10,8 @@ process's current address space, which exec starts afresh.
 """
 
 from __future__ import annotations
+
+import ctypes
 
 
 def vmhwm(pid: int | str = "self") -> int:
@@ -20,6 +24,26 @@ def vmhwm(pid: int | str = "self") -> int:
     except OSError:
         pass
     return 0
+
+
+def current_rss() -> int:
+    """This process's resident set size in bytes."""
+    import psutil
+
+    return int(psutil.Process().memory_info().rss)
+
+
+def set_malloc(arenas: int, mmap_threshold: int, trim_threshold: int) -> bool:
+    """Set glibc's malloc: at most ``arenas`` heaps, buffers from ``mmap_threshold``
+    bytes up mmapped (returned to the OS when freed), heap trimmed above
+    ``trim_threshold`` bytes free. Call before threads start; False if not glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return all([libc.mallopt(-8, arenas),  # M_ARENA_MAX
+                    libc.mallopt(-3, mmap_threshold),  # M_MMAP_THRESHOLD
+                    libc.mallopt(-1, trim_threshold)])  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        return False
 
 
 #: runs a module (``module NAME ARGS``) or code (``code TEXT ARGS``) as __main__ and, as

@@ -36,7 +36,6 @@ and logs its plan and planned peak by part.
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import math
 from dataclasses import asdict, dataclass, field
@@ -44,6 +43,7 @@ from dataclasses import asdict, dataclass, field
 import psutil
 
 from holostream.errors import ParameterError
+from holostream.memstat import current_rss, set_malloc
 from holostream.raycast.kernel import COLOUR_CACHE_BYTES
 from holostream.store.limits import human_size
 
@@ -110,17 +110,7 @@ def settle_allocator() -> bool:
     :data:`TRIM_THRESHOLD`); otherwise the mmap threshold grows to the largest buffer
     freed (up to 32 MiB), after which freed slabs stay in per-thread heaps. Call it
     before the threads start. Returns whether it was set (glibc only)."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        ok = [libc.mallopt(-8, ARENA_MAX), libc.mallopt(-3, MMAP_THRESHOLD),  # M_ARENA_MAX,
-              libc.mallopt(-1, TRIM_THRESHOLD)]  # M_MMAP_THRESHOLD, M_TRIM_THRESHOLD
-        return all(ok)
-    except (OSError, AttributeError):
-        return False
-
-
-def current_rss() -> int:
-    return int(psutil.Process().memory_info().rss)
+    return set_malloc(ARENA_MAX, MMAP_THRESHOLD, TRIM_THRESHOLD)
 
 
 @dataclass(frozen=True)

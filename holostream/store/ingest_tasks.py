@@ -19,7 +19,6 @@ stage, plus the write (zarr's encode buffers, the histogram's ``bincount``).
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import io
 import json
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import HolostreamError, InputError, ParameterError, StoreError
+from holostream.memstat import current_rss, set_malloc
 from holostream.store.histogram import Histogram
 from holostream.store.limits import WINDOW_PLANES, human_size
 from holostream.store.location import Location, locate, open_array, write_atomic
@@ -270,19 +270,7 @@ def save_state(partial: Path | Location, state: dict[str, Any]) -> None:
 
 def settle_allocator() -> None:
     """glibc malloc for a capped ingest: two arenas, planes from mmap (returned on free)."""
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(-8, 2)  # M_ARENA_MAX
-        libc.mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD
-        libc.mallopt(-1, 1 << 20)  # M_TRIM_THRESHOLD
-    except (OSError, AttributeError):
-        pass
-
-
-def current_rss() -> int:
-    import psutil
-
-    return int(psutil.Process().memory_info().rss)
+    set_malloc(2, 1 << 20, 1 << 20)
 
 
 def _voxels(s: PlaneSource) -> int:
