@@ -45,7 +45,7 @@ from holostream.raycast.planner import (
     settle_allocator,
 )
 from holostream.raycast.shading import Shading
-from holostream.store.frames import DONE_DIR, FrameStore, FrameWriter, open_frames
+from holostream.store.frames import FrameStore, FrameWriter, mark_task_done, open_frames
 from holostream.store.location import Location, atomic_writer, locate, open_group
 from holostream.store.volume import VolumeStore, open_volume
 
@@ -329,9 +329,7 @@ def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: 
         e = min(i + n, v1 - v0)
         c_arr[v0 + i:v0 + e, y0:y1] = color[i:e]
         a_arr[v0 + i:v0 + e, y0:y1] = coverage[i:e]
-    done = locate(frames) / DONE_DIR
-    done.mkdir(exist_ok=True)
-    (done / name).write_text("done\n")
+    mark_task_done(frames, name)
     for path in chain_checkpoints(frames, name).values():
         path.unlink(missing_ok=True)
     _log_task("write", name, 0)

@@ -36,6 +36,14 @@ KIND = "frames"
 DONE_DIR = "_done"
 
 
+def mark_task_done(folder: str | Path | Location, name: str) -> None:
+    """Record task ``name`` of the (partial) frame store at ``folder`` as complete: one
+    marker file (object) each, after its chunks are written."""
+    d = locate(folder) / DONE_DIR
+    d.mkdir(exist_ok=True)
+    (d / name).write_text("done\n")
+
+
 def _done_markers(folder: Path | Location) -> set[str]:
     d = folder / DONE_DIR
     return {p.name for p in d.iterdir()} if d.is_dir() else set()
@@ -112,10 +120,8 @@ class FrameWriter:
 
     def mark_done(self, names: list[str]) -> None:
         """Record tasks as complete (after their chunks are written)."""
-        folder = self.tmp / DONE_DIR
-        folder.mkdir(exist_ok=True)
         for name in names:
-            (folder / name).write_text("done\n")
+            mark_task_done(self.tmp, name)
 
     def publish(self, extra: dict[str, Any] | None = None) -> FrameStore:
         """Mark the store complete and move it into place."""
