@@ -14,6 +14,7 @@ import math
 
 from holostream.raycast.planner import (
     BASE_OVERHEAD,
+    CHECKPOINT_EVERY,
     RUNTIME_OVERHEAD,
     WORKER_OVERHEAD,
     Footprint,
@@ -32,8 +33,6 @@ GRADIENT_RATIO = 4.2
 OPACITY_RATIO = 18.0
 #: bytes a voxel: opacity float32, gradient 3 x float32 (as stored and as loaded)
 OPACITY_BYTES, GRADIENT_BYTES = 4, 12
-#: a chain offers a checkpoint every this many slabs (render.build_graph's default)
-CHECKPOINT_EVERY = 4
 
 
 def paper_plan(shape: tuple[int, int, int], views: int, width: int, *,

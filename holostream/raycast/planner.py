@@ -93,6 +93,8 @@ CHECKPOINT_BUFFER = 1 << 20
 #: 4th slab wrote one; at 10, 136 checkpoints of 200 MiB still took ~27 s of a 140 s
 #: 1024³ render: perf notes); a kill loses at most ~RATIO checkpoint times a chain
 CHECKPOINT_RATIO = 50
+#: a chain offers a checkpoint every this many slabs (the render's default)
+CHECKPOINT_EVERY = 4
 #: the smallest frame-store chunk (one view x one band) the planner makes before it splits
 #: the views: zarr spends ~0.5-1 ms on each chunk written or read, the time to decode
 #: ~0.5 MB, and consumers read one view at a time

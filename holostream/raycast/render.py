@@ -36,6 +36,7 @@ from holostream.raycast.derive import ClassifyParams, classify, open_array, requ
 from holostream.raycast.kernel import sample_count, sweep_slab
 from holostream.raycast.planner import (
     CHECKPOINT_BUFFER,
+    CHECKPOINT_EVERY,
     CHECKPOINT_RATIO,
     WRITE_BYTES,
     Plan,
@@ -352,7 +353,7 @@ def slabs_for(nz: int, slab: int, planes: tuple[int, int]) -> list[tuple[int, in
 
 def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: Camera,
                 params: RenderParams, plan: Plan, init: str | None, done: set[str], *,
-                checkpoint_every: int = 4, cluster: bool = False,
+                checkpoint_every: int = CHECKPOINT_EVERY, cluster: bool = False,
                 units: dict[str, int] | None = None
                 ) -> tuple[list[Any], list[dict]]:
     """The delayed write tasks of every unfinished chain (resuming each from its last
@@ -450,7 +451,7 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
            init_from: str | Path | None = None, overwrite: bool = False,
            restart: bool = False, progress: bool = True, group: int | None = None,
            band: int | None = None, threads: int = 2, workers: int | None = None,
-           scheduler: str | None = None, checkpoint_every: int = 4) -> FrameStore:
+           scheduler: str | None = None, checkpoint_every: int = CHECKPOINT_EVERY) -> FrameStore:
     """Render every view of a stereogram (or turntable) in one streaming sweep per view
     group, into the frame store ``out``.
 
