@@ -12,6 +12,7 @@ import json
 import logging
 import signal
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -521,6 +522,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "s3fs", "fsspec"):
         logging.getLogger(noisy).setLevel(logging.DEBUG if args.verbose else logging.ERROR)
     signal.signal(signal.SIGTERM, _terminate)  # stop as cleanly as on Ctrl-C
+    # a Ctrl-C that lands inside zarr's event loop can leave a coroutine unawaited; its
+    # warning, printed as the interpreter exits, would bury the one-line message
+    warnings.filterwarnings("ignore", message="coroutine .* was never awaited",
+                            category=RuntimeWarning)
     try:
         return int(args.func(args) or 0)
     except HolostreamError as exc:
