@@ -61,3 +61,23 @@ def stage_params(stage: str, preset_name: str | None = None, config: str | None 
     if config:
         doc = merge(doc, load_toml(config))
     return section(doc, stage, config)
+
+
+def matching_preset(shading: Any, opacity_attrs: Any) -> str | None:
+    """The shipped preset whose look a render has: its ``[classify] tf`` (as the opacity
+    array's attributes record it) and its ``[render.shading]``.
+
+    Names what the frames show however the parameters were given (``--preset``, a copy of
+    the file, or the defaults); ``None`` when either differs from every preset. The
+    printer geometry and sampling are not part of a preset's look (``--views`` keeps it).
+    """
+    from holostream.raycast.derive import ClassifyParams
+    from holostream.raycast.render import RenderParams
+
+    used = dict(opacity_attrs.get("params") or {}).get("tf")
+    for name in PRESET_NAMES:
+        doc = preset(name)
+        tf = ClassifyParams.from_dict(section(doc, "classify")).tf.to_attrs()
+        if tf == used and RenderParams.from_dict(section(doc, "render")).shading == shading:
+            return name
+    return None

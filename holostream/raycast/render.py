@@ -29,6 +29,7 @@ import dask
 import numpy as np
 
 from holostream import __version__
+from holostream.config import matching_preset
 from holostream.errors import Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera, PrinterGeometry
@@ -491,7 +492,8 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
                         "opacity_key": store.key_of("opacity"),
                         "gradient_key": store.key_of("gradient"),
                         "shape": list(store.shape), "spacing": list(store.spacing)},
-             "init_from": init, "software": __version__}
+             "init_from": init, "software": __version__,
+             "preset": matching_preset(params.shading, store.array("opacity").attrs)}
     if restart:
         FrameWriter.discard_partial(out)
     writer = FrameWriter(out, camera.views, ny, camera.width, plan.band, attrs,
