@@ -103,7 +103,7 @@ def test_summary_of_a_real_render(rendered: Path, tmp_path: Path) -> None:
     assert summary["Viewing distance"] == "400 mm"
     plate = math.degrees(2 * math.atan(120 / (2 * d)))
     assert summary["Plate (H2)"] == f"120 × 200 mm · subtends {deg(plate)}"  # 40 rows of 5
-    assert summary["Master (H1)"] == "9 slits × 10 mm = 90 mm · magnification 2"
+    assert summary["Master (H1)"] == "9 slits × 10 mm · magnification 2"
     assert summary["Rendered by"].startswith("holostream ")
     assert "field of view" not in json.dumps(data["summary"])
     assert [e["angle"] for e in data["views"]][::4] == [deg(-outer, True), "0°",

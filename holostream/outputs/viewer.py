@@ -245,9 +245,8 @@ def summary_rows(frames: FrameStore, views: list[int],
         rows.append(["Plate (H2)", f"{_num(plate_w)} × {_num(plate_h)} mm · "
                      f"subtends {_deg(subtends)}"])
         if printer.views == n:
-            rows.append(["Master (H1)", f"{n} slits × {_mm(printer.slit_width)} = "
-                         f"{_mm(printer.h1_width)} · magnification "
-                         f"{_num(printer.magnification, 3)}"])
+            rows.append(["Master (H1)", f"{n} slits × {_mm(printer.slit_width)} · "
+                         f"magnification {_num(printer.magnification, 3)}"])
     software = attrs.get("software")
     if isinstance(software, str):
         key = attrs.get("render_key")

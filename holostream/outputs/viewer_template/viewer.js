@@ -10,7 +10,7 @@
   const img = document.getElementById("view");
   const slider = document.getElementById("view-slider");
   const label = document.getElementById("view-label");
-  const PANEL_MIN = 340;               // px the information panel keeps beside the image
+  const PANEL_MIN = 460;               // px the information panel keeps beside the image
   const WIDE = window.matchMedia("(min-width: 900px)");
   let current = -1;
 
