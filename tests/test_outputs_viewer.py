@@ -17,7 +17,7 @@ from holostream.outputs import PostParams, demo_outputs, render_view, write_view
 from holostream.outputs.source import open_source
 from holostream.outputs.viewer import BOOKKEEPING, pretty_json
 from holostream.phantom import PhantomSource
-from holostream.raycast.camera import Camera
+from holostream.raycast.camera import Camera, PrinterGeometry
 from holostream.raycast.derive import ClassifyParams, classify
 from holostream.raycast.render import RenderParams, camera_attrs, render
 from holostream.raycast.shading import Shading
@@ -146,6 +146,20 @@ def test_turntable_summary(tmp_path: Path) -> None:
     assert summary["Viewing distance"] == "500 mm"
     assert summary["Views"] == f"5 · {camera.width} × 6 px each · 3 shown"
     assert "Plate (H2)" not in summary and summary["Preset"] == "not recorded"
+
+
+def test_a_single_view_stereogram(tmp_path: Path) -> None:
+    geometry = PrinterGeometry(views=1, slit_width=4.0, magnification=1.5,
+                               viewing_distance=300.0, h2_width=10.0)
+    camera = Camera.stereogram(geometry, (4, 3, 10), (1.0, 1.0, 1.0))
+    path = make_frames(tmp_path / "s.zarr", views=1, height=3, width=camera.width,
+                       extra={"camera": camera_attrs(camera), "printer": geometry.to_dict()})
+    frames, views = open_source(path)
+    summary = dict(page_data(write_viewer(frames, views, tmp_path / "v",
+                                          progress=False))["summary"])
+    zone = math.degrees(2 * math.atan(6.0 / 600.0))  # one eyepoint, p = 6 mm wide
+    assert summary["View zone"] == f"{deg(zone)} · 6 mm wide"
+    assert summary["View angles"] == "0° (one view)"
 
 
 def test_viewer_reads_odd_attributes(tmp_path: Path) -> None:

@@ -109,9 +109,11 @@ class ViewZone:
     """eyepoint spacing in mm (stereogram) or angle step in degrees (uniform turntable)"""
 
 
-def view_zone(camera: Any, views: int) -> ViewZone | None:
+def view_zone(camera: Any, views: int, eyepoint_spacing: float | None = None
+              ) -> ViewZone | None:
     """The :class:`ViewZone` of ``camera`` (frame-store attributes), or None if they do
-    not describe ``views`` views of a known kind."""
+    not describe ``views`` views of a known kind. ``eyepoint_spacing`` (the printer's
+    ``p``) is needed only for a stereogram of one view, whose angles cannot give it."""
     if not isinstance(camera, dict):
         return None
     kind = camera.get("kind")
@@ -129,8 +131,10 @@ def view_zone(camera: Any, views: int) -> ViewZone | None:
     eyes = [distance * math.tan(math.radians(a)) for a in angles]
     if views > 1:
         p = (eyes[-1] - eyes[0]) / (views - 1)
+    elif eyepoint_spacing is not None:
+        p = eyepoint_spacing
     else:
-        return ViewZone(kind, views, first, last, 0.0, distance)
+        return None
     left, right = eyes[0] - p / 2.0, eyes[-1] + p / 2.0
     angle = math.degrees(math.atan(right / distance) - math.atan(left / distance))
     return ViewZone(kind, views, first, last, abs(angle), distance, width=abs(right - left),
@@ -220,14 +224,16 @@ def summary_rows(frames: FrameStore, views: list[int],
     if len(views) != n:
         text += f" · {len(views)} shown"
     rows.append(["Views", text])
-    zone = view_zone(attrs.get("camera"), n)
     printer = _printer(attrs)
+    zone = view_zone(attrs.get("camera"), n,
+                     printer.eyepoint_spacing if printer is not None else None)
     camera = attrs.get("camera") if isinstance(attrs.get("camera"), dict) else {}
     if zone is not None and zone.kind == "stereogram":
         assert zone.width is not None and zone.step is not None
         rows.append(["View zone", f"{_deg(zone.angle)} · {_mm(zone.width)} wide"])
         rows.append(["View angles", f"{_deg(zone.first, True)} … {_deg(zone.last, True)} · "
-                     f"eyepoints {_mm(zone.step)} apart"])
+                     f"eyepoints {_mm(zone.step)} apart" if zone.views > 1
+                     else f"{_deg(zone.first, True)} (one view)"])
     elif zone is not None:
         rows.append(["View zone", f"{_deg(zone.angle)} of rotation (turntable)"])
         angles = f"{_deg(zone.first, True)} … {_deg(zone.last, True)}"

@@ -10,7 +10,6 @@
   const img = document.getElementById("view");
   const slider = document.getElementById("view-slider");
   const label = document.getElementById("view-label");
-  const PANEL_MIN = 460;               // px the information panel keeps beside the image
   const WIDE = window.matchMedia("(min-width: 900px)");
   let current = -1;
 
@@ -68,10 +67,15 @@
     const gap = parseFloat(style.columnGap) || 0;
     const mainW = layoutEl.clientWidth;
     const top = layoutEl.getBoundingClientRect().top + window.scrollY;
-    const below = figure.offsetHeight - stage.offsetHeight + 24;
-    const capH = Math.max(160, window.innerHeight - top - below);
-    let w = WIDE.matches ? mainW - gap - PANEL_MIN : mainW;
-    w = Math.max(64, Math.floor(Math.min(w, capH * aspect)));
+    const panel = Math.min(460, Math.max(300, 0.36 * mainW));  // kept beside the image
+    let w = 0;
+    for (let pass = 0; pass < 2; pass++) {  // the caption's height depends on the width
+      const below = figure.offsetHeight - stage.offsetHeight + 24;
+      const capH = Math.max(160, window.innerHeight - top - below);
+      w = WIDE.matches ? mainW - gap - panel : mainW;
+      w = Math.max(64, Math.floor(Math.min(w, capH * aspect)));
+      figure.classList.toggle("narrow", w < 440);
+    }
     layoutEl.style.setProperty("--stage-w", w + "px");
     const shown = stage.getBoundingClientRect().width;
     img.dataset.scale = String(shown / data.width);
