@@ -170,7 +170,10 @@ def source_volume(frames: FrameStore) -> dict[str, Any] | None:
     recorded = record["path"]
     if "://" in recorded:  # object storage: never reached out to from a page writer
         return None
-    for candidate in dict.fromkeys([Path(recorded), frames.path.parent / Path(recorded).name]):
+    candidates = [Path(recorded)]
+    if isinstance(frames.path, Path):  # a local frame store: also the folder it is in
+        candidates.append(frames.path.parent / Path(recorded).name)
+    for candidate in dict.fromkeys(candidates):
         try:
             store = open_volume(candidate)
         except (HolostreamError, OSError, ValueError, KeyError):
