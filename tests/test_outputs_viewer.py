@@ -89,6 +89,7 @@ def test_summary_of_a_real_render(rendered: Path, tmp_path: Path) -> None:
     assert (n, w) == (9, 24)  # H2 120 mm over 5 mm rows
     d, p = PRINTER["viewing_distance"], PRINTER["slit_width"] * PRINTER["magnification"]
     assert data["title"] == "procedural CT head phantom (32, 40, 48)"
+    assert data["subtitle"] == "Holographic stereogram · 9 views"
     assert summary["Scan"] == "procedural CT head phantom (32, 40, 48)"
     assert summary["Volume"] == "48 × 40 × 32 voxels of 4.17 × 5 × 6.25 mm"
     assert summary["Preset"] == "ct-bone"  # the defaults are the CT bone preset's look
@@ -139,8 +140,10 @@ def test_turntable_summary(tmp_path: Path) -> None:
     path = make_frames(tmp_path / "t.zarr", views=5, height=6, width=camera.width,
                        extra={"camera": camera_attrs(camera)})
     frames, views = open_source(path)
-    summary = dict(page_data(write_viewer(frames, views[1:4], tmp_path / "v",
-                                          progress=False))["summary"])
+    data = page_data(write_viewer(frames, views[1:4], tmp_path / "v", progress=False))
+    summary = dict(data["summary"])
+    assert data["subtitle"] == "Turntable views · 5 views"
+    assert [e["angle"] for e in data["views"]] == [f"{MINUS}10°", "0°", "+10°"]
     assert summary["View zone"] == "40° of rotation (turntable)"
     assert summary["View angles"] == f"{MINUS}20° … +20° · 10° apart"
     assert summary["Viewing distance"] == "500 mm"

@@ -331,6 +331,14 @@ def provenance_sections(frames: FrameStore, post: PostParams,
     return sections
 
 
+def subtitle(frames: FrameStore) -> str:
+    """``Holographic stereogram · 100 views`` (or turntable views)."""
+    camera = frames.attrs.get("camera")
+    kind = camera.get("kind") if isinstance(camera, dict) else None
+    what = {"stereogram": "Holographic stereogram", "turntable": "Turntable views"}
+    return f"{what.get(kind, 'Views')} · {frames.views} views"
+
+
 def view_angles(frames: FrameStore) -> list[float] | None:
     """Each view's angle (degrees) from the camera attributes, if they hold one per view."""
     camera = frames.attrs.get("camera")
@@ -380,11 +388,8 @@ def write_viewer(frames: FrameStore, views: list[int], out: str | Path,
             entries.append(entry)
             bar.update()
         assert shown is not None
-        kind = (frames.attrs.get("camera") or {}).get("kind") \
-            if isinstance(frames.attrs.get("camera"), dict) else None
-        subtitle = {"stereogram": "Holographic stereogram", "turntable": "Turntable views"} \
-            .get(kind, "Views") + f" · {frames.views} views"
-        data = {"title": title, "subtitle": subtitle, "width": shown[1], "height": shown[0],
+        data = {"title": title, "subtitle": subtitle(frames), "width": shown[1],
+                "height": shown[0],
                 "views": entries, "summary": summary_rows(frames, views, scan),
                 "provenance": provenance_sections(frames, post, scan)}
         for asset in ASSETS:
