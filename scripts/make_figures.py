@@ -6,12 +6,15 @@
   opacity volume of the CT head (raw slices, 0.8 mm isotropic, ``--preset ct-bone``);
 - docs/ct-head-views.png: leftmost, centre and rightmost of 100 views of the same head
   turned to face the viewer (``--axes y,z,x``), ``ct-bone``, 260 columns;
-- docs/demo-views.png: the views ``holostream demo`` writes.
+- docs/demo-views.png: the views ``holostream demo`` writes;
+- docs/viewer-desktop.png, docs/viewer-phone.png: the demo's viewer page in Debian's
+  chromium (Playwright) at 1440 x 900 and at 390 x 844 (twice the pixels, as a phone).
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import subprocess
 import sys
 import tempfile
@@ -54,6 +57,29 @@ def mip_png(store: Path, out: Path) -> None:
     Image.fromarray((np.clip(img, 0, 1) * 255).astype(np.uint8)).save(out)
 
 
+def viewer_screenshots(index: Path, docs: Path) -> None:
+    """The viewer page at a desktop's and a phone's size, on its opening (centre) view."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path="/usr/bin/chromium",
+                                     args=["--headless", "--no-sandbox",
+                                           "--force-color-profile=srgb"])
+        for name, size, scale, phone in (("desktop", (1440, 900), 1, False),
+                                         ("phone", (390, 844), 2, True)):
+            context = browser.new_context(viewport={"width": size[0], "height": size[1]},
+                                          device_scale_factor=scale, is_mobile=phone,
+                                          has_touch=phone)
+            page = context.new_page()
+            page.goto(index.resolve().as_uri())
+            page.wait_for_selector("body[data-ready=yes]")
+            page.wait_for_function("document.getElementById('view').complete")
+            shot = Image.open(io.BytesIO(page.screenshot())).convert("RGB")
+            shot.save(docs / f"viewer-{name}.png", optimize=True)
+            context.close()
+        browser.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--work", type=Path, default=None)
@@ -74,6 +100,7 @@ def main() -> None:
     views_png(open_frames(work / "head-frames.zarr"), docs / "ct-head-views.png", scale=1)
     cli("demo", "--out", str(work / "demo"))
     (docs / "demo-views.png").write_bytes((work / "demo" / "views.png").read_bytes())
+    viewer_screenshots(work / "demo" / "viewer" / "index.html", docs)
     print(f"figures written to {docs} (work files in {work})")
 
 
