@@ -77,6 +77,7 @@ def test_viewer_folder(tmp_path: Path) -> None:
     shown = json.loads(data["provenance"][0]["text"])
     assert shown == {k: v for k, v in frames.attrs.items() if k not in BOOKKEEPING}
     assert shown["params"]["note"] == "</script><script>alert(1)</script>"  # as text
+    assert dict(data["summary"])["Views"] == "5 · 8 × 6 px each, shown at 16 × 12 px"
     post = json.loads(data["provenance"][-1]["text"])
     assert post["resize"] == [16, 12] and post["bits"] == 8
 

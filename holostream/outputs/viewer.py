@@ -210,10 +210,11 @@ def _scan_rows(attrs: dict[str, Any], scan: dict[str, Any] | None) -> list[list[
 
 # ---------------------------------------------------------------- the page's text
 
-def summary_rows(frames: FrameStore, views: list[int],
-                 scan: dict[str, Any] | None = None) -> list[list[str]]:
+def summary_rows(frames: FrameStore, views: list[int], scan: dict[str, Any] | None = None,
+                 shown: tuple[int, int] | None = None) -> list[list[str]]:
     """The short human summary: ``[[label, text], …]`` (scan, preset, views, view zone
-    and angles, viewing distance, plate, master), units always given."""
+    and angles, viewing distance, plate, master), units always given; ``shown`` is the
+    post-processed images' ``(height, width)`` when it differs from the frames'."""
     attrs = frames.attrs
     n, height, width = frames.shape
     rows = _scan_rows(attrs, scan)
@@ -224,6 +225,8 @@ def summary_rows(frames: FrameStore, views: list[int],
     else:
         rows.append(["Preset", "not recorded"])
     text = f"{n} · {width} × {height} px each"
+    if shown is not None and tuple(shown) != (height, width):
+        text += f", shown at {shown[1]} × {shown[0]} px"
     if len(views) != n:
         text += f" · {len(views)} shown"
     rows.append(["Views", text])
@@ -390,7 +393,7 @@ def write_viewer(frames: FrameStore, views: list[int], out: str | Path,
         assert shown is not None
         data = {"title": title, "subtitle": subtitle(frames), "width": shown[1],
                 "height": shown[0],
-                "views": entries, "summary": summary_rows(frames, views, scan),
+                "views": entries, "summary": summary_rows(frames, views, scan, shown),
                 "provenance": provenance_sections(frames, post, scan)}
         for asset in ASSETS:
             (tmp / asset).write_text(_template(asset), "utf-8")
