@@ -18,7 +18,13 @@ from holostream.errors import ParameterError
 from holostream.outputs.gif import GifWriter
 from holostream.outputs.images import check_suffix
 from holostream.outputs.output import OutputFile, manifest, write_manifest
-from holostream.outputs.postprocess import PostParams, background_of, quantise, render_view
+from holostream.outputs.postprocess import (
+    PostParams,
+    background_of,
+    output_size,
+    quantise,
+    render_view,
+)
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
 
@@ -69,10 +75,24 @@ def write_gif(frames: FrameStore, views: list[int], out: str | Path, post: PostP
     return out
 
 
+def even_padding(width: int, height: int, background: np.ndarray) -> dict[str, object]:
+    """What an MP4's sidecar records about its frame size: H.264 in ``yuv420p`` needs even
+    sides, so an odd ``width``/``height`` gets one column (right) or row (bottom) of
+    ``background``; ``frame_size`` is the video's, ``padding`` what was added (or ``None``)."""
+    frame = [width + width % 2, height + height % 2]
+    pad = None
+    if frame != [width, height]:
+        pad = {"right": width % 2, "bottom": height % 2,
+               "colour": [int(c) for c in np.asarray(background).reshape(-1)[:3]],
+               "reason": "H.264 yuv420p needs even frame sides"}
+    return {"frame_size": frame, "padding": pad}
+
+
 def write_mp4(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
               fps: float = 25.0, swing: bool = True, overwrite: bool = False,
               progress: bool = True) -> Path:
-    """An H.264 MP4 of the views (frames padded with background to even sizes)."""
+    """An H.264 MP4 of the views; an odd side is padded by one row or column of background,
+    recorded in the sidecar (:func:`even_padding`)."""
     fps = _check_fps(fps)
     try:
         import imageio.v2 as imageio
@@ -83,16 +103,17 @@ def write_mp4(frames: FrameStore, views: list[int], out: str | Path, post: PostP
     order = swing_order(views, swing)
     out = check_suffix(out, (".mp4",), "MP4")
     bg = quantise(np.asarray(background_of(frames, post)), 8)
+    h, w = output_size(post, *frames.shape[1:])
+    padding = even_padding(w, h, bg)
     with OutputFile(out, overwrite) as tmp, \
             Progress("mp4", len(order), "frames", enabled=progress) as bar:
         writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
                                     quality=8, macro_block_size=1, pixelformat="yuv420p",
                                     output_params=["-movflags", "+faststart"])
         try:
+            even = np.empty((h + h % 2, w + w % 2, 3), np.uint8)
+            even[...] = bg
             for _, image in _frames_8bit(frames, order, post):
-                h, w = image.shape[:2]
-                even = np.empty((h + h % 2, w + w % 2, 3), np.uint8)
-                even[...] = bg
                 even[:h, :w] = image
                 writer.append_data(even)
                 bar.update()
@@ -100,5 +121,5 @@ def write_mp4(frames: FrameStore, views: list[int], out: str | Path, post: PostP
             writer.close()
     write_manifest(out.with_name(out.name + ".json"),
                    manifest("mp4", frames, views=order, fps=fps, post=post.to_dict(),
-                            files=[out.name]))
+                            files=[out.name], image_size=[w, h], **padding))
     return out
