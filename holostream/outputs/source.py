@@ -8,21 +8,8 @@ import numpy as np
 
 from holostream.errors import ParameterError, StoreError
 from holostream.store.frames import FrameStore, partial_frames_path
+from holostream.store.frames import view_ranges as format_ranges
 from holostream.store.location import Location, locate
-
-
-def format_ranges(views: list[int], limit: int = 12) -> str:
-    """``[0, 1, 2, 5, 7, 8]`` → ``"0–2, 5, 7–8"`` (shortened past ``limit`` runs)."""
-    runs: list[tuple[int, int]] = []
-    for v in sorted(views):
-        if runs and v == runs[-1][1] + 1:
-            runs[-1] = (runs[-1][0], v)
-        else:
-            runs.append((v, v))
-    text = [f"{a}" if a == b else f"{a}–{b}" for a, b in runs[:limit]]
-    if len(runs) > limit:
-        text.append("…")
-    return ", ".join(text)
 
 
 def open_source(path: str | Path | Location, allow_partial: bool = False
@@ -47,15 +34,18 @@ def open_source(path: str | Path | Location, allow_partial: bool = False
             raise exc from None
     views = list(range(frames.views))
     if frames.complete:
+        frames.verify_complete(views)
         return frames, views
     missing = frames.missing_views()
     present = sorted(set(views) - set(missing))
+    if not present:
+        raise StoreError(f"incomplete frame store: none of its {frames.views} views is "
+                         "rendered yet; resume the render (run it again) to finish it", path)
     if not allow_partial:
         raise StoreError(f"incomplete frame store: {len(missing)} of {frames.views} views are "
                          f"missing ({format_ranges(missing)}); use --allow-partial to export "
                          f"the {len(present)} that exist", path)
-    if not present:
-        raise StoreError("incomplete frame store: no view is complete yet", path)
+    frames.verify_complete(present)
     return frames, present
 
 
@@ -63,7 +53,8 @@ def parse_views(text: str | None, available: list[int], total: int) -> list[int]
     """Select views: ``None``/``"all"``, ``"0,10,20"``, ``"0:100:10"`` (Python slices).
 
     Indices name store views (``0..total−1``; negative counts from the end); a slice keeps
-    only available views, a listed view that is not available is an error.
+    only available views, a listed view that is not available is an error. A view or a
+    slice end beyond the store is refused (a slice may end at ``total``, as in Python).
     """
     if text is None or str(text).strip().lower() in ("", "all"):
         return list(available)
@@ -76,6 +67,11 @@ def parse_views(text: str | None, available: list[int], total: int) -> list[int]
                 bits = [int(b) if b.strip() else None for b in part.split(":")]
                 if len(bits) > 3 or (len(bits) == 3 and bits[2] == 0):
                     raise ValueError
+                for end in bits[:2]:
+                    if end is not None and not -total <= end <= total:
+                        raise ParameterError(f"views {part}: {end} is outside "
+                                             f"-{total}..{total} (the store has views "
+                                             f"0..{total - 1})")
                 chosen += [v for v in range(total)[slice(*bits)] if v in have]
             else:
                 v = int(part)

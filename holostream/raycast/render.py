@@ -46,8 +46,14 @@ from holostream.raycast.planner import (
     settle_allocator,
 )
 from holostream.raycast.shading import Shading
-from holostream.store.frames import FrameStore, FrameWriter, mark_task_done, open_frames
-from holostream.store.location import Location, atomic_writer, locate, open_group
+from holostream.store.frames import (
+    FrameStore,
+    FrameWriter,
+    frame_arrays,
+    mark_task_done,
+    open_frames,
+)
+from holostream.store.location import Location, atomic_writer, locate
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
@@ -323,8 +329,7 @@ def _write(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: 
     128 × 1024 written at once held ~20 MiB of buffers, one view ~1 MiB; but one call per
     view of a short band costs ~3 ms a view."""
     color, coverage = state
-    group = open_group(frames, mode="r+")
-    c_arr, a_arr = group["color"], group["coverage"]
+    c_arr, a_arr = frame_arrays(frames)  # every chunk written, none left to the fill value
     n = max(1, WRITE_BYTES // max(coverage[0].nbytes * 4, 1))
     for i in range(0, v1 - v0, n):
         e = min(i + n, v1 - v0)

@@ -10,15 +10,23 @@ so an interrupted render can be found and resumed); it is renamed into place onl
 when every task is done. On an object store (where a rename copies every object) the
 partial store is the final place itself, marked ``complete: false`` until the render
 finishes: readers refuse it as incomplete, and the same command resumes it.
+
+Every chunk is written, even one equal to the fill value (zarr's ``write_empty_chunks``
+array config, off by default, is turned on by :func:`frame_arrays` and the writer), so a
+finished view is provably present: all its chunks exist. :meth:`FrameStore.missing_chunks`
+lists the views whose chunks do not, :meth:`FrameStore.verify_complete` refuses them, and
+:meth:`FrameWriter.publish` checks and records the chunk count before a store is complete.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zarr
+from zarr.core.sync import sync
 
 from holostream import __version__
 from holostream.errors import StoreError
@@ -34,6 +42,63 @@ from holostream.store.volume import (
 
 KIND = "frames"
 DONE_DIR = "_done"
+ARRAYS = ("color", "coverage")
+WRITE_EVERY_CHUNK = {"write_empty_chunks": True}
+"""zarr array config of every frame-store writer: no chunk is left to the fill value."""
+
+
+def frame_arrays(folder: str | Path | Location, mode: str = "r+") -> tuple[Any, Any]:
+    """``(color, coverage)`` of the (partial) frame store at ``folder``, opened so that
+    writes store every chunk (:data:`WRITE_EVERY_CHUNK`)."""
+    group = open_group(locate(folder), mode=mode)
+    return tuple(group[name].with_config(WRITE_EVERY_CHUNK)  # type: ignore[return-value]
+                 for name in ARRAYS)
+
+
+def view_ranges(views: Iterable[int], limit: int = 12) -> str:
+    """``[0, 1, 2, 5, 7, 8]`` → ``"0–2, 5, 7–8"`` (shortened past ``limit`` runs)."""
+    runs: list[tuple[int, int]] = []
+    for v in sorted(views):
+        if runs and v == runs[-1][1] + 1:
+            runs[-1] = (runs[-1][0], v)
+        else:
+            runs.append((v, v))
+    text = [f"{a}" if a == b else f"{a}–{b}" for a, b in runs[:limit]]
+    if len(runs) > limit:
+        text.append("…")
+    return ", ".join(text)
+
+
+def _stored_keys(array: Any) -> set[str]:
+    """Keys (relative to the array) of the chunks of ``array`` that exist in its store."""
+    prefix = array.store_path.path.rstrip("/") + "/"
+
+    async def listing() -> list[str]:
+        return [k async for k in array.store_path.store.list_prefix(prefix)]
+
+    return {k[len(prefix):] for k in sync(listing())}
+
+
+def missing_chunks(color: Any, coverage: Any, views: Iterable[int]) -> dict[int, int]:
+    """``{view: chunks absent}`` over ``views`` for the frame arrays (both counted; every
+    view has ``H / band`` chunks in each array)."""
+    missing: dict[int, int] = {}
+    for array in (color, coverage):
+        have = _stored_keys(array)
+        bands = array.cdata_shape[1]
+        for v in views:
+            rest = (0,) * (array.ndim - 2)
+            absent = sum(array.metadata.encode_chunk_key((v, b, *rest)) not in have
+                         for b in range(bands))
+            if absent:
+                missing[v] = missing.get(v, 0) + absent
+    return dict(sorted(missing.items()))
+
+
+def damaged_message(missing: dict[int, int], total: int) -> str:
+    """One line naming the views of ``missing`` (from :func:`missing_chunks`)."""
+    return (f"damaged frame store: views {view_ranges(missing)} ({len(missing)} of {total}) "
+            f"have missing chunks ({sum(missing.values())} chunks); render them again")
 
 
 def mark_task_done(folder: str | Path | Location, name: str) -> None:
@@ -101,8 +166,8 @@ class FrameWriter:
             self.group.create_array("coverage", shape=(v, h, w), chunks=(1, self.band, w),
                                     dtype="float32", compressors=blosc(compressor, 4),
                                     fill_value=0.0, dimension_names=("view", "y", "x"))
-        self.color = self.group["color"]
-        self.coverage = self.group["coverage"]
+        self.color = self.group["color"].with_config(WRITE_EVERY_CHUNK)
+        self.coverage = self.group["coverage"].with_config(WRITE_EVERY_CHUNK)
 
     @property
     def done(self) -> set[str]:
@@ -124,8 +189,15 @@ class FrameWriter:
             mark_task_done(self.tmp, name)
 
     def publish(self, extra: dict[str, Any] | None = None) -> FrameStore:
-        """Mark the store complete and move it into place."""
+        """Check that every chunk was written, record the count, mark the store complete
+        and move it into place (a store with missing chunks is refused, naming its views)."""
+        missing = missing_chunks(self.color, self.coverage, range(self.shape[0]))
+        if missing:
+            raise StoreError(damaged_message(missing, self.shape[0]), self.tmp)
+        chunks = {name: int(np.prod(a.cdata_shape)) for name, a in
+                  (("color", self.color), ("coverage", self.coverage))}
         self.group.attrs.update({**(extra or {}), "done": sorted(self.done),
+                                 "chunks_written": chunks,
                                  "holostream": _marker(KIND, True)})
         rmtree(self.tmp / DONE_DIR)
         rmtree(self.tmp / "_checkpoints")
@@ -192,6 +264,22 @@ class FrameStore:
                 rows[task["v0"]:task["v1"], task["y0"]:task["y1"]] = True
         covered = rows.all(axis=1)
         return [int(v) for v in np.flatnonzero(~covered)]
+
+    def missing_chunks(self, views: Iterable[int] | None = None) -> dict[int, int]:
+        """``{view: chunks absent}`` among ``views`` (default: every finished view, i.e. all
+        but :meth:`missing_views`); empty for an intact store."""
+        if views is None:
+            unfinished = set(self.missing_views())
+            views = [v for v in range(self.views) if v not in unfinished]
+        return missing_chunks(self.color, self.coverage, views)
+
+    def verify_complete(self, views: Iterable[int] | None = None) -> None:
+        """Refuse (:class:`StoreError`, one line naming the views) a store whose finished
+        views — or ``views`` — lack chunks: deleted or lost files, never rendered fill.
+        Exports, the viewer and exposure call this before reading a view."""
+        missing = self.missing_chunks(views)
+        if missing:
+            raise StoreError(damaged_message(missing, self.views), self.path)
 
     def flatten(self, v: int, background: tuple[float, float, float] | None = None
                 ) -> np.ndarray:
