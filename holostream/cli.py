@@ -10,12 +10,13 @@ import argparse
 import dataclasses
 import json
 import logging
+import re
 import signal
 import sys
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from holostream import __version__
 from holostream.errors import HolostreamError, ParameterError
@@ -486,15 +487,46 @@ COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_outputs, _add_hardware]
 
 
+class UsageError(ParameterError):
+    """A command line argparse cannot parse; :func:`main` prints it as one line (argparse
+    would print the whole usage first)."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        self.prog, self.message = prog, message
+        super().__init__(f"{prog}: {message}")
+
+    def line(self, argv: Sequence[str]) -> str:
+        """The one-line message; an option whose value starts with ``-`` (``--resize
+        -5x10``: argparse takes ``-5x10`` for an option) is told to use ``=``."""
+        text = self.message
+        m = re.match(r"argument (\S+): expected one argument", text)
+        if m:
+            for name in m.group(1).split("/"):
+                if name in argv:
+                    i = list(argv).index(name)
+                    if i + 1 < len(argv) and argv[i + 1].startswith("-"):
+                        text += (f" (a value that starts with '-' must be joined with '=': "
+                                 f"{name}={argv[i + 1]})")
+                        break
+        return f"{self.prog}: error: {text}; see {self.prog} --help"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (raised as :class:`UsageError`)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(self.prog, message)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="holostream", description="Medical scans to holographic stereogram views.")
     parser.add_argument("--version", action="version", version=f"holostream {__version__}")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     # -q / -v also after the command ("holostream render ... -q")
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS)
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)
     add_parser = sub.add_parser
@@ -515,7 +547,12 @@ def _terminate(signum: int, frame: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(exc.line(argv), file=sys.stderr)
+        return exc.exit_code
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet
                         else logging.INFO, format="%(message)s", stream=sys.stderr)
     for noisy in ("distributed", "bokeh", "tornado", "asyncio", "botocore", "aiobotocore",

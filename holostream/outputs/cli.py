@@ -136,13 +136,15 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 @_terminable
 def cmd_export(args: argparse.Namespace) -> int:
     from holostream.outputs.export import export
+    from holostream.outputs.hogel import memory_from_mib
 
     post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8)
     written = export(args.frames, args.format, args.output, post, views=args.views,
                      allow_partial=args.allow_partial, overwrite=args.overwrite,
                      progress=_progress(args), fps=args.fps, swing=not args.no_swing,
                      columns=args.columns, rows=args.rows, tile_width=args.tile_width,
-                     image_format=args.image_format, memory=int(args.memory * 2**20))
+                     image_format=args.image_format,
+                     memory=memory_from_mib(args.memory))
     return _done(args, f"{args.format} written to {written}")
 
 

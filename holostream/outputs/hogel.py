@@ -24,6 +24,7 @@ as the output, is deleted when done.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -53,6 +54,19 @@ def hogel_name(u: int, suffix: str) -> str:
 def views_per_block(height: int, width: int, itemsize: int, memory: int) -> int:
     """How many rendered views of ``height × width × 3`` fit in ``memory`` bytes (≥ 1)."""
     return int(max(1, memory // (height * width * 3 * itemsize)))
+
+
+def memory_from_mib(mib: float) -> int:
+    """``--memory`` (MiB, a positive number) as bytes for :func:`write_hogels`."""
+    try:
+        value = float(mib)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        shown = f"{value:g}" if math.isfinite(value) or math.isinf(value) else repr(mib)
+        raise ParameterError(f"hogel memory (--memory) must be a positive number of MiB, "
+                             f"not {shown}")
+    return max(1, int(value * 2**20))
 
 
 def write_hogels(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,

@@ -51,6 +51,10 @@ def check_new(path: Path, overwrite: bool, folder: bool) -> None:
             raise StoreError("output exists and is a folder; refusing to replace it", path)
     parent = path.absolute().parent
     if not parent.is_dir():
+        existing = next(p for p in (parent, *parent.parents) if p.exists())
+        if not existing.is_dir():
+            raise StoreError("is a file, not a folder: the output cannot go inside it",
+                             existing)
         raise StoreError("output folder does not exist", parent)
     if not os.access(parent, os.W_OK):
         raise StoreError("output folder is not writable", parent)
