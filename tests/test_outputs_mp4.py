@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 from test_outputs_common import make_frames
 
-from holostream.outputs import export
+from holostream.outputs import PostParams, export
+from holostream.outputs.postprocess import background_pixel
+from holostream.store.frames import FrameStore
 
 pytestmark = pytest.mark.skipif(importlib.util.find_spec("imageio_ffmpeg") is None,
                                 reason="imageio-ffmpeg is not installed (MP4 is optional)")
@@ -36,4 +38,5 @@ def test_mp4_sidecar_records_the_padding(tmp_path: Path, height: int, width: int
         assert record["padding"] is None
     else:
         assert {k: record["padding"][k] for k in pad} == pad
-        assert len(record["padding"]["colour"]) == 3
+        frames = FrameStore(store)  # the padding is the background as the images show it
+        assert record["padding"]["colour"] == background_pixel(frames, PostParams()).tolist()

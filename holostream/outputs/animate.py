@@ -18,13 +18,7 @@ from holostream.errors import ParameterError
 from holostream.outputs.gif import GifWriter
 from holostream.outputs.images import check_suffix
 from holostream.outputs.output import OutputFile, manifest, write_manifest
-from holostream.outputs.postprocess import (
-    PostParams,
-    background_of,
-    output_size,
-    quantise,
-    render_view,
-)
+from holostream.outputs.postprocess import PostParams, background_pixel, output_size, render_view
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
 
@@ -102,7 +96,7 @@ def write_mp4(frames: FrameStore, views: list[int], out: str | Path, post: PostP
                              "(pip install imageio imageio-ffmpeg); GIF needs neither") from None
     order = swing_order(views, swing)
     out = check_suffix(out, (".mp4",), "MP4")
-    bg = quantise(np.asarray(background_of(frames, post)), 8)
+    bg = background_pixel(frames, dataclasses.replace(post, bits=8))
     h, w = output_size(post, *frames.shape[1:])
     padding = even_padding(w, h, bg)
     with OutputFile(out, overwrite) as tmp, \

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -112,6 +113,7 @@ def _add_frames_command(sub: argparse._SubParsersAction, name: str,
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
     from holostream.outputs.export import FORMATS
+    from holostream.outputs.quilt import DISPLAYS
 
     p = _add_frames_command(sub, "export", cmd_export,
                             help="write views as images, separations, previews, a quilt, "
@@ -126,6 +128,8 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
                    help="gif/mp4: play 0…V−1 only, not back again")
     f.add_argument("--columns", type=int, help="quilt/sheet columns")
     f.add_argument("--rows", type=int, help="quilt rows")
+    f.add_argument("--display", choices=list(DISPLAYS),
+                   help="quilt: that Looking Glass display's preset quilt (layout and size)")
     f.add_argument("--tile-width", type=int, help="sheet thumbnail width")
     f.add_argument("--image-format", choices=["png", "tiff"], default="png",
                    help="separations/hogel file type")
@@ -137,6 +141,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     from holostream.outputs.export import export
     from holostream.outputs.hogel import memory_from_mib
+    from holostream.outputs.quilt import quilt_summary
 
     post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8)
     written = export(args.frames, args.format, args.output, post, views=args.views,
@@ -144,7 +149,10 @@ def cmd_export(args: argparse.Namespace) -> int:
                      progress=_progress(args), fps=args.fps, swing=not args.no_swing,
                      columns=args.columns, rows=args.rows, tile_width=args.tile_width,
                      image_format=args.image_format,
-                     memory=memory_from_mib(args.memory))
+                     memory=memory_from_mib(args.memory), display=args.display)
+    if args.format == "quilt":
+        record = json.loads(written.with_name(written.name + ".json").read_text())
+        return _done(args, f"{quilt_summary(record)}; written to {written}")
     return _done(args, f"{args.format} written to {written}")
 
 

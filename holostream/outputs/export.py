@@ -6,7 +6,7 @@
 | ``tiff`` | folder of 16-bit (``bits=16``, the default here) or 8-bit RGB ``view_NNNN.tif`` |
 | ``separations`` | folder of ``red/``, ``green/``, ``blue/`` grey sequences (PNG or TIFF) |
 | ``gif`` / ``mp4`` | an animated preview swinging 0 … V−1 … 1 |
-| ``quilt`` | one Looking Glass quilt image, ``…_qs{c}x{r}a{aspect}.png`` |
+| ``quilt`` | one Looking Glass quilt image, ``…_qs{c}x{r}a{aspect}.png`` (``display``: a preset) |
 | ``hogel`` | folder of hogel-column images (:mod:`holostream.outputs.hogel`) |
 | ``sheet`` | one contact sheet PNG of selected views |
 """
@@ -35,13 +35,16 @@ def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams 
            progress: bool = True, fps: float = 25.0, swing: bool = True,
            columns: int | None = None, rows: int | None = None,
            tile_width: int | None = None, image_format: str = "png",
-           memory: int = DEFAULT_MEMORY) -> Path:
+           memory: int = DEFAULT_MEMORY, display: str | None = None) -> Path:
     """Export frame store ``frames_path`` as ``fmt`` to ``out``; returns what was written.
 
     ``views`` selects store views (``"0:100:10"``, ``"3,7"``; all by default, 12 evenly
     spread for ``sheet``). ``post`` defaults to :class:`PostParams` (16 bits for
-    ``tiff``).
+    ``tiff``). ``display`` picks a Looking Glass preset for ``quilt``
+    (:data:`~holostream.outputs.quilt.DISPLAYS`).
     """
+    if display is not None and fmt != "quilt":
+        raise ParameterError("--display applies to --format quilt only")
     if fmt not in FORMATS:
         raise ParameterError(f"unknown export format {fmt!r}; choose from {', '.join(FORMATS)}")
     if post is None:
@@ -61,7 +64,8 @@ def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams 
     if fmt == "mp4":
         return write_mp4(frames, chosen, out, post, fps=fps, swing=swing, **common)
     if fmt == "quilt":
-        return write_quilt(frames, chosen, out, post, columns, rows, **common)
+        return write_quilt(frames, chosen, out, post, columns, rows, display=display,
+                           **common)
     if fmt == "hogel":
         return write_hogels(frames, chosen, out, post, image_format, memory, **common)
     if views is None:

@@ -351,6 +351,13 @@ def display_view(frames: FrameStore, view: int, post: PostParams) -> np.ndarray:
     return finish(frames.flatten(view, bg), post, bg)
 
 
+def background_pixel(frames: FrameStore, post: PostParams) -> np.ndarray:
+    """The output value (3,) of the background (after tone and gamma, quantised): what
+    padding added beside a finished image (a quilt's spare pixels, an MP4's even row)."""
+    bg = np.asarray(background_of(frames, post), np.float32).reshape(1, 1, 3)
+    return quantise(tone_map(bg, post), post.bits)[0, 0]
+
+
 def render_view(frames: FrameStore, view: int, post: PostParams) -> np.ndarray:
     """View ``view`` as an output image: (H', W', 3) ``uint8`` or ``uint16``."""
     return quantise(display_view(frames, view, post), post.bits)

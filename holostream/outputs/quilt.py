@@ -1,22 +1,42 @@
 """Looking Glass quilts: the views tiled in one image for light-field displays.
 
-Convention (Looking Glass Factory, "Quilts"): ``columns × rows`` tiles; tile ``i`` (view
-``i`` of the quilt) sits in column ``i mod columns`` and row ``i div columns`` counted
-**from the bottom**, so view 0 (the leftmost eyepoint) is the bottom-left tile and the
-last view the top-right one. The file name ends ``_qs{columns}x{rows}a{aspect}`` before
-the suffix (e.g. ``heart_qs8x6a0.75.png``), ``aspect`` being one tile's width / height;
-Looking Glass tools read the layout from it.
+Convention (Looking Glass Factory, "What is a quilt?",
+https://lookingglassfactory.com/tutorial/what-is-a-quilt): ``columns × rows`` tiles;
+tile ``i`` (view ``i`` of the quilt) sits in column ``i mod columns`` and row
+``i div columns`` counted **from the bottom**, so view 0 (the leftmost eyepoint) is the
+bottom-left tile and the last view the top-right one. The file name ends
+``_qs{columns}x{rows}a{aspect}`` before the suffix (e.g. ``heart_qs8x6a0.75.png``),
+``aspect`` being the width / height of a view; Looking Glass Studio reads the layout
+from it.
 
-A store with more views than tiles contributes ``columns × rows`` views spread evenly
-over the view zone (first and last included); fewer views than tiles is refused. The
-quilt is built one view at a time into the output image.
+Which views: without a layout, a grid that holds every view (``columns × rows`` equal to
+the number of views, as square as it divides; 48 or more views take Looking Glass
+Portrait's 8 × 6). A grid with fewer tiles than views takes views spread evenly over the
+view zone (first and last included); fewer views than tiles is refused. The views taken
+and those left out are recorded in the sidecar and said by the CLI
+(:func:`quilt_summary`).
+
+Display presets (:data:`DISPLAYS`, the same page's "Quilt Settings by Device"):
+``display="portrait"`` makes Looking Glass Portrait's 3360 × 3360 quilt of 8 × 6 tiles of
+420 × 560 (aspect 0.75); ``"16in"`` and ``"32in"`` the 16" and 32" displays' 5 × 9 quilts
+of 4096² and 8192² at 16 : 9 (the name's aspect is the display's). Each view is padded
+with background to the display's aspect and resized to the tile (the quilt divided by
+the layout: 819 × 455 for 16", a 1.2 % horizontal stretch of 16 : 9); tiles are anchored
+bottom-left, so a quilt side the tiles do not divide exactly keeps its leftover pixels
+(background) on the right and top. Newer displays report their own preset in Looking
+Glass Bridge; give its layout with ``columns``/``rows`` and the tile with ``--resize``.
+
+The quilt is built one view at a time into the output image.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,16 +46,42 @@ from holostream.outputs.output import OutputFile, manifest, write_manifest
 from holostream.outputs.postprocess import (
     MAX_SIDE,
     PostParams,
+    background_pixel,
     check_area,
     output_size,
     render_view,
 )
 from holostream.outputs.source import evenly
 from holostream.progress import Progress
-from holostream.store.frames import FrameStore
+from holostream.store.frames import FrameStore, view_ranges
 
 PORTRAIT = (8, 6)
 """Looking Glass Portrait's quilt layout (columns, rows)."""
+
+
+@dataclass(frozen=True)
+class QuiltPreset:
+    """A display's quilt: layout, whole-quilt size in pixels and view aspect (W / H)."""
+
+    name: str
+    columns: int
+    rows: int
+    width: int
+    height: int
+    aspect: float
+
+    @property
+    def tile(self) -> tuple[int, int]:
+        """``(width, height)`` of one tile: the quilt divided by the layout, rounded down."""
+        return self.width // self.columns, self.height // self.rows
+
+
+DISPLAYS = {
+    "portrait": QuiltPreset("Looking Glass Portrait", 8, 6, 3360, 3360, 0.75),
+    "16in": QuiltPreset('Looking Glass 16"', 5, 9, 4096, 4096, 16 / 9),
+    "32in": QuiltPreset('Looking Glass 32"', 5, 9, 8192, 8192, 16 / 9),
+}
+"""Quilt settings by device, from Looking Glass Factory's "What is a quilt?" page."""
 _SUFFIX = re.compile(r"_qs(\d+)x(\d+)(?:a([0-9]*\.?[0-9]+))?$", re.IGNORECASE)
 
 
@@ -61,56 +107,113 @@ def parse_quilt_name(path: str | Path) -> tuple[int, int, float | None] | None:
 
 
 def default_layout(n: int) -> tuple[int, int]:
-    """8 × 6 (Looking Glass Portrait) with 48 views or more; else a near-square grid,
-    ``rows = ⌊√n⌋`` and ``columns = ⌊n / rows⌋``."""
+    """8 × 6 (Looking Glass Portrait) with 48 views or more; else a grid that holds all
+    ``n`` views exactly: ``rows`` the largest divisor of ``n`` up to ``√n``, ``columns =
+    n / rows`` (10 views → 5 × 2, 12 → 4 × 3)."""
     if n >= PORTRAIT[0] * PORTRAIT[1]:
         return PORTRAIT
-    rows = max(1, math.isqrt(n))
-    return max(1, n // rows), rows
+    n = max(1, n)
+    rows = max(r for r in range(1, math.isqrt(n) + 1) if n % r == 0)
+    return n // rows, rows
 
 
-def tile_origin(i: int, columns: int, rows: int, tile_h: int, tile_w: int) -> tuple[int, int]:
-    """``(y, x)`` of tile ``i``'s top-left pixel: view 0 bottom-left, rows upward."""
-    return (rows - 1 - i // columns) * tile_h, (i % columns) * tile_w
+def tile_origin(i: int, columns: int, rows: int, tile_h: int, tile_w: int,
+                canvas_h: int | None = None) -> tuple[int, int]:
+    """``(y, x)`` of tile ``i``'s top-left pixel: view 0 bottom-left, rows upward (from the
+    bottom of a canvas ``canvas_h`` high, default ``rows × tile_h``)."""
+    bottom = rows * tile_h if canvas_h is None else canvas_h
+    return bottom - (i // columns + 1) * tile_h, (i % columns) * tile_w
+
+
+def _display(name: str | None) -> QuiltPreset | None:
+    if name is None:
+        return None
+    if name not in DISPLAYS:
+        raise ParameterError(f"unknown display {name!r}; choose from {', '.join(DISPLAYS)}")
+    return DISPLAYS[name]
+
+
+def quilt_summary(record: dict[str, Any]) -> str:
+    """One line from a quilt's sidecar: the layout, the views taken and left out, and
+    whether its size is a display's preset."""
+    views, left = record["views"], record.get("views_left_out", [])
+    total = len(views) + len(left)
+    taken = f"all {total} views" if not left else \
+        f"{len(views)} of the {total} views (left out: {view_ranges(left)})"
+    width, height = record["size"]
+    preset = record.get("display")
+    where = (f"{preset}'s {width}x{height} preset" if preset else
+             f"{width}x{height}, not a display's preset size (--display "
+             f"{'|'.join(DISPLAYS)} makes one)")
+    return f"quilt {record['columns']}x{record['rows']} of {taken}; {where}"
 
 
 def write_quilt(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
                 columns: int | None = None, rows: int | None = None,
-                overwrite: bool = False, progress: bool = True) -> Path:
-    """Write the quilt image; returns its path (``out`` with the ``_qs…`` suffix)."""
+                overwrite: bool = False, progress: bool = True,
+                display: str | None = None) -> Path:
+    """Write the quilt image; returns its path (``out`` with the ``_qs…`` suffix).
+
+    ``display`` (a key of :data:`DISPLAYS`) makes that display's preset quilt: its layout
+    (unless ``columns``/``rows`` are given) and its size, each view fitted to a tile.
+    """
+    preset = _display(display)
     if (columns is None) != (rows is None):
         raise ParameterError("give both --columns and --rows, or neither")
-    if columns is None or rows is None:
+    if preset is not None:
+        if columns is not None:
+            raise ParameterError(f"--display {display} sets the layout "
+                                 f"({preset.columns}x{preset.rows}); drop --columns and --rows "
+                                 "(or drop --display)")
+        if len(views) < preset.columns * preset.rows:
+            raise ParameterError(f"{preset.name}'s {preset.columns}x{preset.rows} quilt needs "
+                                 f"{preset.columns * preset.rows} views; only {len(views)} are "
+                                 "available: render that many, or drop --display for a quilt "
+                                 "of these")
+        columns, rows = preset.columns, preset.rows
+    elif columns is None or rows is None:
         columns, rows = default_layout(len(views))
     for name, n in (("columns", columns), ("rows", rows)):
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
             raise ParameterError(f"quilt {name} must be a whole number in 1..64, not {n!r}")
     tiles = columns * rows
     if tiles > len(views):
-        raise ParameterError(f"a {columns}x{rows} quilt needs {tiles} views; "
-                             f"only {len(views)} are available")
+        fit = default_layout(len(views)) if len(views) < 48 else None
+        hint = f"; --columns {fit[0]} --rows {fit[1]} holds them all" if fit else ""
+        raise ParameterError(f"a {columns}x{rows} quilt needs {tiles} views; only "
+                             f"{len(views)} are available{hint}")
     chosen = evenly(views, tiles)
     _, h, w = frames.shape
+    if preset is not None:
+        if post.resize is not None or post.pad_size is not None or post.pad_aspect is not None:
+            raise ParameterError(f"--display {display} sets the tile size; drop --resize, "
+                                 "--pad and --pad-aspect (or drop --display)")
+        post = dataclasses.replace(post, pad_aspect=preset.aspect, resize=preset.tile)
     th, tw = output_size(post, h, w)
-    if th * rows > MAX_SIDE or tw * columns > MAX_SIDE:
-        raise ParameterError(f"the quilt would be {tw * columns}x{th * rows} pixels "
+    qw, qh = (preset.width, preset.height) if preset else (tw * columns, th * rows)
+    if qh > MAX_SIDE or qw > MAX_SIDE:
+        raise ParameterError(f"the quilt would be {qw}x{qh} pixels "
                              f"(over {MAX_SIDE}); resize the tiles (--resize)")
-    check_area(tw * columns, th * rows, f"the quilt ({tw * columns}x{th * rows})")
+    check_area(qw, qh, f"the quilt ({qw}x{qh})")
     out = check_suffix(out, (".png", ".tif", ".tiff"), "quilt")
     if out.suffix.lower() == ".png" and post.bits == 16:
         raise ParameterError("a 16-bit quilt needs a .tif output (or --bits 8)")
-    path = quilt_name(out, columns, rows, tw / th)
+    aspect = preset.aspect if preset else tw / th
+    path = quilt_name(out, columns, rows, aspect)
     target = OutputFile(path, overwrite)
-    canvas = np.zeros((th * rows, tw * columns, 3), post.dtype)
+    canvas = np.empty((qh, qw, 3), post.dtype)
+    canvas[...] = background_pixel(frames, post)
     with Progress("quilt", tiles, "views", enabled=progress) as bar:
         for i, v in enumerate(chosen):
-            y, x = tile_origin(i, columns, rows, th, tw)
+            y, x = tile_origin(i, columns, rows, th, tw, qh)
             canvas[y:y + th, x:x + tw] = render_view(frames, v, post)
             bar.update()
     with target as tmp:
         write_image(tmp, canvas)
+    left_out = [v for v in views if v not in set(chosen)]
     write_manifest(path.with_name(path.name + ".json"),
-                   manifest("quilt", frames, views=chosen, columns=columns, rows=rows,
-                            tile=[tw, th], aspect=tw / th, post=post.to_dict(),
-                            files=[path.name]))
+                   manifest("quilt", frames, views=chosen, views_left_out=left_out,
+                            columns=columns, rows=rows, tile=[tw, th], size=[qw, qh],
+                            aspect=aspect, display=preset.name if preset else None,
+                            post=post.to_dict(), files=[path.name]))
     return path
