@@ -42,18 +42,21 @@ def test_render_writes_every_chunk_of_an_empty_scene(tmp_path: Path) -> None:
     for name in ("color", "coverage"):
         assert len(chunk_files(frames.path, name)) == v * bands
         assert frames.attrs["chunks_written"][name] == v * bands
+    assert frames.attrs["chunks_written"]["views_missing"] == []
     assert frames.missing_chunks() == {}
     frames.verify_complete()
 
 
-def test_publish_refuses_views_whose_chunks_were_never_written(tmp_path: Path) -> None:
+def test_publish_records_views_whose_chunks_were_never_written(tmp_path: Path) -> None:
     writer = FrameWriter(tmp_path / "f.zarr", 4, H, W, BAND, attrs={"render_key": "k"})
-    for v in (0, 1, 3):  # view 2 is recorded nowhere: its chunks do not exist
+    for v in (0, 1, 3):  # view 2 is written nowhere: its chunks do not exist
         writer.write(slice(v, v + 1), slice(0, H), np.zeros((1, H, W, 3), np.float32),
                      np.zeros((1, H, W), np.float32))
+    frames = writer.publish()
+    assert frames.attrs["chunks_written"] == {"color": 9, "coverage": 9, "per_array": 12,
+                                              "views_missing": [2]}
     with pytest.raises(StoreError, match=r"views 2 \(1 of 4\) have missing chunks"):
-        writer.publish()
-    assert not (tmp_path / "f.zarr").exists()
+        frames.verify_complete()
 
 
 @pytest.fixture

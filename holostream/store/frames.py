@@ -15,11 +15,12 @@ Every chunk is written, even one equal to the fill value (zarr's ``write_empty_c
 array config, off by default, is turned on by :func:`frame_arrays` and the writer), so a
 finished view is provably present: all its chunks exist. :meth:`FrameStore.missing_chunks`
 lists the views whose chunks do not, :meth:`FrameStore.verify_complete` refuses them, and
-:meth:`FrameWriter.publish` checks and records the chunk count before a store is complete.
+:meth:`FrameWriter.publish` records the chunks it finds (``chunks_written``).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,8 @@ from holostream.store.volume import (
     interrupted,
     publish,
 )
+
+log = logging.getLogger("holostream")
 
 KIND = "frames"
 DONE_DIR = "_done"
@@ -82,23 +85,27 @@ def _stored_keys(array: Any) -> set[str]:
 def missing_chunks(color: Any, coverage: Any, views: Iterable[int]) -> dict[int, int]:
     """``{view: chunks absent}`` over ``views`` for the frame arrays (both counted; every
     view has ``H / band`` chunks in each array)."""
+    views = list(views)
     missing: dict[int, int] = {}
     for array in (color, coverage):
-        have = _stored_keys(array)
-        bands = array.cdata_shape[1]
-        for v in views:
-            rest = (0,) * (array.ndim - 2)
-            absent = sum(array.metadata.encode_chunk_key((v, b, *rest)) not in have
-                         for b in range(bands))
-            if absent:
-                missing[v] = missing.get(v, 0) + absent
+        for v, n in _absent(array, views).items():
+            missing[v] = missing.get(v, 0) + n
     return dict(sorted(missing.items()))
+
+
+def _absent(array: Any, views: list[int]) -> dict[int, int]:
+    """``{view: chunks of array absent}`` over ``views`` (one listing of the store)."""
+    have = _stored_keys(array)
+    rest = (0,) * (array.ndim - 2)
+    absent = {v: sum(array.metadata.encode_chunk_key((v, b, *rest)) not in have
+                     for b in range(array.cdata_shape[1])) for v in views}
+    return {v: n for v, n in absent.items() if n}
 
 
 def damaged_message(missing: dict[int, int], total: int) -> str:
     """One line naming the views of ``missing`` (from :func:`missing_chunks`)."""
     return (f"damaged frame store: views {view_ranges(missing)} ({len(missing)} of {total}) "
-            f"have missing chunks ({sum(missing.values())} chunks); render them again")
+            f"have missing chunks ({sum(missing.values())} chunks); render the store again")
 
 
 def mark_task_done(folder: str | Path | Location, name: str) -> None:
@@ -189,13 +196,22 @@ class FrameWriter:
             mark_task_done(self.tmp, name)
 
     def publish(self, extra: dict[str, Any] | None = None) -> FrameStore:
-        """Check that every chunk was written, record the count, mark the store complete
-        and move it into place (a store with missing chunks is refused, naming its views)."""
-        missing = missing_chunks(self.color, self.coverage, range(self.shape[0]))
-        if missing:
-            raise StoreError(damaged_message(missing, self.shape[0]), self.tmp)
-        chunks = {name: int(np.prod(a.cdata_shape)) for name, a in
+        """Record the chunks written (``chunks_written``: per array, those stored and the
+        views lacking any, counted from the store itself), mark the store complete and move
+        it into place. Readers refuse views with missing chunks
+        (:meth:`FrameStore.verify_complete`)."""
+        views = list(range(self.shape[0]))
+        per_array = int(np.prod(self.coverage.cdata_shape))
+        absent = {name: _absent(a, views) for name, a in
                   (("color", self.color), ("coverage", self.coverage))}
+        chunks: dict[str, Any] = {name: per_array - sum(a.values())
+                                  for name, a in absent.items()}
+        missing = sorted(set(absent["color"]) | set(absent["coverage"]))
+        chunks.update(per_array=per_array, views_missing=missing)
+        if missing:
+            log.warning("%s", damaged_message(
+                {v: absent["color"].get(v, 0) + absent["coverage"].get(v, 0)
+                 for v in missing}, self.shape[0]))
         self.group.attrs.update({**(extra or {}), "done": sorted(self.done),
                                  "chunks_written": chunks,
                                  "holostream": _marker(KIND, True)})
@@ -276,7 +292,8 @@ class FrameStore:
     def verify_complete(self, views: Iterable[int] | None = None) -> None:
         """Refuse (:class:`StoreError`, one line naming the views) a store whose finished
         views — or ``views`` — lack chunks: deleted or lost files, never rendered fill.
-        Exports, the viewer and exposure call this before reading a view."""
+        Exports, composites and the viewer call it (through ``open_source``) before
+        reading a view; an exposure must too."""
         missing = self.missing_chunks(views)
         if missing:
             raise StoreError(damaged_message(missing, self.views), self.path)
