@@ -271,7 +271,8 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
             edges = h.edges
             todo = [t for t in todo_tasks if tasks.load_marker(partial, f"hist-{t[0]}") is None]
             _run(f"histogram of {out.name}", todo, nz, progress, execution,
-                 lambda k0, k1, on_plane: tasks.hist_task(str(partial), k0, k1, edges), None)
+                 lambda k0, k1, on_plane: tasks.hist_task(str(partial), k0, k1, edges,
+                                                            on_plane), None)
             for k0, _ in todo_tasks:
                 m = tasks.load_marker(partial, f"hist-{k0}")
                 if m is None:

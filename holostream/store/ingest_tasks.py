@@ -176,12 +176,14 @@ def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
     return k1 - k0
 
 
-def hist_task(partial: str, k0: int, k1: int, edges: np.ndarray) -> int:
+def hist_task(partial: str, k0: int, k1: int, edges: np.ndarray, on_plane: Any = None) -> int:
     """The fixed-bin histogram of stored planes ``k0:k1`` (float data's second pass)."""
     data = _open_data(partial)
     counts = np.zeros(len(edges) - 1, np.int64)
     for k in range(k0, k1):
         counts += np.histogram(np.asarray(data[k]), bins=edges)[0]
+        if on_plane is not None:
+            on_plane()
     _save_marker(partial, f"hist-{k0}", counts=counts)
     log_task("histogram", k0)
     return k1 - k0

@@ -192,21 +192,31 @@ def check_spacing(spacing: Sequence[float], option: str = SPACING_OPTION) -> Vec
 
 
 def resolve_spacing(options: ReaderOptions, from_file: Sequence[float] | None,
-                    notes: list[str], what: str = "the file") -> Vec3:
-    """``options.spacing`` if given, else the file's spacing if valid, else 1 mm (noted)."""
+                    notes: list[str], what: str = "the file", field: str | None = None,
+                    where: str | Path | None = None) -> Vec3:
+    """``options.spacing`` if given, else the file's spacing, else 1 mm (noted).
+
+    ``from_file`` is ``(sz, sy, sx)`` as the header gives it (``field`` names the
+    header field, in the file's own order); a value that is not a positive finite
+    number (NaN, 0, negative) is refused with :class:`InputError` naming ``field`` and
+    ``where``, rather than silently replaced: the user gives ``--input-spacing``."""
     if options.spacing is not None:
         s = check_spacing(options.spacing)
-        if from_file is not None and not np.allclose(s, from_file):
+        if from_file is not None and not np.allclose(s, from_file, equal_nan=True):
             notes.append(f"spacing {list(s)} mm given by the user overrides "
                          f"{[float(v) for v in from_file]} mm from {what}")
         return s
     if from_file is not None:
-        vals = [abs(float(v)) for v in from_file]
+        try:
+            vals = [float(v) for v in from_file]
+        except (TypeError, ValueError):
+            vals = []
         if len(vals) == 3 and all(math.isfinite(v) and v > 0 for v in vals):
             return tuple(vals)  # type: ignore[return-value]
-        notes.append(f"spacing {list(from_file)} in {what} is not usable; assumed 1 mm "
-                     f"(give it with {SPACING_OPTION})")
-        return DEFAULT_SPACING
+        shown = " ".join(f"{v:g}" for v in vals) if vals else repr(list(from_file))
+        name = field or "the spacing"
+        raise InputError(f"{name} ({shown}) in {what} is not a positive voxel spacing in mm; "
+                         f"give the spacing with {SPACING_OPTION} SZ,SY,SX", where)
     notes.append(f"voxel spacing not in {what}; assumed 1 mm (give it with {SPACING_OPTION})")
     return DEFAULT_SPACING
 

@@ -143,8 +143,9 @@ def open_hdf5(path: str, options: ReaderOptions) -> Hdf5Source:
             notes.append(f"chunks {ds.chunks} span several planes and a slab of them is too "
                          "big to cache: each plane read decompresses whole chunks")
         file_spacing, key = _attr_spacing(ds)
-        spacing = resolve_spacing(options, file_spacing, notes,
-                                  f"attribute {key!r}" if key else "the dataset's attributes")
+        spacing = resolve_spacing(options, file_spacing, notes, "the dataset's attributes",
+                                  field=f"attribute {key!r}" if key else None,
+                                  where=f"{file_part}:{name}")
     except BaseException:
         f.close()
         raise

@@ -114,8 +114,11 @@ def _bool(h: Header, *keys: str) -> bool | None:
 class ZlibPlaneSource(ReaderSource):
     """Planes inside zlib (or gzip) streams, inflated in order in blocks.
 
-    ``segments`` are ``(file, offset, compressed size or None, planes)``: one stream
-    holding every plane, or one stream per file of a LIST."""
+    ``segments`` are ``(file, offset, declared compressed size or None, planes)``: one
+    stream holding every plane, or one stream per file of a LIST. The declared size
+    (``CompressedDataSize``) is only a hint: writers get it wrong (VTK's own example
+    data declare fewer bytes than their complete stream), so a stream is inflated until
+    its planes are complete or the stream really ends, whichever comes first."""
 
     def __init__(self, disk_dtype: np.dtype,
                  segments: list[tuple[Path, int, int | None, int]]) -> None:
@@ -125,21 +128,38 @@ class ZlibPlaneSource(ReaderSource):
         self._fh: BinaryIO | None = None
         self._seg = -1
         self._next = 0  # next plane the open stream will yield
-        self._left = 0  # compressed bytes not yet read from the segment
+        self._left = 0  # bytes of the file after the stream's start not yet read
+        self._decoded = 0  # bytes inflated from the open stream
         self._inflate: zlib._Decompress | None = None
 
     def _open_segment(self, i: int) -> None:
         self.close()
-        path, offset, csize, _ = self._segments[i]
+        path, offset, _, _ = self._segments[i]
         try:
             self._fh = path.open("rb")
         except OSError as exc:
             raise InputError(f"cannot open ({exc.strerror})", path) from None
         self._fh.seek(offset)
-        self._left = csize if csize is not None else max(0, path.stat().st_size - offset)
+        self._left = max(0, path.stat().st_size - offset)
         self._inflate = zlib.decompressobj(zlib.MAX_WBITS | 32)  # zlib or gzip header
         self._seg = i
         self._next = int(self._starts[i])
+        self._decoded = 0
+
+    def _shortfall(self, filled: int, need: int) -> InputError:
+        """Why plane ``self._next`` cannot be completed: the stream ended complete but
+        short, or the file ends inside the stream."""
+        path, offset, csize, planes = self._segments[self._seg]
+        total = planes * need
+        got = self._decoded + filled
+        declared = "" if csize is None else f"; CompressedDataSize = {csize}"
+        assert self._inflate is not None
+        if self._inflate.eof:
+            return InputError(f"the zlib stream ends complete after {got} of the {total} "
+                              f"bytes the header's DimSize and ElementType need (in plane "
+                              f"{self._next}){declared}", path)
+        return InputError(f"truncated: the file ends inside the zlib stream, after {got} of "
+                          f"{total} bytes were inflated (in plane {self._next}){declared}", path)
 
     def _inflate_into(self, out: memoryview) -> None:
         path = self._segments[self._seg][0]
@@ -149,12 +169,10 @@ class ZlibPlaneSource(ReaderSource):
             data = self._inflate.unconsumed_tail
             if not data:
                 if self._inflate.eof or self._left <= 0:
-                    raise InputError(f"truncated: compressed data end after {filled} bytes "
-                                     f"of plane {self._next} ({len(out)} needed)", path)
+                    raise self._shortfall(filled, len(out))
                 data = self._fh.read(min(_BLOCK, self._left))
                 if not data:
-                    raise InputError(f"truncated: file ends before the compressed data "
-                                     f"of plane {self._next}", path)
+                    raise self._shortfall(filled, len(out))
                 self._left -= len(data)
             try:
                 chunk = self._inflate.decompress(data, len(out) - filled)
@@ -163,6 +181,7 @@ class ZlibPlaneSource(ReaderSource):
                                  path) from None
             out[filled:filled + len(chunk)] = chunk
             filled += len(chunk)
+        self._decoded += filled
 
     def read_plane(self, k: int) -> np.ndarray:
         k = self._check_index(k)
@@ -217,7 +236,9 @@ def _relative(header: Path, name: str) -> Path:
 def _geometry(h: Header, path: Path, options: ReaderOptions, notes: list[str]) -> Geometry:
     spacing_xyz = _numbers(h, ("elementspacing", "elementsize"), 3, path)
     spacing = resolve_spacing(options, None if spacing_xyz is None else spacing_xyz[::-1],
-                              notes, "the MetaImage header")
+                              notes, "the MetaImage header",
+                              field="ElementSpacing" if "elementspacing" in h.fields
+                              else "ElementSize", where=path)
     origin = _numbers(h, ("offset", "position", "origin"), 3, path) or [0.0, 0.0, 0.0]
     matrix = _numbers(h, ("transformmatrix", "orientation", "rotation"), 9, path)
     axes: tuple[Vec3, Vec3, Vec3] | None = None
@@ -305,9 +326,9 @@ def open_metaimage(path: str, options: ReaderOptions) -> ReaderSource:
                 raise InputError("HeaderSize = -1 with compressed data needs "
                                  "CompressedDataSize", p)
             off = start(df, csize or 0)
-            if csize is not None and off + csize > size:
-                raise InputError(f"truncated: expected {off + csize} bytes, file has {size} "
-                                 f"({csize} compressed at offset {off})", df)
+            if off < 0 or off >= size:
+                raise InputError(f"truncated: no compressed data at offset {off} (the file "
+                                 f"has {size} bytes)", df)
             segs.append((df, off, csize, 1 if per_plane else shape[0]))
         src = ZlibPlaneSource(disk, segs)
     else:

@@ -125,9 +125,9 @@ def _open_nifti(p: Path, options: ReaderOptions, notes: list[str]) -> NiftiSourc
     mm = _UNIT_MM.get(units, 1.0)
     if units not in _UNIT_MM:
         notes.append(f"spatial unit {units!r}; assumed mm")
-    zooms = [abs(float(z)) * mm for z in header.get_zooms()[:3]]
+    zooms = [float(z) * mm for z in _raw_pixdim(image, header)]
     spacing = resolve_spacing(options, (zooms[2], zooms[1], zooms[0]), notes,
-                              "the NIfTI header")
+                              f"the {kind_name(image)} header", field="pixdim[1..3]", where=p)
     geometry = Geometry(spacing=spacing)
     codes = _xform_codes(header)
     if codes:
@@ -146,13 +146,50 @@ def _open_nifti(p: Path, options: ReaderOptions, notes: list[str]) -> NiftiSourc
     kind = type(image).__name__.replace("Image", "")
     src = NiftiSource(image, p, len(nshape) - 3, scaled)
     src._setup(fmt="nifti", shape=shape, dtype=dtype, geometry=geometry,
-               files=[Path(f) for f in sorted({fm.filename for fm in image.file_map.values()
-                                               if fm.filename})],
+               files=_files_read(image),
                notes=notes,
                params={"spacing": list(spacing), "xform": codes,
                        "scl_slope": slope, "scl_inter": inter, "units": units},
                description=f"{kind} {p.name} ({ni}x{nj}x{nk} {disk.name})")
     return src
+
+
+def _files_read(image: Any) -> list[Path]:
+    """The files nibabel read the image from, for the provenance digests: the image and
+    header (one file for ``.nii``) and an SPM ``.mat`` sidecar only when there is one
+    (nibabel names it for every Analyze pair, and reads it only if it exists)."""
+    names = {str(fm.filename) for key, fm in image.file_map.items()
+             if fm.filename and (key != "mat" or Path(fm.filename).is_file())}
+    return [Path(f) for f in sorted(names)]
+
+
+def kind_name(image: Any) -> str:
+    """``"NIfTI-1"``, ``"Analyze"`` ... from nibabel's image class."""
+    name = type(image).__name__.replace("Image", "")
+    return {"Nifti1": "NIfTI-1", "Nifti2": "NIfTI-2", "Nifti1Pair": "NIfTI-1",
+            "Nifti2Pair": "NIfTI-2", "Spm2Analyze": "Analyze", "Spm99Analyze": "Analyze"
+            }.get(name, name)
+
+
+def _raw_pixdim(image: Any, header: Any) -> list[float]:
+    """``pixdim[1..3]`` as the file holds them (i, j, k order).
+
+    nibabel fixes a zero (to 1) or negative (to its absolute value) voxel size when it
+    loads a header, with a log message; holostream refuses them instead, so the header
+    is read again here unchecked."""
+    from nibabel.openers import ImageOpener
+
+    zooms = [float(z) for z in header.get_zooms()[:3]]
+    fm = image.file_map.get("header") or image.file_map.get("image")
+    name = getattr(fm, "filename", None)
+    if not name or "pixdim" not in header:
+        return zooms
+    try:
+        with ImageOpener(name) as f:
+            raw = type(header).from_fileobj(f, check=False)
+        return [float(z) for z in raw["pixdim"][1:4]]
+    except (OSError, EOFError, ValueError, zlib.error):
+        return zooms
 
 
 def _xform_codes(header: Any) -> dict[str, int]:

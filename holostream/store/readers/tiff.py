@@ -194,7 +194,8 @@ def _open_tiff(p: Path, options: ReaderOptions, notes: list[str],
         notes.append("only the slice spacing is in the TIFF; pixel size assumed 1 mm "
                      "(give it with --input-spacing)")
         from_file = (tags["sz"], 1.0, 1.0)
-    spacing = resolve_spacing(options, from_file, notes, "the TIFF tags")
+    spacing = resolve_spacing(options, from_file, notes, "the TIFF tags",
+                              field="the resolution / spacing tags", where=p)
     src = TiffStackSource(src_files, tif_open)
     if tif_open is not None:
         src._pages = pages

@@ -171,10 +171,12 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
         except (TypeError, ValueError):
             notes.append("array attribute 'spacing' is not numbers; ignored")
     if geometry is not None:
-        spacing = resolve_spacing(options, geometry.spacing, notes, "the store attributes")
+        spacing = resolve_spacing(options, geometry.spacing, notes, "the store attributes",
+                                  field="spacing", where=where)
         geometry = geometry.with_(spacing=spacing)
     else:
-        spacing = resolve_spacing(options, file_spacing, notes, "the Zarr attributes")
+        spacing = resolve_spacing(options, file_spacing, notes, "the Zarr attributes",
+                                  field="spacing", where=where)
         geometry = Geometry(spacing=spacing)
     cz = int(array.chunks[extra])
     plane = shape[1] * shape[2] * disk.itemsize
