@@ -12,8 +12,18 @@ from pathlib import Path
 
 import nibabel as nib
 import numpy as np
+import pydicom
 import pytest
 import zarr
+from pydicom.dataset import FileMetaDataset
+from pydicom.encaps import encapsulate
+from pydicom.uid import (
+    CTImageStorage,
+    ExplicitVRLittleEndian,
+    JPEGExtended12Bit,
+    RTDoseStorage,
+    generate_uid,
+)
 
 from holostream.cli import main
 from holostream.errors import InputError
@@ -190,3 +200,121 @@ def test_second_pass_reports_its_planes(tmp_path: Path, dtype: str,
     assert rc == 0, err
     assert "0 planes" not in err
     assert "histogram of v.zarr: 23 planes" in err
+
+
+# ------------------------------------------------------------------ DICOM builders
+
+
+def dicom_dataset(sop_class: str, transfer_syntax: str, modality: str) -> pydicom.Dataset:
+    """A minimal valid DICOM dataset (pydicom writes it), without pixel data."""
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = sop_class
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = transfer_syntax
+    ds = pydicom.Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = sop_class
+    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds.SeriesInstanceUID = "1.2.826.0.1.3680043.8.498.77"
+    ds.Modality = modality
+    ds.ImageOrientationPatient = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    ds.PixelSpacing = [2.0, 2.5]
+    return ds
+
+
+# ------------------------------------------------------------------ 4. library output
+
+
+def _bad_jpeg12(folder: Path) -> None:
+    """A 12-bit lossy JPEG series whose frames no installed plugin can decode: pydicom
+    logs each plugin's traceback before it raises."""
+    folder.mkdir()
+    for i in range(2):
+        ds = dicom_dataset(CTImageStorage, JPEGExtended12Bit, "CT")
+        ds.ImagePositionPatient = [0.0, 0.0, float(i)]
+        ds.Rows = ds.Columns = 64
+        ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 12, 11, 0
+        ds.PixelData = encapsulate([b"\xff\xd8\xff\xc1" + bytes(400)])
+        ds["PixelData"].VR = "OB"
+        ds.save_as(folder / f"{i}.dcm", enforce_file_format=True)
+
+
+def test_library_tracebacks_go_to_the_log(tmp_path: Path) -> None:
+    _bad_jpeg12(tmp_path / "jpeg12")
+    (tmp_path / "out").mkdir()
+    proc = run_subprocess("ingest", tmp_path / "jpeg12", "-o", tmp_path / "out" / "j.zarr")
+    one_error_line(proc, "0.dcm", "cannot decode pixel data", "JPEG Extended")
+    assert list((tmp_path / "out").iterdir()) == []
+    # the log (-v) has what the libraries said
+    proc = run_subprocess("-v", "ingest", tmp_path / "jpeg12", "-o",
+                          tmp_path / "out" / "j.zarr")
+    assert proc.returncode == 2
+    assert "pydicom (0.dcm)" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_header_warnings_go_to_the_log(tmp_path: Path) -> None:
+    """A header pydicom warns about (a value too long for its VR) but holostream reads:
+    exit 0, no library line on the terminal, the warning in the log (-v)."""
+    folder = tmp_path / "warned"
+    folder.mkdir()
+    for i in range(3):
+        ds = dicom_dataset(CTImageStorage, ExplicitVRLittleEndian, "CT")
+        ds.ImagePositionPatient = [0.0, 0.0, 2.0 * i]
+        ds.set_pixel_data(np.full((16, 16), i, np.uint16), "MONOCHROME2", 16)
+        # SeriesDescription longer than LO's 64 characters: pydicom warns when it reads it
+        ds.add(pydicom.DataElement(0x0008103E, "LO", "x" * 80,
+                                   validation_mode=pydicom.config.IGNORE))
+        ds.save_as(folder / f"{i}.dcm", enforce_file_format=True)
+    proc = run_subprocess("ingest", folder, "-o", tmp_path / "w.zarr")
+    assert proc.returncode == 0, proc.stderr
+    assert "exceeds the maximum length" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == ["writing w.zarr: 3 planes in "
+                                                + proc.stderr.split(" in ")[1].strip()]
+    proc = run_subprocess("-q", "-v", "ingest", folder, "-o", tmp_path / "v.zarr")
+    assert proc.returncode == 0, proc.stderr
+    assert "pydicom (0.dcm): The value length (80) exceeds the maximum length" in proc.stderr
+    proc = run_subprocess("-q", "ingest", folder, "-o", tmp_path / "q.zarr")
+    assert proc.stderr == ""
+
+
+# ------------------------------------------------------------------ 7. RT dose
+
+
+def _rt_dose(path: Path, offsets: list[float], z0: float = -40.0) -> np.ndarray:
+    frames = np.random.default_rng(5).integers(0, 60000, (len(offsets), 12, 10)
+                                               ).astype(np.uint32)
+    ds = dicom_dataset(RTDoseStorage, ExplicitVRLittleEndian, "RTDOSE")
+    ds.ImagePositionPatient = [-12.0, -20.0, z0]
+    ds.NumberOfFrames, ds.Rows, ds.Columns = frames.shape
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 32, 32, 31, 0
+    ds.PixelData = frames.astype("<u4").tobytes()
+    ds["PixelData"].VR = "OW"
+    ds.FrameIncrementPointer = 0x3004000C
+    ds.GridFrameOffsetVector = offsets
+    ds.DoseUnits, ds.DoseType, ds.DoseSummationType = "GY", "PHYSICAL", "PLAN"
+    ds.DoseGridScaling = 2.5e-5
+    ds.save_as(path, enforce_file_format=True)
+    return frames
+
+
+def test_rt_dose_positions_from_grid_frame_offsets(tmp_path: Path) -> None:
+    (tmp_path / "rel").mkdir()
+    frames = _rt_dose(tmp_path / "rel" / "dose.dcm", [0.0, 3.0, 6.0, 9.0, 12.0])
+    with open_source(tmp_path / "rel" / "dose.dcm") as src:
+        assert src.shape == (5, 12, 10)
+        assert src.geometry.spacing == (3.0, 2.0, 2.5)
+        assert src.geometry.origin == (-12.0, -20.0, -40.0)
+        got = np.stack([src.read_plane(k) for k in range(5)])
+    np.testing.assert_allclose(got, frames * 2.5e-5, rtol=1e-6)
+    # the absolute form (axial only): each offset is the frame's z; here in reverse order
+    (tmp_path / "abs").mkdir()
+    frames = _rt_dose(tmp_path / "abs" / "dose.dcm", [-40.0, -44.0, -48.0], z0=-40.0)
+    with open_source(tmp_path / "abs" / "dose.dcm") as src:
+        assert src.geometry.spacing[0] == 4.0 and src.geometry.origin[2] == -48.0
+        np.testing.assert_allclose(src.read_plane(0), frames[2] * 2.5e-5, rtol=1e-6)
+    # neither form: said in one line
+    _rt_dose(tmp_path / "odd.dcm", [5.0, 8.0, 11.0])
+    with pytest.raises(InputError, match=r"odd\.dcm: GridFrameOffsetVector starts at 5"):
+        open_source(tmp_path / "odd.dcm")

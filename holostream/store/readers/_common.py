@@ -91,7 +91,20 @@ def library_messages(label: str, loggers: Sequence[str] = (),
     The yielded list holds the messages, one line each, in order. When the block
     ends each distinct message is logged at debug level and, if ``notes`` is given,
     added to it once as ``"LABEL: message"``. Import the library before the block:
-    handlers it adds on import would be kept."""
+    handlers it adds on import would be kept. Blocks of different threads run one at a
+    time (the loggers and warning filters they swap are global)."""
+    with _LIBRARY_LOCK, _collecting(label, loggers, notes) as caught:
+        yield caught
+
+
+#: held while a block collects library messages: loggers' handlers and Python's warning
+#: filters are process-wide, so two threads must not swap them at once
+_LIBRARY_LOCK = threading.RLock()
+
+
+@contextmanager
+def _collecting(label: str, loggers: Sequence[str], notes: list[str] | None
+                ) -> Iterator[list[str]]:
     caught: list[str] = []
     handler = _Collect(caught)
     saved = []

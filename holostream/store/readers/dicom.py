@@ -18,7 +18,6 @@ import hashlib
 import math
 import os
 import threading
-import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,9 +40,12 @@ from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
 from holostream.store.positions import check_positions
 from holostream.store.readers import ReaderOptions
-from holostream.store.readers._common import check_spacing
+from holostream.store.readers._common import check_spacing, library_messages
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
 
+#: the loggers pydicom and its decoding plugins report on (a failing plugin logs its
+#: traceback there before pydicom raises): their records go to holostream's debug log
+PYDICOM_LOGGERS = ("pydicom", "pylibjpeg", "openjpeg")
 #: elements larger than this stay on disk while headers are read
 DEFER_BYTES = 4096
 #: (tag, keyword) of the pixel data elements, in order of preference
@@ -81,6 +83,8 @@ class _File:
     thickness: float | None
     between: float | None
     lut: Dataset | None = None
+    #: RT Dose's DoseUnits (``GY`` or ``RELATIVE``) when its DoseGridScaling was applied
+    dose_units: str | None = None
     planes: list[_Plane] = field(default_factory=list)
     #: the file's path relative to the folder opened (its name for a file opened alone)
     name: str = ""
@@ -254,9 +258,11 @@ def _walk(root: Path) -> list[Path]:
 
 
 def _read_file(path: Path) -> _File | None:
-    """A file's header, or ``None`` for a non-DICOM file or a DICOM file without an image."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    """A file's header, or ``None`` for a non-DICOM file or a DICOM file without an image.
+
+    What pydicom warns or logs while reading it (its values are parsed when first
+    used, so the whole header is taken here) goes to the debug log, not to stderr."""
+    with library_messages(f"pydicom ({path.name})", PYDICOM_LOGGERS) as caught:
         try:
             ds = pydicom.dcmread(path, defer_size=DEFER_BYTES)
         except InvalidDicomError:
@@ -264,20 +270,20 @@ def _read_file(path: Path) -> _File | None:
         except Exception as exc:
             raise InputError(f"cannot read the DICOM header ({type(exc).__name__})",
                              path) from None
-    if any("End of file" in str(w.message) for w in caught):
-        raise InputError("pixel data truncated (end of file before its end)", path)
-    found = [(tag, kw) for tag, kw in PIXEL_TAGS if tag in ds]
-    if not found:
-        sop = str(ds.get("SOPClassUID") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
-        if "Rows" in ds or "Image Storage" in UID(sop).name:
-            raise InputError("DICOM image without its pixel data (file truncated?)", path)
-        return None  # DICOMDIR, structured report, presentation state ...
-    try:
-        return _file_info(path, ds, *found[0])
-    except InputError:
-        raise
-    except Exception as exc:
-        raise InputError(f"malformed DICOM header ({type(exc).__name__})", path) from None
+        if any("End of file" in m for m in caught):
+            raise InputError("pixel data truncated (end of file before its end)", path)
+        found = [(tag, kw) for tag, kw in PIXEL_TAGS if tag in ds]
+        if not found:
+            sop = str(ds.get("SOPClassUID") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
+            if "Rows" in ds or "Image Storage" in UID(sop).name:
+                raise InputError("DICOM image without its pixel data (file truncated?)", path)
+            return None  # DICOMDIR, structured report, presentation state ...
+        try:
+            return _file_info(path, ds, *found[0])
+        except InputError:
+            raise
+        except Exception as exc:
+            raise InputError(f"malformed DICOM header ({type(exc).__name__})", path) from None
 
 
 def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
@@ -332,6 +338,9 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
         info.lut.ModalityLUTSequence = ds.ModalityLUTSequence
     slope = _float(ds.get("RescaleSlope"), 1.0)
     intercept = _float(ds.get("RescaleIntercept"), 0.0)
+    if "DoseGridScaling" in ds and "RescaleSlope" not in ds:  # RT Dose: dose = value * scaling
+        slope = _float(ds.get("DoseGridScaling"), 1.0)
+        info.dose_units = str(ds.get("DoseUnits") or "").strip().upper() or None
     location = _float(ds.get("SliceLocation"))
     instance = ds.get("InstanceNumber")
     instance = None if instance in (None, "") else int(instance)
@@ -362,9 +371,19 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
                 intercept=_float(fg("PixelValueTransformationSequence", "RescaleIntercept"),
                                  intercept),
                 location=None, instance=instance))
+    elif frames > 1 and "GridFrameOffsetVector" in ds:
+        ipp = _floats(ds.get("ImagePositionPatient"), 3, "ImagePositionPatient", path)
+        iop = _floats(ds.get("ImageOrientationPatient"), 6, "ImageOrientationPatient", path)
+        spacing = _spacing(ds.get("PixelSpacing"), path)
+        for i, p in enumerate(grid_frame_positions(ds.GridFrameOffsetVector, frames, ipp,
+                                                   iop, path)):
+            info.planes.append(_Plane(file=info, frame=i, ipp=p, iop=iop,
+                                      pixel_spacing=spacing, slope=slope,
+                                      intercept=intercept, location=None, instance=instance))
     elif frames > 1:
         raise InputError(f"multi-frame DICOM ({frames} frames) without per-frame positions "
-                         "(Per-frame Functional Groups) is not supported", path)
+                         "(neither Per-frame Functional Groups nor GridFrameOffsetVector) is "
+                         "not supported", path)
     else:
         info.planes.append(_Plane(
             file=info, frame=None,
@@ -373,6 +392,26 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
             pixel_spacing=_spacing(ds.get("PixelSpacing"), path), slope=slope,
             intercept=intercept, location=location, instance=instance))
     return info
+
+
+def grid_frame_positions(offsets: Any, frames: int, ipp: np.ndarray | None,
+                         iop: np.ndarray | None, path: Path) -> list[np.ndarray]:
+    """Each frame's Image Position of a multi-frame RT Dose (C.8.8.3.2):
+    ``ipp + offset[k] * normal`` when the vector is relative (its first value 0), or,
+    for axial frames only, ``offset[k]`` as each frame's z coordinate (the absolute form,
+    whose first value equals the position's z)."""
+    off = _floats(offsets, frames, "GridFrameOffsetVector", path)
+    if off is None or ipp is None or iop is None:
+        raise InputError("multi-frame RT Dose needs GridFrameOffsetVector, "
+                         "ImagePositionPatient and ImageOrientationPatient", path)
+    normal = _unit(np.cross(_unit(iop[:3]), _unit(iop[3:])))
+    if abs(off[0]) <= 1e-6:
+        return [ipp + o * normal for o in off]
+    if abs(abs(normal[2]) - 1.0) <= ORIENTATION_TOL and abs(off[0] - ipp[2]) <= 1e-3:
+        return [np.array([ipp[0], ipp[1], o]) for o in off]
+    raise InputError(f"GridFrameOffsetVector starts at {off[0]:g}: neither relative (first "
+                     f"value 0) nor the axial absolute form (first value = the z of "
+                     f"ImagePositionPatient, {ipp[2]:g})", path)
 
 
 def _transfer_syntax(ds: Dataset) -> UID:
@@ -563,23 +602,22 @@ def _decode(f: _File, frame: int | None) -> np.ndarray:
     The pixel data is decoded straight from its offset in the file; a deflated file
     (whose offsets are inside the compressed stream), or one that the direct path
     cannot decode, is read whole as a dataset and decoded from that."""
-    first: Exception | None = None
-    if f.ts != DeflatedExplicitVRLittleEndian:
+    with library_messages(f"pydicom ({f.path.name})", PYDICOM_LOGGERS):
+        first: Exception | None = None
+        if f.ts != DeflatedExplicitVRLittleEndian:
+            try:
+                with f.path.open("rb") as fh:
+                    fh.seek(f.value_tell)
+                    arr, _ = get_decoder(f.ts).as_array(fh, index=frame, **f.opts)
+                return arr
+            except Exception as exc:
+                first = exc
         try:
-            with f.path.open("rb") as fh:
-                fh.seek(f.value_tell)
-                arr, _ = get_decoder(f.ts).as_array(fh, index=frame, **f.opts)
-            return arr
-        except Exception as exc:
-            first = exc
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
             ds = pydicom.dcmread(f.path)
             arr, _ = get_decoder(f.ts).as_array(ds, index=frame, raw=True)
-        return arr
-    except Exception as exc:
-        raise _decode_error(f, first or exc) from None
+            return arr
+        except Exception as exc:
+            raise _decode_error(f, first or exc) from None
 
 
 def _decode_error(f: _File, exc: Exception) -> InputError:
