@@ -91,6 +91,13 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--box", type=int, choices=[3, 5], help="3-D box filter of 3 or 5 voxels")
     q.add_argument("--window", help="clip values to LO:HI")
     q.add_argument("--out-dtype", help="store dtype (default: the input's)")
+    # values and interpolation (issues 13, 14)
+    q.add_argument("--rescale", metavar="SLOPE,INTERCEPT",
+                   help="raw values to Hounsfield units: v * SLOPE + INTERCEPT (e.g. 1,-1024)")
+    q.add_argument("--interpolation", choices=["nearest", "linear", "cubic"],
+                   help="for every resampling (default: linear; nearest for labels)")
+    q.add_argument("--labels", action="store_true", default=None,
+                   help="the volume is a label map: nearest resampling, marked as labels")
     x = p.add_argument_group("execution")
     _add_execution(x)
     x.add_argument("--restart", action="store_true",
@@ -117,7 +124,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         cli["input_spacing"] = _floats(args.input_spacing, (3,), "--input-spacing")
     for key in ("format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps",
                 "dataset", "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin",
-                "box", "out_dtype", "compressor"):
+                "box", "out_dtype", "compressor", "interpolation", "labels"):
         if getattr(args, key) is not None:
             cli[key] = getattr(args, key)
     if args.lowpass is not None:
@@ -132,6 +139,10 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         cli["size"] = _ints(args.size, (2,), "--size")
     if args.window:
         cli["window"] = _floats(args.window.replace(":", ","), (2,), "--window")
+    if args.rescale:
+        cli["rescale"] = _floats(args.rescale, (2,), "--rescale")
+    if isinstance(cfg.get("rescale"), str):
+        cfg["rescale"] = _floats(cfg["rescale"], (2,), "[ingest] rescale")
     params = {**cfg, **cli}
     compressor = params.pop("compressor", None) or "lz4"
     reader_kw = {k: params.pop(k) for k in _READER_KEYS if k in params}
@@ -256,6 +267,8 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="TOML parameter file; its [classify] table")
     p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
     p.add_argument("--preset", choices=sorted(PRESETS), help="a mapping from the thesis")
+    p.add_argument("--labels", metavar="TABLE.toml",
+                   help="a label volume: opacity and colour per label from this table")
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
     p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
     p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
@@ -269,13 +282,17 @@ def _cmd_classify(args: argparse.Namespace) -> int:
     from holostream.raycast.derive import ClassifyParams, classify, stored_gradient_params
 
     cfg = load_config(args.config, "classify")
-    if args.preset and args.tf is not None:
-        raise ParameterError("give --tf or --preset, not both")
+    if sum(x is not None for x in (args.preset, args.tf, args.labels)) > 1:
+        raise ParameterError("give one of --tf, --preset or --labels")
+    if args.labels is not None:
+        cfg["labels"] = args.labels
+    elif args.tf is not None or args.preset:
+        cfg.pop("labels", None)
     if args.tf is not None:
         cfg["tf"] = args.tf  # an empty mapping is refused by the transfer function
     elif args.preset:
         cfg["tf"] = args.preset
-    if "tf" not in cfg and "transfer_function" not in cfg:
+    if "tf" not in cfg and "transfer_function" not in cfg and "labels" not in cfg:
         raise ParameterError("give a mapping: --tf \"value:opacity,...\", --preset NAME, or "
                              "tf in the [classify] table of --config")
     for key in ("gradient_scale", "percentile", "smooth_opacity", "shard_rows"):

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from holostream.store.units import describe_units, is_label_volume, value_units
 from holostream.store.volume import VolumeStore
 
 _LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
@@ -52,6 +53,8 @@ def info_dict(store: VolumeStore) -> dict[str, Any]:
         "orientation": orientation_code(store.geometry.axes),
         "modality": a.get("modality"),
         "value_range": a.get("value_range"),
+        "units": value_units(store),
+        "labels": is_label_volume(store),
         "description": a.get("description"),
         "content_key": store.content_key,
         "compressor": a.get("compressor"),
@@ -75,6 +78,8 @@ def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
         f"  (extent {z * sz:.1f} x {y * sy:.1f} x {x * sx:.1f} mm)",
         f"  dtype       {d['dtype']}",
         f"  values      {lo:g} .. {hi:g}",
+        f"  units       {describe_units(d['units'])}"
+        + ("; a label volume (segmentation)" if d["labels"] else ""),
         f"  modality    {d['modality'] or 'unknown'}",
         f"  orientation {describe_orientation(store.geometry.axes)}",
         f"  origin      {_vec(d['origin_mm'])} mm (LPS)",

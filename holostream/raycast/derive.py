@@ -120,6 +120,10 @@ class ClassifyParams:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClassifyParams:
         d = dict(d)
+        if "labels" in d:  # a label volume: opacity per label (holostream.raycast.labels)
+            from holostream.raycast.labels import LabelTable
+            return cls(tf=LabelTable.from_value(d.pop("labels")),  # type: ignore[arg-type]
+                       **_known(cls, d, "classify"))
         tf = d.pop("tf", d.pop("transfer_function", "ct-bone"))
         colors = d.pop("colors", None)
         return cls(tf=TransferFunction.from_value(tf, colors), **_known(cls, d, "classify"))

@@ -31,6 +31,8 @@ from holostream.store.limits import check_volume_size, human_size
 from holostream.store.location import Location, locate, rmtree
 from holostream.store.readers import ReaderOptions, exists, open_source
 from holostream.store.source import PlaneSource
+from holostream.store.units import ATTR as UNITS_ATTR
+from holostream.store.units import value_attrs
 from holostream.store.volume import (
     DEFAULT_COMPRESSOR,
     VolumeStore,
@@ -56,10 +58,19 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
                       description=source.description, overwrite=overwrite,
                       compressor=compressor) as writer, \
             Progress(f"writing {out.name}", source.shape[0], enabled=progress) as bar:
+        record_values(writer, source)
         for k in range(source.shape[0]):
             writer.write_plane(k, tasks.read_checked(source, k, where))
             bar.update()
     return VolumeStore(out)
+
+
+def record_values(writer: VolumeWriter, source: PlaneSource) -> None:
+    """Record what the values are (units, labels: :mod:`holostream.store.units`) in the
+    store being written; the writer's own attributes are added over them when it
+    finishes, so a store has them exactly when it is complete."""
+    assert writer._group is not None  # set by VolumeWriter.__enter__
+    writer._group.attrs[UNITS_ATTR] = value_attrs(source)
 
 
 def partial_ingest_path(out: str | Path | Location) -> Path | Location:
@@ -251,6 +262,7 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
                       modality=pipeline.modality, provenance=pipeline.provenance,
                       description=pipeline.description, overwrite=overwrite,
                       compressor=compressor, partial=partial) as writer:
+        record_values(writer, pipeline)
         todo = [t for t in todo_tasks if tasks.load_marker(partial, f"planes-{t[0]}") is None]
         if len(todo) < len(todo_tasks):
             log.info("resuming: %d of %d tasks already done", len(todo_tasks) - len(todo),

@@ -291,6 +291,7 @@ def _stage_cost(s: PlaneSource, band: int, stack: int) -> tuple[int, int, int]:
         NanCheck,
         Passthrough,
         Reorient,
+        Rescale,
         Window,
         ZResample,
     )
@@ -303,9 +304,16 @@ def _stage_cost(s: PlaneSource, band: int, stack: int) -> tuple[int, int, int]:
         return 0, 0, 0
     if isinstance(s, NanCheck):
         return 0, v + out, 0
-    if isinstance(s, ZResample):
-        return 2 * s.source.plane_nbytes, 2 * v * w, 0
+    if isinstance(s, ZResample):  # its window of input planes (+ B-spline coefficients)
+        if s.interpolation == "cubic":
+            coefs = 4 * v * 8 if s.window > 4 else 0
+            return s.window * s.source.plane_nbytes + coefs, 3 * v * 8, 0
+        return s.window * s.source.plane_nbytes, 2 * v * w, 0
     if isinstance(s, InplaneResample):
+        if s.interpolation == "cubic":  # float64 coefficients of the whole input plane
+            vin = _voxels(s.source)
+            mid = int(s.shape[1]) * int(s.source.shape[2]) * 8
+            return 0, 3 * vin * 8 + 2 * mid + 2 * v * 8, 0
         mid = int(s.shape[1]) * int(s.source.shape[2]) * w
         return 0, 3 * mid + 3 * v * w, 0
     if isinstance(s, Reorient):
@@ -320,6 +328,8 @@ def _stage_cost(s: PlaneSource, band: int, stack: int) -> tuple[int, int, int]:
         return s.size * v * w, v * 8 + 3 * v * w, 0
     if isinstance(s, Window):
         return 0, out, 0
+    if isinstance(s, Rescale):
+        return 0, 2 * v * 8, 0
     if isinstance(s, Cast):
         return 0, 2 * v * max(w, 4), 0
     # a reader: its read buffer and the converted plane (DICOM decoders: one more)

@@ -120,6 +120,9 @@ class Stage(PlaneSource):
         self.modality = source.modality
         self.provenance = copy.deepcopy(source.provenance)
         self.description = source.description
+        #: the values' units and whether they are labels (see holostream.store.units)
+        self.units: str | None = getattr(source, "units", None)
+        self.labels: bool = bool(getattr(source, "labels", False))
 
     def read_plane(self, k: int) -> np.ndarray:
         k = int(k)

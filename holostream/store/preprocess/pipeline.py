@@ -2,9 +2,9 @@
 
 Order of stages (each optional; all stream plane by plane)::
 
-    NaN/Inf check (float input)  ->  z resample by position (always when the planes are
-    unevenly spaced)  ->  in-plane resample  ->  reorient  ->  crop  ->  2D Gaussian
-    low-pass  ->  3D box filter  ->  window clip  ->  output dtype cast
+    NaN/Inf check (float input)  ->  rescale to HU  ->  z resample by position (always
+    when the planes are unevenly spaced)  ->  in-plane resample  ->  reorient  ->  crop
+    ->  2D Gaussian low-pass  ->  3D box filter  ->  window clip  ->  output dtype cast
 
 Resampling parameters (``spacing``, ``isotropic``, ``size``, ``inplane_spacing``) refer to
 the source's own axes, before reorientation; ``crop`` indices and ``lowpass_sigma`` refer
@@ -33,9 +33,21 @@ from holostream.store.preprocess.reorient import (
     parse_axes_spec,
     plan_for_view,
 )
-from holostream.store.preprocess.resample import InplaneResample, ZResample
-from holostream.store.preprocess.values import Cast, NanCheck, Window, check_fill_value
+from holostream.store.preprocess.resample import (
+    INTERPOLATIONS,
+    InplaneResample,
+    ZResample,
+    default_interpolation,
+)
+from holostream.store.preprocess.values import (
+    Cast,
+    NanCheck,
+    Rescale,
+    Window,
+    check_fill_value,
+)
 from holostream.store.source import PlaneSource
+from holostream.store.units import HU
 
 _REL = 1e-6  # spacings closer than this (relative) are taken as equal: no resampling
 
@@ -88,6 +100,11 @@ class PreprocessParams:
       re-spaced at their own step).
     - ``reorient_band``: output planes per band of the out-of-core transpose (default:
       up to 8 within 64 MiB).
+    - ``interpolation``: ``nearest``, ``linear`` or ``cubic`` for every resampling
+      (default: :func:`~holostream.store.preprocess.resample.default_interpolation`).
+    - ``labels``: the volume is a label map (also set by a reader, e.g. for DICOM SEG):
+      resampled nearest-neighbour only, no filters, and marked as labels in the store.
+    - ``rescale``: ``(slope, intercept)``: raw values to HU, ``v * slope + intercept``.
     """
 
     nan_to: float | None = None
@@ -107,6 +124,9 @@ class PreprocessParams:
     dtype: str | None = None
     allow_resample: bool = True
     reorient_band: int | None = None
+    interpolation: str | None = None
+    labels: bool = False
+    rescale: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:  # noqa: C901 - one check per field
         if self.nan_to is not None:
@@ -191,6 +211,20 @@ class PreprocessParams:
         if not isinstance(self.allow_resample, bool):
             raise ParameterError(f"allow_resample must be true or false, not "
                                  f"{self.allow_resample!r}")
+        if self.interpolation is not None:
+            self.interpolation = str(self.interpolation).lower()
+            if self.interpolation not in INTERPOLATIONS:
+                raise ParameterError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}"
+                                     f", not {self.interpolation!r}")
+        if not isinstance(self.labels, bool):
+            raise ParameterError(f"labels must be true or false, not {self.labels!r}")
+        if self.labels:
+            check_label_params(self, "--labels")
+        if self.rescale is not None:
+            slope, inter = (_finite("rescale", v) for v in _seq("rescale", self.rescale, 2))
+            if slope == 0:
+                raise ParameterError("rescale slope must not be 0")
+            self.rescale = (slope, inter)
         if self.reorient_band is not None and (
                 isinstance(self.reorient_band, bool)
                 or not isinstance(self.reorient_band, int | np.integer) or self.reorient_band < 1):
@@ -215,6 +249,26 @@ class PreprocessParams:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
 
+def check_label_params(params: PreprocessParams, why: str) -> None:
+    """Refuse what would invent labels in a label volume (``why`` says why it is one)."""
+    if params.interpolation not in (None, "nearest"):
+        raise ParameterError(f"a label volume ({why}) is resampled with nearest-neighbour "
+                             f"interpolation only, not {params.interpolation}: interpolating "
+                             "labels invents labels that are not in the source")
+    for name, value in (("lowpass_sigma (--lowpass)", params.lowpass_sigma),
+                        ("box (--box)", params.box), ("rescale (--rescale)", params.rescale)):
+        if value is not None:
+            raise ParameterError(f"{name} cannot be applied to a label volume ({why})")
+
+
+def _interpolation(params: PreprocessParams, labels: bool, step_in: float,
+                   step_out: float) -> str:
+    """The interpolation of one resampling stage: the user's, or the default choice."""
+    if params.interpolation is not None:
+        return params.interpolation
+    return default_interpolation(upsampling=step_out < step_in, labels=labels)
+
+
 def build_pipeline(source: PlaneSource, params: PreprocessParams,
                    scratch_dir: str | Path, resolved: Mapping[str, Any] | None = None
                    ) -> PlaneSource:
@@ -232,6 +286,10 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
     res = dict(resolved or {})
     in_dtype = np.dtype(source.dtype)
     s: PlaneSource = source
+    labels = params.labels or bool(getattr(source, "labels", False))
+    if labels and not params.labels:
+        check_label_params(params, f"{getattr(source, 'description', '') or 'the source'}"
+                                   " is a segmentation")
 
     # 1. NaN / Inf
     if in_dtype.kind == "f":
@@ -242,6 +300,15 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
                 fill = min(max(fill, params.window[0]), params.window[1])
             check_fill_value(fill, out, input_name(source))
         s = NanCheck(s, params.nan_to)
+
+    # 1b. rescale of raw values to HU
+    if params.rescale is not None:
+        if getattr(source, "units", None) is not None:
+            raise ParameterError(f"--rescale converts raw values, but these are already in "
+                                 f"{source.units} (the reader applied the file's rescale)",
+                                 input_name(source))
+        s = Rescale(s, params.rescale[0], params.rescale[1], HU)
+        in_dtype = np.dtype(s.dtype)
 
     # 2. z resampling by position
     _, sy, sx = s.geometry.spacing
@@ -263,11 +330,16 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
                 "need resampling by position; allow_resample is off")
         if even and target_z is None:  # evenly spaced, but not at spacing[0]: keep them
             target_z = float(pos[-1] - pos[0]) / (len(pos) - 1)
+        step_out = target_z if target_z is not None else float(steps.min())
         s = ZResample(s, target_z, reason="positions disagree with spacing" if even
-                      else "non-uniform")
+                      else "non-uniform",
+                      interpolation=_interpolation(params, labels, float(steps.min()),
+                                                   step_out))
     elif target_z is not None and not math.isclose(target_z, s.geometry.spacing[0],
                                                    rel_tol=_REL):
-        s = ZResample(s, target_z, reason="isotropic" if iso is not None else "requested")
+        s = ZResample(s, target_z, reason="isotropic" if iso is not None else "requested",
+                      interpolation=_interpolation(params, labels, s.geometry.spacing[0],
+                                                   target_z))
 
     # 3. in-plane resampling
     g = s.geometry
@@ -277,9 +349,14 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
     if target_yx is not None:
         if not all(math.isclose(t, c, rel_tol=_REL)
                    for t, c in zip(target_yx, g.spacing[1:], strict=True)):
-            s = InplaneResample(s, spacing=(float(target_yx[0]), float(target_yx[1])))
+            s = InplaneResample(s, spacing=(float(target_yx[0]), float(target_yx[1])),
+                                interpolation=_interpolation(params, labels, min(g.spacing[1:]),
+                                                             min(target_yx)))
     elif params.size is not None and tuple(params.size) != tuple(s.shape[1:]):
-        s = InplaneResample(s, size=params.size)
+        up = params.size[0] > s.shape[1] or params.size[1] > s.shape[2]
+        s = InplaneResample(s, size=params.size,
+                            interpolation=_interpolation(params, labels, 1.0,
+                                                         0.5 if up else 1.0))
 
     # 4. reorientation
     plan = None
@@ -328,6 +405,7 @@ def build_pipeline(source: PlaneSource, params: PreprocessParams,
 
     if s is source:
         s = Passthrough(source)
+    s.labels = labels  # type: ignore[attr-defined]
     s.provenance.params["preprocess"] = params.to_dict()
     s.provenance.notes.extend(notes)
     return s

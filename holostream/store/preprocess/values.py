@@ -1,4 +1,5 @@
-"""Value stages: the NaN/Inf check, window clipping and the output dtype cast."""
+"""Value stages: the NaN/Inf check, the rescale to physical units, window clipping and
+the output dtype cast."""
 
 from __future__ import annotations
 
@@ -103,6 +104,54 @@ class NanCheck(Stage):
                 raise InputError(f"plane {k} holds NaN/Inf values; use --nan-to VALUE")
             return plane
         return replace_nonfinite(plane, self.nan_to)
+
+
+#: integer types a whole-number rescale may produce, smallest first
+RESCALE_INTS = (np.int16, np.int32)
+
+
+def rescale_dtype(dtype: np.dtype | str, slope: float, intercept: float) -> np.dtype:
+    """The dtype of ``v * slope + intercept`` for ``dtype`` input: the smallest of
+    :data:`RESCALE_INTS` holding the mapped range of ``dtype`` when the input is an
+    integer and slope and intercept whole numbers, else the working float."""
+    dt = np.dtype(dtype)
+    if dt.kind in "iu" and float(slope).is_integer() and float(intercept).is_integer():
+        info = np.iinfo(dt)
+        ends = [info.min * slope + intercept, info.max * slope + intercept]
+        for cand in RESCALE_INTS:
+            ci = np.iinfo(cand)
+            if ci.min <= min(ends) and max(ends) <= ci.max:
+                return np.dtype(cand)
+    return np.dtype(np.float64) if dt.itemsize > 4 or dt == np.float64 else np.dtype(np.float32)
+
+
+class Rescale(Stage):
+    """``v * slope + intercept`` (e.g. ``1, -1024`` for a CT stored with an offset),
+    the result in :data:`~holostream.store.units.HU` (``--rescale``). Integer input with
+    whole-number slope and intercept stays exact (see :func:`rescale_dtype`)."""
+
+    def __init__(self, source: PlaneSource, slope: float, intercept: float,
+                 units: str) -> None:
+        super().__init__(source)
+        self.slope, self.intercept = float(slope), float(intercept)
+        self.dtype = rescale_dtype(source.dtype, self.slope, self.intercept)
+        self.units = units
+        self.provenance = derive_provenance(
+            source, "rescale", {"slope": self.slope, "intercept": self.intercept,
+                                "units": units},
+            f"values rescaled to {units}: v * {self.slope:g} "
+            f"{'-' if self.intercept < 0 else '+'} {abs(self.intercept):g}")
+
+    def _read(self, k: int) -> np.ndarray:
+        plane = self.source.read_plane(k)
+        if self.dtype.kind in "iu":
+            out = plane.astype(self.dtype)
+            if self.slope != 1:
+                out *= self.dtype.type(self.slope)
+            out += self.dtype.type(self.intercept)
+            return out
+        out = plane.astype(np.float64) * self.slope + self.intercept
+        return out.astype(self.dtype)
 
 
 class Window(Stage):

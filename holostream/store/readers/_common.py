@@ -31,6 +31,11 @@ class ReaderSource(PlaneSource):
     provenance whose file digests are computed on first use (hashing a large scan
     costs a full read, so opening a file to inspect it stays cheap)."""
 
+    #: the values' units (:mod:`holostream.store.units`; ``None``: raw or unknown)
+    units: str | None = None
+    #: whether the volume is a label map
+    labels: bool = False
+
     def _setup(self, *, fmt: str, shape: Sequence[int], dtype: np.dtype | str,
                geometry: Geometry, files: Iterable[str | Path], params: dict[str, Any],
                notes: list[str], description: str, modality: str | None = None,

@@ -42,6 +42,7 @@ from holostream.store.positions import check_positions
 from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import check_spacing, library_messages
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
+from holostream.store.units import GY, HU
 
 #: the loggers pydicom and its decoding plugins report on (a failing plugin logs its
 #: traceback there before pydicom raises): their records go to holostream's debug log
@@ -85,6 +86,9 @@ class _File:
     lut: Dataset | None = None
     #: RT Dose's DoseUnits (``GY`` or ``RELATIVE``) when its DoseGridScaling was applied
     dose_units: str | None = None
+    #: whether the file has a Rescale Intercept (top level or per frame), and its type
+    has_rescale: bool = False
+    rescale_type: str | None = None
     planes: list[_Plane] = field(default_factory=list)
     #: the file's path relative to the folder opened (its name for a file opened alone)
     name: str = ""
@@ -175,6 +179,11 @@ class DicomSource(PlaneSource):
         if "MONOCHROME1" in {p.file.photometric for p in planes}:
             notes.append("MONOCHROME1 (displayed inverted): values kept as stored, not inverted")
         mf = any(f.frames > 1 for f in series)
+        self.units = value_units(series, self.modality)
+        self.labels = any(is_segmentation(f) for f in series)
+        if self.modality == "CT" and self.units is None:
+            notes.append("CT without a Rescale Intercept in HU: values taken as raw "
+                         "(convert them with --rescale SLOPE,INTERCEPT)")
         self._used = used
         self._provenance: Provenance | None = None
         self._params = _params(series, planes, self.dtype, ordering, rel)
@@ -338,6 +347,8 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
         info.lut.ModalityLUTSequence = ds.ModalityLUTSequence
     slope = _float(ds.get("RescaleSlope"), 1.0)
     intercept = _float(ds.get("RescaleIntercept"), 0.0)
+    info.has_rescale = "RescaleIntercept" in ds
+    info.rescale_type = str(ds.get("RescaleType") or "").strip().upper() or None
     if "DoseGridScaling" in ds and "RescaleSlope" not in ds:  # RT Dose: dose = value * scaling
         slope = _float(ds.get("DoseGridScaling"), 1.0)
         info.dose_units = str(ds.get("DoseUnits") or "").strip().upper() or None
@@ -354,6 +365,10 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
         for i, item in enumerate(per):
             def fg(seq: str, attr: str, item: Dataset = item) -> Any:
                 return _group_value(item, shared_item, seq, attr)
+            if fg("PixelValueTransformationSequence", "RescaleIntercept") is not None:
+                info.has_rescale = True
+                rtype = fg("PixelValueTransformationSequence", "RescaleType")
+                info.rescale_type = str(rtype).strip().upper() if rtype else info.rescale_type
             thickness = _float(fg("PixelMeasuresSequence", "SliceThickness"))
             info.thickness = info.thickness if thickness is None else thickness
             between = _float(fg("PixelMeasuresSequence", "SpacingBetweenSlices"))
@@ -412,6 +427,23 @@ def grid_frame_positions(offsets: Any, frames: int, ipp: np.ndarray | None,
     raise InputError(f"GridFrameOffsetVector starts at {off[0]:g}: neither relative (first "
                      f"value 0) nor the axial absolute form (first value = the z of "
                      f"ImagePositionPatient, {ipp[2]:g})", path)
+
+
+def value_units(files: list[_File], modality: str | None) -> str | None:
+    """The units of the series' values once rescaled: HU for CT with a Rescale Intercept
+    (and no Rescale Type other than HU), Gy for an RT Dose in GY; else None (raw or
+    unknown)."""
+    if modality == "CT" and all(f.has_rescale and f.rescale_type in (None, "HU")
+                                for f in files):
+        return HU
+    if modality == "RTDOSE" and all(f.dose_units == "GY" for f in files):
+        return GY
+    return None
+
+
+def is_segmentation(f: _File) -> bool:
+    """A DICOM SEG (Segmentation Storage, modality SEG): a label volume."""
+    return f.modality == "SEG" or "Segmentation" in f.sop_class
 
 
 def _transfer_syntax(ds: Dataset) -> UID:

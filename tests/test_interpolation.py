@@ -1,0 +1,166 @@
+"""Resampling interpolations (nearest, linear, cubic) against scipy, streamed plane by
+plane, and what a resampled grid leaves out of the acquired extent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from scipy.interpolate import CubicHermiteSpline
+
+from holostream.errors import ParameterError
+from holostream.store.preprocess import PreprocessParams, ZResample, build_pipeline
+from holostream.store.preprocess.resample import (
+    CUBIC_MARGIN,
+    InplaneResample,
+    default_interpolation,
+)
+from holostream.store.source import ArraySource, Geometry
+
+
+def drain(src) -> np.ndarray:
+    planes = [src.read_plane(k) for k in range(src.shape[0])]
+    for p in planes:
+        assert p.shape == src.shape[1:] and p.dtype == src.dtype
+    return np.stack(planes)
+
+
+class CountingSource(ArraySource):
+    """Counts how many planes are read and keeps the largest number alive at once."""
+
+    def __init__(self, array, geometry=None):
+        super().__init__(array, geometry)
+        self.reads = 0
+
+    def read_plane(self, k):
+        self.reads += 1
+        return super().read_plane(k)
+
+
+def smooth_volume(shape, seed=0) -> np.ndarray:
+    """Random but band-limited values, like a scan (not white noise)."""
+    rng = np.random.default_rng(seed)
+    return ndimage.gaussian_filter(rng.random(shape) * 1000.0, 1.0).astype(np.float32)
+
+
+def test_cubic_z_streams_and_matches_scipy_map_coordinates() -> None:
+    vol = smooth_volume((60, 7, 9))
+    src = CountingSource(vol, Geometry(spacing=(1.5, 3.2, 3.2)))
+    out = ZResample(src, 0.4, interpolation="cubic")
+    got = drain(out)
+    u = np.arange(out.shape[0]) * 0.4 / 1.5
+    coords = np.meshgrid(u, np.arange(7), np.arange(9), indexing="ij")
+    ref = ndimage.map_coordinates(vol.astype(np.float64), coords, order=3, mode="mirror")
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6 * np.abs(vol).max())
+    # it differs from linear (the comparison would hold for any interpolation otherwise)
+    lin = ndimage.map_coordinates(vol.astype(np.float64), coords, order=1)
+    assert np.abs(got - lin).max() > 1e-3 * np.abs(vol).max()
+    # streamed: each input plane read about once, the window is 2 * margin + 2 planes
+    assert out.window == 2 * CUBIC_MARGIN + 2
+    assert src.reads <= vol.shape[0] + 2 * CUBIC_MARGIN
+
+
+def test_cubic_inplane_matches_scipy_exactly_enough() -> None:
+    vol = smooth_volume((3, 20, 16), seed=1)
+    src = ArraySource(vol, Geometry(spacing=(2.0, 3.2, 2.5)))
+    out = InplaneResample(src, spacing=(0.8, 0.7), interpolation="cubic")
+    got = drain(out)
+    coords = np.meshgrid(np.arange(3), out.ys, out.xs, indexing="ij")
+    ref = ndimage.map_coordinates(vol.astype(np.float64), coords, order=3, mode="mirror")
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-4)
+
+
+def test_cubic_through_the_pipeline_isotropic(tmp_path) -> None:
+    vol = smooth_volume((30, 12, 12), seed=2)
+    g = Geometry(spacing=(1.5, 3.2, 3.2))
+    out = build_pipeline(ArraySource(vol, g),
+                         PreprocessParams(isotropic=0.8, interpolation="cubic"), tmp_path)
+    got = drain(out)
+    n = [int(np.floor((m - 1) * s / 0.8 + 1e-9)) + 1 for m, s in zip(vol.shape, g.spacing,
+                                                                        strict=True)]
+    assert out.shape == tuple(n)
+    coords = np.meshgrid(*(np.arange(m) * 0.8 / s for m, s in zip(n, g.spacing, strict=True)),
+                         indexing="ij")
+    ref = ndimage.map_coordinates(vol.astype(np.float64), coords, order=3, mode="mirror")
+    np.testing.assert_allclose(got, ref, rtol=0, atol=2e-3)  # float32 values up to ~1000
+    stages = {s["stage"]: s for s in out.provenance.params["preprocess_stages"]}
+    assert stages["z_resample"]["interpolation"] == "cubic"
+    assert stages["inplane_resample"]["interpolation"] == "cubic"
+
+
+def test_cubic_nonuniform_is_catmull_rom_hermite() -> None:
+    """Unevenly spaced planes have no uniform grid for a B-spline: the cubic Hermite
+    spline with Catmull-Rom slopes, checked against scipy's CubicHermiteSpline."""
+    pos = np.array([0.0, 3.0, 13.0, 22.5, 32.5, 35.0])
+    vol = smooth_volume((6, 4, 5), seed=3).astype(np.float64)
+    g = Geometry(spacing=(3.0, 1.0, 1.0), positions=tuple(pos))
+    out = ZResample(ArraySource(vol, g), 0.5, interpolation="cubic")
+    got = drain(out)
+    targets = np.arange(out.shape[0]) * 0.5
+    slopes = np.empty_like(vol)
+    slopes[1:-1] = (vol[2:] - vol[:-2]) / (pos[2:] - pos[:-2])[:, None, None]
+    slopes[0] = (vol[1] - vol[0]) / (pos[1] - pos[0])
+    slopes[-1] = (vol[-1] - vol[-2]) / (pos[-1] - pos[-2])
+    ref = CubicHermiteSpline(pos, vol, slopes, axis=0)(targets)
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_nearest_keeps_the_labels_and_the_dtype() -> None:
+    labels = np.zeros((9, 10, 10), np.uint16)
+    labels[:, :5] = 17
+    labels[:, 5:] = 21
+    labels[4:, :, 7:] = 3
+    g = Geometry(spacing=(2.0, 1.6, 1.6), positions=tuple([0, 2, 4, 6, 8, 10, 13, 16, 19.0]))
+    out = ZResample(ArraySource(labels, g), 0.7, interpolation="nearest")
+    got = drain(out)
+    assert got.dtype == np.uint16 and set(np.unique(got)) == {3, 17, 21}
+    targets = np.arange(out.shape[0]) * 0.7
+    nearest = np.abs(np.asarray(g.positions)[None, :] - targets[:, None]).argmin(axis=1)
+    np.testing.assert_array_equal(got, labels[nearest])
+    inplane = InplaneResample(ArraySource(labels, g), spacing=(0.5, 0.5),
+                              interpolation="nearest")
+    got = drain(inplane)
+    coords = np.meshgrid(np.arange(9), inplane.ys, inplane.xs, indexing="ij")
+    ref = ndimage.map_coordinates(labels, coords, order=0, mode="nearest")
+    np.testing.assert_array_equal(got, ref)
+
+
+def test_default_interpolation_is_the_one_choice_point(tmp_path) -> None:
+    assert default_interpolation(upsampling=True, labels=False) == "linear"
+    assert default_interpolation(upsampling=False, labels=False) == "linear"
+    assert default_interpolation(upsampling=True, labels=True) == "nearest"
+    vol = smooth_volume((6, 5, 5))
+    out = build_pipeline(ArraySource(vol, Geometry(spacing=(2.0, 1.0, 1.0))),
+                         PreprocessParams(spacing=0.5), tmp_path)
+    stage = next(s for s in out.provenance.params["preprocess_stages"]
+                 if s["stage"] == "z_resample")
+    assert stage["interpolation"] == "linear"
+    with pytest.raises(ParameterError, match="interpolation must be one of"):
+        PreprocessParams(interpolation="spline")
+
+
+# ------------------------------------------------------------------ the acquired extent
+
+
+def test_nonuniform_grid_says_what_it_leaves_out(tmp_path) -> None:
+    """Positions 0, 2, 5 mm at the smallest step (2 mm) give planes 0, 2, 4: the slice at
+    5 mm is not on the grid, and the store says so, with the spacing that keeps it."""
+    vol = np.stack([np.full((4, 4), v, np.float32) for v in (10.0, 20.0, 50.0)])
+    g = Geometry(spacing=(2.0, 1.0, 1.0), positions=(0.0, 2.0, 5.0))
+    out = build_pipeline(ArraySource(vol, g), PreprocessParams(), tmp_path)
+    assert out.shape[0] == 3
+    note = next(n for n in out.provenance.notes if "left out" in n)
+    assert "ends at 4 mm" in note and "the last 1 mm of the acquired 5 mm" in note
+    assert "input sample(s) at 5 mm" in note and "1.66667 mm keeps all" in note
+    stage = next(s for s in out.provenance.params["preprocess_stages"]
+                 if s["stage"] == "z_resample")
+    assert stage["left_out_mm"] == pytest.approx(1.0)
+    # the suggested spacing covers the whole extent, the last slice included
+    full = build_pipeline(ArraySource(vol, g), PreprocessParams(spacing=5 / 3), tmp_path)
+    got = drain(full)
+    assert full.shape[0] == 4 and not any("left out" in n for n in full.provenance.notes)
+    np.testing.assert_allclose(got[-1], vol[-1])
+    # 0, 6, 21 mm: 3 mm lost at the 6 mm step
+    g = Geometry(spacing=(6.0, 1.0, 1.0), positions=(0.0, 6.0, 21.0))
+    out = build_pipeline(ArraySource(vol, g), PreprocessParams(), tmp_path)
+    assert any("the last 3 mm of the acquired 21 mm" in n for n in out.provenance.notes)
