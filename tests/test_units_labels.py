@@ -278,3 +278,59 @@ def test_classify_with_a_label_table(tmp_path: Path,
     np.testing.assert_array_equal(opacity, expect)
     params = ClassifyParams.from_dict({"labels": str(tmp_path / "t.toml")})
     assert params.key_params()["tf"]["kind"] == "labels"
+
+
+def test_binary_seg_of_two_segments_is_one_label_map(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    """A BINARY SEG as segmentation tools write it: 1-bit frames, one per segment and
+    position where the segment is present, each naming its segment; segment 2 overlaps
+    segment 1 on two positions."""
+    from pydicom.pixels import pack_bits
+
+    rng = np.random.default_rng(8)
+    frames, where = [], []
+    for seg, zs in ((1, range(0, 5)), (2, range(3, 7))):
+        for z in zs:
+            frames.append(rng.random((12, 16)) > 0.6)
+            where.append((seg, z))
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = SEGMENTATION
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID, ds.SOPInstanceUID = SEGMENTATION, meta.MediaStorageSOPInstanceUID
+    ds.SeriesInstanceUID = "1.2.826.0.1.3680043.8.498.10"
+    ds.Modality, ds.SegmentationType = "SEG", "BINARY"
+    ds.NumberOfFrames, ds.Rows, ds.Columns = len(frames), 12, 16
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 1, 1, 0, 0
+    ds.PixelData = pack_bits(np.stack(frames).astype(np.uint8))
+    shared, orient, measures = Dataset(), Dataset(), Dataset()
+    orient.ImageOrientationPatient = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    measures.PixelSpacing, measures.SliceThickness = [0.8, 0.8], 2.0
+    shared.PlaneOrientationSequence, shared.PixelMeasuresSequence = [orient], [measures]
+    ds.SharedFunctionalGroupsSequence = [shared]
+    per = []
+    for seg, z in where:
+        item, plane, ident = Dataset(), Dataset(), Dataset()
+        plane.ImagePositionPatient = [0.0, 0.0, 2.0 * z]
+        ident.ReferencedSegmentNumber = seg
+        item.PlanePositionSequence, item.SegmentIdentificationSequence = [plane], [ident]
+        per.append(item)
+    ds.PerFrameFunctionalGroupsSequence = per
+    (tmp_path / "seg").mkdir()
+    ds.save_as(tmp_path / "seg" / "seg.dcm", enforce_file_format=True)
+
+    rc, _, err = run_cli(capsys, "ingest", tmp_path / "seg", "-o", tmp_path / "s.zarr")
+    assert rc == 0, err
+    expect = np.zeros((7, 12, 16), np.uint8)
+    for (seg, z), mask in zip(where, frames, strict=True):
+        expect[z][mask] = seg  # segment 2 after 1: the higher number wins
+    got = data(tmp_path / "s.zarr")
+    np.testing.assert_array_equal(got, expect)
+    d = info(capsys, tmp_path / "s.zarr")
+    assert d["labels"] is True and d["spacing_mm"] == [2.0, 0.8, 0.8]
+    assert any("9 frames of 2 segment(s) [1, 2] merged into 7 label planes" in n
+               for n in d["notes"])

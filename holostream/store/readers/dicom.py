@@ -86,6 +86,8 @@ class _File:
     lut: Dataset | None = None
     #: RT Dose's DoseUnits (``GY`` or ``RELATIVE``) when its DoseGridScaling was applied
     dose_units: str | None = None
+    #: DICOM SEG: the stored value from which a pixel belongs to its frame's segment
+    seg_threshold: float = 1.0
     #: whether the file has a Rescale Intercept (top level or per frame), and its type
     has_rescale: bool = False
     rescale_type: str | None = None
@@ -111,6 +113,10 @@ class _Plane:
     intercept: float
     location: float | None
     instance: int | None
+    #: DICOM SEG: the frame's ReferencedSegmentNumber
+    segment: int | None = None
+    #: DICOM SEG: ``(frame, segment)`` of every frame at this plane's position (merged)
+    members: tuple[tuple[int, int], ...] = ()
 
     @property
     def label(self) -> str:
@@ -139,6 +145,7 @@ class DicomSource(PlaneSource):
         planes = [p for f in series for p in f.planes]
         _check_consistent(planes)
         notes: list[str] = []
+        planes = merge_segments(planes, notes)
         planes, positions, ordering, normal = _order(planes, root, notes)
         gap_note = check_positions(positions, root, opts.allow_gaps, [p.label for p in planes])
         if gap_note:
@@ -172,6 +179,9 @@ class DicomSource(PlaneSource):
 
         self._planes = planes
         self.dtype = _output_dtype(planes)
+        if any(p.members for p in planes):  # merged segmentation: segment numbers
+            top = max(seg for p in planes for _, seg in p.members)
+            self.dtype = np.dtype(np.uint8 if top <= 255 else np.uint16)
         self.shape = (len(planes), rows, cols)
         check_volume_size(self.shape, self.dtype, root, opts.out_dir)
         self.modality = first.file.modality
@@ -208,11 +218,23 @@ class DicomSource(PlaneSource):
             raise IndexError(f"plane {k} outside 0..{len(self._planes) - 1}")
         plane = self._planes[k]
         f = plane.file
+        if plane.members:
+            return self._label_plane(plane)
         arr = _decode(f, plane.frame)
         if arr.shape != (f.rows, f.cols):
             raise InputError(f"decoded pixel data has shape {arr.shape}, expected "
                              f"{f.rows} x {f.cols} single-sample", f.path)
         return self._rescale(arr, plane)
+
+    def _label_plane(self, plane: _Plane) -> np.ndarray:
+        """A merged SEG plane: each pixel the number of the (highest) segment whose frame
+        marks it (BINARY: non-zero; FRACTIONAL: at least half the maximum)."""
+        f = plane.file
+        out = np.zeros((f.rows, f.cols), self.dtype)
+        for frame, segment in plane.members:  # in increasing segment number
+            arr = _decode(f, frame)
+            out[arr >= f.seg_threshold] = segment
+        return out
 
     def _rescale(self, arr: np.ndarray, plane: _Plane) -> np.ndarray:
         if self.dtype.kind == "f":
@@ -385,7 +407,10 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
                 slope=_float(fg("PixelValueTransformationSequence", "RescaleSlope"), slope),
                 intercept=_float(fg("PixelValueTransformationSequence", "RescaleIntercept"),
                                  intercept),
-                location=None, instance=instance))
+                location=None, instance=instance,
+                segment=_int(fg("SegmentIdentificationSequence", "ReferencedSegmentNumber"))))
+        if str(ds.get("SegmentationType") or "").upper() == "FRACTIONAL":
+            info.seg_threshold = max(1.0, float(ds.get("MaximumFractionalValue") or 255) / 2)
     elif frames > 1 and "GridFrameOffsetVector" in ds:
         ipp = _floats(ds.get("ImagePositionPatient"), 3, "ImagePositionPatient", path)
         iop = _floats(ds.get("ImageOrientationPatient"), 6, "ImageOrientationPatient", path)
@@ -427,6 +452,37 @@ def grid_frame_positions(offsets: Any, frames: int, ipp: np.ndarray | None,
     raise InputError(f"GridFrameOffsetVector starts at {off[0]:g}: neither relative (first "
                      f"value 0) nor the axial absolute form (first value = the z of "
                      f"ImagePositionPatient, {ipp[2]:g})", path)
+
+
+def _int(value: Any) -> int | None:
+    return None if value in (None, "") else int(value)
+
+
+def merge_segments(planes: list[_Plane], notes: list[str]) -> list[_Plane]:
+    """A DICOM SEG's frames merged into one label plane per position: frames of several
+    segments at one position become one plane whose pixels hold segment numbers.
+
+    Planes of other images, and a SEG whose frames name no segment, pass unchanged."""
+    if not planes or not is_segmentation(planes[0].file) or all(
+            p.segment is None for p in planes):
+        return planes
+    groups: dict[tuple[float, ...], list[_Plane]] = {}
+    for p in planes:
+        if p.ipp is None:
+            raise InputError("Segmentation frame without ImagePositionPatient", p.file.path)
+        groups.setdefault(tuple(np.round(p.ipp, 3)), []).append(p)
+    merged = []
+    for group in groups.values():
+        members = tuple(sorted(((int(p.frame or 0), int(p.segment or 1)) for p in group),
+                               key=lambda m: (m[1], m[0])))
+        first = group[0]
+        merged.append(_Plane(first.file, first.frame, first.ipp, first.iop,
+                             first.pixel_spacing, 1.0, 0.0, None, None, None, members))
+    segments = sorted({p.segment for p in planes if p.segment is not None})
+    notes.append(f"segmentation: {len(planes)} frames of {len(segments)} segment(s) "
+                 f"{segments} merged into {len(merged)} label planes (pixel = segment number; "
+                 "where segments overlap, the higher number)")
+    return merged
 
 
 def value_units(files: list[_File], modality: str | None) -> str | None:
