@@ -334,3 +334,27 @@ def test_binary_seg_of_two_segments_is_one_label_map(tmp_path: Path,
     assert d["labels"] is True and d["spacing_mm"] == [2.0, 0.8, 0.8]
     assert any("9 frames of 2 segment(s) [1, 2] merged into 7 label planes" in n
                for n in d["notes"])
+
+
+def test_ingest_table_of_a_config_file(tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """The new options from the [ingest] table of --config, as the flags' names."""
+    raw = ct_slices(tmp_path / "ct", n=6)
+    (tmp_path / "a.toml").write_text('[ingest]\nshape = [24, 20]\ndtype = "uint16"\n'
+                                     'input-spacing = [2.0, 0.8, 0.8]\nrescale = "1,-1024"\n'
+                                     'spacing = 1.0\ninterpolation = "cubic"\n')
+    rc, _, err = run_cli(capsys, "ingest", tmp_path / "ct" / "ct", "--config",
+                         tmp_path / "a.toml", "-o", tmp_path / "a.zarr")
+    assert rc == 0, err
+    store = open_volume(tmp_path / "a.zarr")
+    assert value_units(store) == HU and store.shape == (11, 24, 20)
+    stages = {s["stage"]: s for s in store.attrs["provenance"]["params"]["preprocess_stages"]}
+    assert stages["z_resample"]["interpolation"] == "cubic"
+    assert stages["rescale"] == {"stage": "rescale", "slope": 1.0, "intercept": -1024.0,
+                                 "units": "HU"}
+    np.testing.assert_array_equal(data(tmp_path / "a.zarr")[::2], raw.astype(np.int32) - 1024)
+    (tmp_path / "b.toml").write_text('[ingest]\nlabels = true\nrescale = [1, 0]\n')
+    rc, _, err = run_cli(capsys, "ingest", tmp_path / "ct" / "ct", "--shape", "24,20",
+                         "--dtype", "uint16", "--config", tmp_path / "b.toml",
+                         "-o", tmp_path / "b.zarr")
+    refused(rc, err, "rescale (--rescale) cannot be applied to a label volume")
