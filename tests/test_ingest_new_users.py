@@ -318,3 +318,19 @@ def test_rt_dose_positions_from_grid_frame_offsets(tmp_path: Path) -> None:
     _rt_dose(tmp_path / "odd.dcm", [5.0, 8.0, 11.0])
     with pytest.raises(InputError, match=r"odd\.dcm: GridFrameOffsetVector starts at 5"):
         open_source(tmp_path / "odd.dcm")
+
+
+def test_bad_spacing_attribute_of_hdf5_and_zarr(tmp_path: Path) -> None:
+    """The same rule for formats whose spacing is an attribute: named, then refused."""
+    import h5py
+
+    with h5py.File(tmp_path / "v.h5", "w") as f:
+        f.create_dataset("scan", data=volume((4, 5, 6), "uint8")).attrs["spacing"] = \
+            [2.0, 0.0, 1.0]
+    proc = run_subprocess("ingest", f"{tmp_path / 'v.h5'}:/scan", "-o", tmp_path / "h.zarr")
+    one_error_line(proc, "v.h5:/scan", "attribute 'spacing' (2 0 1)", "--input-spacing")
+    z = zarr.open_array(tmp_path / "a.zarr", mode="w", shape=(4, 5, 6), dtype="uint8")
+    z[:] = volume((4, 5, 6), "uint8")
+    z.attrs["spacing"] = [1.0, -1.0, 1.0]
+    proc = run_subprocess("ingest", tmp_path / "a.zarr", "-o", tmp_path / "z.zarr")
+    one_error_line(proc, "a.zarr", "spacing (1 -1 1)", "--input-spacing")
