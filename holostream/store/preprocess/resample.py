@@ -328,9 +328,10 @@ class ZResample(Stage):
             return got
         nz = self.source.shape[0]
         acc = np.zeros(self.source.shape[1:], np.float64)
+        tmp = np.empty_like(acc)
         js = mirror_index(np.arange(j - CUBIC_MARGIN, j + CUBIC_MARGIN + 1), nz)
         for jj, h in zip(js, self._h, strict=True):
-            acc += h * self._plane(int(jj))
+            acc += np.multiply(self._plane(int(jj)), h, out=tmp)
         self._coefs[j] = acc
         while len(self._coefs) > 4:
             self._coefs.popitem(last=False)
