@@ -164,3 +164,49 @@ def test_nonuniform_grid_says_what_it_leaves_out(tmp_path) -> None:
     g = Geometry(spacing=(6.0, 1.0, 1.0), positions=(0.0, 6.0, 21.0))
     out = build_pipeline(ArraySource(vol, g), PreprocessParams(), tmp_path)
     assert any("the last 3 mm of the acquired 21 mm" in n for n in out.provenance.notes)
+
+
+# ------------------------------------------------------------------ memory, measured
+
+
+def test_cubic_ingest_stays_within_its_planned_memory(tmp_path) -> None:
+    """A cubic z upsampling of 1024 x 1024 planes (a 26-plane window and four float64
+    coefficient planes: ~90 MiB) in a child process: its peak RSS, as the operating
+    system reports it, stays under the planner's modelled peak, and a --memory-limit
+    below that is refused at once with the minimum."""
+    import re
+
+    from memtools import run_with_peak
+
+    from holostream.store.limits import parse_size
+
+    rng = np.random.default_rng(0)
+    raw = tmp_path / "v.raw"
+    plane = (ndimage.gaussian_filter(rng.random((1024, 1024)), 4) * 4000).astype(np.uint16)
+    with raw.open("wb") as f:
+        for k in range(36):
+            np.roll(plane, k, axis=1).tofile(f)
+    args = ["-v", "ingest", str(raw), "--shape", "36,1024,1024", "--dtype", "uint16",
+            "--input-spacing", "1,0.5,0.5", "--spacing", "0.5", "--interpolation", "cubic",
+            "-o", str(tmp_path / "c.zarr")]
+    rc, _, _, err = run_with_peak(tmp_path / "r0", module="holostream.cli",
+                                  args=[*args[:-1], str(tmp_path / "plan.zarr")])
+    assert rc == 0, err
+    m = re.search(r"ingest planned: peak ([\d.]+ \w+)", err)
+    assert m, err
+    planned = parse_size(m.group(1).replace(" ", ""))
+    assert planned > 80 * 2 ** 20  # the window is a real part of it
+    # capped a little above the plan (the base is measured again in each process): it
+    # runs, and its peak stays under the peak it planned
+    limit = int(planned * 1.1)
+    rc, peak, _, err = run_with_peak(tmp_path / "r1", module="holostream.cli",
+                                     args=[*args, "--memory-limit", str(limit)])
+    assert rc == 0, err
+    m = re.search(r"ingest planned: peak ([\d.]+ \w+) within", err)
+    assert m, err
+    planned = parse_size(m.group(1).replace(" ", ""))
+    assert peak < planned <= limit, f"peak {peak / 2**20:.0f} MiB, planned {planned / 2**20:.0f}"
+    low = ["ingest", *args[2:-1], str(tmp_path / "low.zarr"), "--memory-limit",
+           str(int(planned * 0.6))]
+    rc, _, _, err = run_with_peak(tmp_path / "r2", module="holostream.cli", args=low)
+    assert rc == 2 and "is too small for this ingest; the minimum is" in err, err

@@ -305,9 +305,9 @@ def _stage_cost(s: PlaneSource, band: int, stack: int) -> tuple[int, int, int]:
     if isinstance(s, NanCheck):
         return 0, v + out, 0
     if isinstance(s, ZResample):  # its window of input planes (+ B-spline coefficients)
-        if s.interpolation == "cubic":
+        if s.interpolation == "cubic":  # + the output sum, a new coefficient, its temporary
             coefs = 4 * v * 8 if s.window > 4 else 0
-            return s.window * s.source.plane_nbytes + coefs, 3 * v * 8, 0
+            return (s.window + 1) * s.source.plane_nbytes + coefs, 4 * v * 8, 0
         return s.window * s.source.plane_nbytes, 2 * v * w, 0
     if isinstance(s, InplaneResample):
         if s.interpolation == "cubic":  # float64 coefficients of the whole input plane

@@ -332,9 +332,10 @@ class ZResample(Stage):
         js = mirror_index(np.arange(j - CUBIC_MARGIN, j + CUBIC_MARGIN + 1), nz)
         for jj, h in zip(js, self._h, strict=True):
             acc += np.multiply(self._plane(int(jj)), h, out=tmp)
-        self._coefs[j] = acc
-        while len(self._coefs) > 4:
+        del tmp
+        while len(self._coefs) >= 4:  # evict first: at most four are ever held
             self._coefs.popitem(last=False)
+        self._coefs[j] = acc
         return acc
 
     def _read(self, k: int) -> np.ndarray:
