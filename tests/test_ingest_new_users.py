@@ -306,6 +306,7 @@ def test_rt_dose_positions_from_grid_frame_offsets(tmp_path: Path) -> None:
         assert src.shape == (5, 12, 10)
         assert src.geometry.spacing == (3.0, 2.0, 2.5)
         assert src.geometry.origin == (-12.0, -20.0, -40.0)
+        assert src.units == "Gy" and src.modality == "RTDOSE"
         got = np.stack([src.read_plane(k) for k in range(5)])
     np.testing.assert_allclose(got, frames * 2.5e-5, rtol=1e-6)
     # the absolute form (axial only): each offset is the frame's z; here in reverse order
