@@ -166,6 +166,16 @@ def test_nonuniform_grid_says_what_it_leaves_out(tmp_path) -> None:
     assert any("the last 3 mm of the acquired 21 mm" in n for n in out.provenance.notes)
 
 
+def test_inplane_grid_says_what_it_leaves_out() -> None:
+    vol = np.zeros((2, 10, 7), np.float32)  # extents 9 x 0.7 = 6.3 mm, 6 x 0.7 = 4.2 mm
+    out = InplaneResample(ArraySource(vol, Geometry(spacing=(1.0, 0.7, 0.7))),
+                          spacing=(2.0, 2.1))
+    assert out.shape == (2, 4, 3)
+    notes = [n for n in out.provenance.notes if "left out" in n]
+    assert len(notes) == 1 and notes[0].startswith("y grid of 4 samples 2 mm apart ends at 6")
+    assert "the last 0.3 mm of the acquired 6.3 mm" in notes[0]
+
+
 # ------------------------------------------------------------------ memory, measured
 
 

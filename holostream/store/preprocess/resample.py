@@ -438,6 +438,11 @@ class InplaneResample(Stage):
              "interpolation": self.interpolation},
             f"planes resampled {how} from {ny} x {nx} at {sy:g} x {sx:g} mm "
             f"to {oy} x {ox} at {ty:g} x {tx:g} mm")
+        if spacing is not None:
+            for axis, n_in, s_in, n_out, s_out in (("y", ny, sy, oy, ty), ("x", nx, sx, ox, tx)):
+                if (n_in - 1) * s_in - (n_out - 1) * s_out > 1e-6 * max(s_out, 1.0):
+                    self.provenance.notes.append(left_out_note(
+                        np.arange(n_in) * float(s_in), n_out, s_out, axis))
 
     def _read(self, k: int) -> np.ndarray:
         plane = self.source.read_plane(k)
