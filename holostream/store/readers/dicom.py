@@ -18,7 +18,6 @@ import hashlib
 import math
 import os
 import threading
-import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,9 +40,13 @@ from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
 from holostream.store.positions import check_positions
 from holostream.store.readers import ReaderOptions
-from holostream.store.readers._common import check_spacing
+from holostream.store.readers._common import check_spacing, library_messages
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
+from holostream.store.units import GY, HU
 
+#: the loggers pydicom and its decoding plugins report on (a failing plugin logs its
+#: traceback there before pydicom raises): their records go to holostream's debug log
+PYDICOM_LOGGERS = ("pydicom", "pylibjpeg", "openjpeg")
 #: elements larger than this stay on disk while headers are read
 DEFER_BYTES = 4096
 #: (tag, keyword) of the pixel data elements, in order of preference
@@ -81,6 +84,13 @@ class _File:
     thickness: float | None
     between: float | None
     lut: Dataset | None = None
+    #: RT Dose's DoseUnits (``GY`` or ``RELATIVE``) when its DoseGridScaling was applied
+    dose_units: str | None = None
+    #: DICOM SEG: the stored value from which a pixel belongs to its frame's segment
+    seg_threshold: float = 1.0
+    #: whether the file has a Rescale Intercept (top level or per frame), and its type
+    has_rescale: bool = False
+    rescale_type: str | None = None
     planes: list[_Plane] = field(default_factory=list)
     #: the file's path relative to the folder opened (its name for a file opened alone)
     name: str = ""
@@ -103,6 +113,10 @@ class _Plane:
     intercept: float
     location: float | None
     instance: int | None
+    #: DICOM SEG: the frame's ReferencedSegmentNumber
+    segment: int | None = None
+    #: DICOM SEG: ``(frame, segment)`` of every frame at this plane's position (merged)
+    members: tuple[tuple[int, int], ...] = ()
 
     @property
     def label(self) -> str:
@@ -131,6 +145,7 @@ class DicomSource(PlaneSource):
         planes = [p for f in series for p in f.planes]
         _check_consistent(planes)
         notes: list[str] = []
+        planes = merge_segments(planes, notes)
         planes, positions, ordering, normal = _order(planes, root, notes)
         gap_note = check_positions(positions, root, opts.allow_gaps, [p.label for p in planes])
         if gap_note:
@@ -164,6 +179,9 @@ class DicomSource(PlaneSource):
 
         self._planes = planes
         self.dtype = _output_dtype(planes)
+        if any(p.members for p in planes):  # merged segmentation: segment numbers
+            top = max(seg for p in planes for _, seg in p.members)
+            self.dtype = np.dtype(np.uint8 if top <= 255 else np.uint16)
         self.shape = (len(planes), rows, cols)
         check_volume_size(self.shape, self.dtype, root, opts.out_dir)
         self.modality = first.file.modality
@@ -171,6 +189,11 @@ class DicomSource(PlaneSource):
         if "MONOCHROME1" in {p.file.photometric for p in planes}:
             notes.append("MONOCHROME1 (displayed inverted): values kept as stored, not inverted")
         mf = any(f.frames > 1 for f in series)
+        self.units = value_units(series, self.modality)
+        self.labels = any(is_segmentation(f) for f in series)
+        if self.modality == "CT" and self.units is None:
+            notes.append("CT without a Rescale Intercept in HU: values taken as raw "
+                         "(convert them with --rescale SLOPE,INTERCEPT)")
         self._used = used
         self._provenance: Provenance | None = None
         self._params = _params(series, planes, self.dtype, ordering, rel)
@@ -195,11 +218,23 @@ class DicomSource(PlaneSource):
             raise IndexError(f"plane {k} outside 0..{len(self._planes) - 1}")
         plane = self._planes[k]
         f = plane.file
+        if plane.members:
+            return self._label_plane(plane)
         arr = _decode(f, plane.frame)
         if arr.shape != (f.rows, f.cols):
             raise InputError(f"decoded pixel data has shape {arr.shape}, expected "
                              f"{f.rows} x {f.cols} single-sample", f.path)
         return self._rescale(arr, plane)
+
+    def _label_plane(self, plane: _Plane) -> np.ndarray:
+        """A merged SEG plane: each pixel the number of the (highest) segment whose frame
+        marks it (BINARY: non-zero; FRACTIONAL: at least half the maximum)."""
+        f = plane.file
+        out = np.zeros((f.rows, f.cols), self.dtype)
+        for frame, segment in plane.members:  # in increasing segment number
+            arr = _decode(f, frame)
+            out[arr >= f.seg_threshold] = segment
+        return out
 
     def _rescale(self, arr: np.ndarray, plane: _Plane) -> np.ndarray:
         if self.dtype.kind == "f":
@@ -254,9 +289,11 @@ def _walk(root: Path) -> list[Path]:
 
 
 def _read_file(path: Path) -> _File | None:
-    """A file's header, or ``None`` for a non-DICOM file or a DICOM file without an image."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    """A file's header, or ``None`` for a non-DICOM file or a DICOM file without an image.
+
+    What pydicom warns or logs while reading it (its values are parsed when first
+    used, so the whole header is taken here) goes to the debug log, not to stderr."""
+    with library_messages(f"pydicom ({path.name})", PYDICOM_LOGGERS) as caught:
         try:
             ds = pydicom.dcmread(path, defer_size=DEFER_BYTES)
         except InvalidDicomError:
@@ -264,20 +301,20 @@ def _read_file(path: Path) -> _File | None:
         except Exception as exc:
             raise InputError(f"cannot read the DICOM header ({type(exc).__name__})",
                              path) from None
-    if any("End of file" in str(w.message) for w in caught):
-        raise InputError("pixel data truncated (end of file before its end)", path)
-    found = [(tag, kw) for tag, kw in PIXEL_TAGS if tag in ds]
-    if not found:
-        sop = str(ds.get("SOPClassUID") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
-        if "Rows" in ds or "Image Storage" in UID(sop).name:
-            raise InputError("DICOM image without its pixel data (file truncated?)", path)
-        return None  # DICOMDIR, structured report, presentation state ...
-    try:
-        return _file_info(path, ds, *found[0])
-    except InputError:
-        raise
-    except Exception as exc:
-        raise InputError(f"malformed DICOM header ({type(exc).__name__})", path) from None
+        if any("End of file" in m for m in caught):
+            raise InputError("pixel data truncated (end of file before its end)", path)
+        found = [(tag, kw) for tag, kw in PIXEL_TAGS if tag in ds]
+        if not found:
+            sop = str(ds.get("SOPClassUID") or ds.file_meta.get("MediaStorageSOPClassUID", ""))
+            if "Rows" in ds or "Image Storage" in UID(sop).name:
+                raise InputError("DICOM image without its pixel data (file truncated?)", path)
+            return None  # DICOMDIR, structured report, presentation state ...
+        try:
+            return _file_info(path, ds, *found[0])
+        except InputError:
+            raise
+        except Exception as exc:
+            raise InputError(f"malformed DICOM header ({type(exc).__name__})", path) from None
 
 
 def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
@@ -332,6 +369,11 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
         info.lut.ModalityLUTSequence = ds.ModalityLUTSequence
     slope = _float(ds.get("RescaleSlope"), 1.0)
     intercept = _float(ds.get("RescaleIntercept"), 0.0)
+    info.has_rescale = "RescaleIntercept" in ds
+    info.rescale_type = str(ds.get("RescaleType") or "").strip().upper() or None
+    if "DoseGridScaling" in ds and "RescaleSlope" not in ds:  # RT Dose: dose = value * scaling
+        slope = _float(ds.get("DoseGridScaling"), 1.0)
+        info.dose_units = str(ds.get("DoseUnits") or "").strip().upper() or None
     location = _float(ds.get("SliceLocation"))
     instance = ds.get("InstanceNumber")
     instance = None if instance in (None, "") else int(instance)
@@ -345,6 +387,10 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
         for i, item in enumerate(per):
             def fg(seq: str, attr: str, item: Dataset = item) -> Any:
                 return _group_value(item, shared_item, seq, attr)
+            if fg("PixelValueTransformationSequence", "RescaleIntercept") is not None:
+                info.has_rescale = True
+                rtype = fg("PixelValueTransformationSequence", "RescaleType")
+                info.rescale_type = str(rtype).strip().upper() if rtype else info.rescale_type
             thickness = _float(fg("PixelMeasuresSequence", "SliceThickness"))
             info.thickness = info.thickness if thickness is None else thickness
             between = _float(fg("PixelMeasuresSequence", "SpacingBetweenSlices"))
@@ -361,10 +407,23 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
                 slope=_float(fg("PixelValueTransformationSequence", "RescaleSlope"), slope),
                 intercept=_float(fg("PixelValueTransformationSequence", "RescaleIntercept"),
                                  intercept),
-                location=None, instance=instance))
+                location=None, instance=instance,
+                segment=_int(fg("SegmentIdentificationSequence", "ReferencedSegmentNumber"))))
+        if str(ds.get("SegmentationType") or "").upper() == "FRACTIONAL":
+            info.seg_threshold = max(1.0, float(ds.get("MaximumFractionalValue") or 255) / 2)
+    elif frames > 1 and "GridFrameOffsetVector" in ds:
+        ipp = _floats(ds.get("ImagePositionPatient"), 3, "ImagePositionPatient", path)
+        iop = _floats(ds.get("ImageOrientationPatient"), 6, "ImageOrientationPatient", path)
+        spacing = _spacing(ds.get("PixelSpacing"), path)
+        for i, p in enumerate(grid_frame_positions(ds.GridFrameOffsetVector, frames, ipp,
+                                                   iop, path)):
+            info.planes.append(_Plane(file=info, frame=i, ipp=p, iop=iop,
+                                      pixel_spacing=spacing, slope=slope,
+                                      intercept=intercept, location=None, instance=instance))
     elif frames > 1:
         raise InputError(f"multi-frame DICOM ({frames} frames) without per-frame positions "
-                         "(Per-frame Functional Groups) is not supported", path)
+                         "(neither Per-frame Functional Groups nor GridFrameOffsetVector) is "
+                         "not supported", path)
     else:
         info.planes.append(_Plane(
             file=info, frame=None,
@@ -373,6 +432,74 @@ def _file_info(path: Path, ds: Dataset, tag: int, keyword: str) -> _File:
             pixel_spacing=_spacing(ds.get("PixelSpacing"), path), slope=slope,
             intercept=intercept, location=location, instance=instance))
     return info
+
+
+def grid_frame_positions(offsets: Any, frames: int, ipp: np.ndarray | None,
+                         iop: np.ndarray | None, path: Path) -> list[np.ndarray]:
+    """Each frame's Image Position of a multi-frame RT Dose (C.8.8.3.2):
+    ``ipp + offset[k] * normal`` when the vector is relative (its first value 0), or,
+    for axial frames only, ``offset[k]`` as each frame's z coordinate (the absolute form,
+    whose first value equals the position's z)."""
+    off = _floats(offsets, frames, "GridFrameOffsetVector", path)
+    if off is None or ipp is None or iop is None:
+        raise InputError("multi-frame RT Dose needs GridFrameOffsetVector, "
+                         "ImagePositionPatient and ImageOrientationPatient", path)
+    normal = _unit(np.cross(_unit(iop[:3]), _unit(iop[3:])))
+    if abs(off[0]) <= 1e-6:
+        return [ipp + o * normal for o in off]
+    if abs(abs(normal[2]) - 1.0) <= ORIENTATION_TOL and abs(off[0] - ipp[2]) <= 1e-3:
+        return [np.array([ipp[0], ipp[1], o]) for o in off]
+    raise InputError(f"GridFrameOffsetVector starts at {off[0]:g}: neither relative (first "
+                     f"value 0) nor the axial absolute form (first value = the z of "
+                     f"ImagePositionPatient, {ipp[2]:g})", path)
+
+
+def _int(value: Any) -> int | None:
+    return None if value in (None, "") else int(value)
+
+
+def merge_segments(planes: list[_Plane], notes: list[str]) -> list[_Plane]:
+    """A DICOM SEG's frames merged into one label plane per position: frames of several
+    segments at one position become one plane whose pixels hold segment numbers.
+
+    Planes of other images, and a SEG whose frames name no segment, pass unchanged."""
+    if not planes or not is_segmentation(planes[0].file) or all(
+            p.segment is None for p in planes):
+        return planes
+    groups: dict[tuple[float, ...], list[_Plane]] = {}
+    for p in planes:
+        if p.ipp is None:
+            raise InputError("Segmentation frame without ImagePositionPatient", p.file.path)
+        groups.setdefault(tuple(np.round(p.ipp, 3)), []).append(p)
+    merged = []
+    for group in groups.values():
+        members = tuple(sorted(((int(p.frame or 0), int(p.segment or 1)) for p in group),
+                               key=lambda m: (m[1], m[0])))
+        first = group[0]
+        merged.append(_Plane(first.file, first.frame, first.ipp, first.iop,
+                             first.pixel_spacing, 1.0, 0.0, None, None, None, members))
+    segments = sorted({p.segment for p in planes if p.segment is not None})
+    notes.append(f"segmentation: {len(planes)} frames of {len(segments)} segment(s) "
+                 f"{segments} merged into {len(merged)} label planes (pixel = segment number; "
+                 "where segments overlap, the higher number)")
+    return merged
+
+
+def value_units(files: list[_File], modality: str | None) -> str | None:
+    """The units of the series' values once rescaled: HU for CT with a Rescale Intercept
+    (and no Rescale Type other than HU), Gy for an RT Dose in GY; else None (raw or
+    unknown)."""
+    if modality == "CT" and all(f.has_rescale and f.rescale_type in (None, "HU")
+                                for f in files):
+        return HU
+    if modality == "RTDOSE" and all(f.dose_units == "GY" for f in files):
+        return GY
+    return None
+
+
+def is_segmentation(f: _File) -> bool:
+    """A DICOM SEG (Segmentation Storage, modality SEG): a label volume."""
+    return f.modality == "SEG" or "Segmentation" in f.sop_class
 
 
 def _transfer_syntax(ds: Dataset) -> UID:
@@ -563,23 +690,22 @@ def _decode(f: _File, frame: int | None) -> np.ndarray:
     The pixel data is decoded straight from its offset in the file; a deflated file
     (whose offsets are inside the compressed stream), or one that the direct path
     cannot decode, is read whole as a dataset and decoded from that."""
-    first: Exception | None = None
-    if f.ts != DeflatedExplicitVRLittleEndian:
+    with library_messages(f"pydicom ({f.path.name})", PYDICOM_LOGGERS):
+        first: Exception | None = None
+        if f.ts != DeflatedExplicitVRLittleEndian:
+            try:
+                with f.path.open("rb") as fh:
+                    fh.seek(f.value_tell)
+                    arr, _ = get_decoder(f.ts).as_array(fh, index=frame, **f.opts)
+                return arr
+            except Exception as exc:
+                first = exc
         try:
-            with f.path.open("rb") as fh:
-                fh.seek(f.value_tell)
-                arr, _ = get_decoder(f.ts).as_array(fh, index=frame, **f.opts)
-            return arr
-        except Exception as exc:
-            first = exc
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
             ds = pydicom.dcmread(f.path)
             arr, _ = get_decoder(f.ts).as_array(ds, index=frame, raw=True)
-        return arr
-    except Exception as exc:
-        raise _decode_error(f, first or exc) from None
+            return arr
+        except Exception as exc:
+            raise _decode_error(f, first or exc) from None
 
 
 def _decode_error(f: _File, exc: Exception) -> InputError:
