@@ -50,13 +50,17 @@ def test_torn_last_line_is_dropped_and_recorded(tmp_path):
     path = tmp_path / "j.jsonl"
     with open(path, "ab") as f:
         f.write(b'{"event":"start","i":1,"se')  # killed mid-write: fsync never returned
+    with Journal.open(path, repair=False) as j:  # a dry run: read, nothing written
+        assert j.state().pending == 1
     j = Journal.open(path)
     st = j.state()
-    assert st.done == [0] and st.pending is None
-    assert j.records[-1]["event"] == "repair"
+    # the start may have reached the shutter: "started, not finished", never "never
+    # happened" (issue 12: a torn start read as nothing exposed the slit twice)
+    assert st.done == [0] and st.pending == 1
+    assert j.records[-1]["event"] == "repair" and j.records[-1]["started"] == 1
     j.close()
     assert path.read_text().endswith("\n")
-    assert Journal.open(path).state().done == [0]
+    assert Journal.open(path).state().pending == 1
 
 
 @pytest.mark.parametrize("records", [
@@ -90,3 +94,83 @@ def test_damage_inside_the_file_is_refused(tmp_path):
         Journal.open(path)
     with pytest.raises(JournalError, match="no journal"):
         Journal.open(tmp_path / "missing.jsonl")
+
+
+@pytest.mark.parametrize("torn, pending", [
+    (b'{"event":"done","i":0,"sec', 0),       # the done is lost: exposure 0 stays pending
+    (b'{"event":"fault","i":null', None),     # a fault announces nothing
+    (b'{"ev', 1),                             # too short to tell: may have been a start
+])
+def test_torn_records_of_each_kind(tmp_path, torn, pending):
+    j = _journal(tmp_path)
+    j.append({"event": "start", "i": 0})
+    if pending != 0:
+        j.append({"event": "done", "i": 0})
+    j.close()
+    path = tmp_path / "j.jsonl"
+    with open(path, "ab") as f:
+        f.write(torn)
+    with Journal.open(path) as j:
+        assert j.state().pending == pending
+
+
+def _append_under_file_size_limit(path, limit: int) -> None:
+    """In a child process with RLIMIT_FSIZE = ``limit`` bytes: append a start record
+    (the issue's reproduction: ``os.write`` returned a short count without raising)."""
+    import subprocess
+    import sys
+    code = (
+        "import resource, sys\n"
+        "from holostream.hw.journal import Journal, JournalWriteError\n"
+        f"j = Journal.open({str(path)!r})\n"
+        f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, {limit}))\n"
+        "try:\n"
+        "    j.append({'event': 'start', 'i': 1, 'digest': 'sha256:' + 'f' * 64})\n"
+        "except JournalWriteError as exc:\n"
+        "    print(exc.written, exc); sys.exit(7)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 7, done.stderr
+    assert "cannot write the journal (start record)" in done.stdout
+    assert 0 < int(done.stdout.split()[0]) < 100  # a part of it reached the file
+
+
+def test_a_short_write_raises_and_resumes_as_started(tmp_path):
+    j = _journal(tmp_path)
+    j.append({"event": "start", "i": 0})
+    j.append({"event": "done", "i": 0})
+    j.close()
+    path = tmp_path / "j.jsonl"
+    size = path.stat().st_size
+    _append_under_file_size_limit(path, size + 44)
+    assert path.stat().st_size == size + 44  # torn: 44 bytes of the record
+    with Journal.open(path) as j:
+        st = j.state()
+        assert st.pending == 1 and st.done == [0]
+
+
+def test_no_record_after_a_failed_write(tmp_path):
+    import errno
+    import os
+    j = _journal(tmp_path)
+    j.append({"event": "start", "i": 0})
+    real = os.write
+    calls = []
+
+    def short_then_full(fd, data):  # a disk that fills: a short write, then ENOSPC
+        calls.append(len(data))
+        if len(calls) > 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, bytes(data)[:10])
+    try:
+        os.write = short_then_full  # type: ignore[assignment]
+        with pytest.raises(JournalError, match="cannot write the journal .*No space") as err:
+            j.append({"event": "done", "i": 0})
+    finally:
+        os.write = real  # type: ignore[assignment]
+    assert err.value.written == 20  # the loop went on after the first short write
+    with pytest.raises(JournalError, match="failed an earlier write"):
+        j.append({"event": "fault", "i": 0})
+    j.close()
+    with Journal.open(tmp_path / "j.jsonl") as j:
+        assert j.state().pending == 0

@@ -15,25 +15,34 @@ One record per line, each a JSON object with ``event``, ``time`` (Unix seconds) 
   ``shutter``: ``closed`` or ``unknown``, ``stage``: ``stopped`` or ``unknown``);
 - ``decision``: the operator's verdict on an interrupted exposure ``i``:
   ``assume-exposed`` (counts as done) or ``redo`` (it will be exposed again);
+- ``repair``: a torn last line was cut off (``dropped``; ``started``: the exposure it
+  may have started, or null);
 - ``complete``: every exposure is done.
 
 The file is locked (``flock``, exclusive, non-blocking) for as long as it is open, by a
 job, a resume, a dry run or a decision: a second job on the same journal is refused
 (:class:`JournalLocked`) and writes nothing to it.
 
-Reading checks the story is consistent (each ``done`` follows its ``start``, exposures
-in plan order, none done twice). A torn last line (the process died mid-write) is
-dropped: its fsync never completed, so nothing it announced happened. A ``start``
-without ``done`` or ``decision`` is the "started, not finished" state a resumed job
-must not decide on its own.
+Every record is written whole (a short ``write`` is continued, see :func:`write_all`)
+and ``fsync``ed before the action it announces; a write that fails raises
+:class:`JournalWriteError` and the journal takes no further record (one after a torn
+line would turn it into damage). Reading checks the story is consistent (each ``done``
+follows its ``start``, exposures in plan order, none done twice). A torn last line
+(the process died or the disk filled mid-write) is cut off and recorded (``repair``);
+a torn ``start``, or a line too short to tell, counts as *started, not finished*
+(:func:`torn_started`): what it announced may have begun, so it is never read as
+"never happened". A ``start`` without ``done`` or ``decision`` is the state a resumed
+job must not decide on its own.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +55,35 @@ VERSION = 1
 
 class JournalError(HolostreamError):
     """A journal that is missing, foreign, inconsistent or for another plan."""
+
+
+class JournalWriteError(JournalError):
+    """A record could not be written whole and flushed (disk full, file-size limit, I/O
+    error); ``record`` is what was being written."""
+
+    def __init__(self, message: str, path: str | Path, record: dict[str, Any],
+                 written: int = 0) -> None:
+        super().__init__(message, path)
+        self.record = record
+        self.written = written
+        """How many bytes of the record reached the file (0: none; the file is as before)."""
+
+
+def write_all(fd: int, data: bytes) -> None:
+    """Write every byte of ``data`` to ``fd``: ``os.write`` may write fewer bytes than it
+    was given without raising (a file-size limit, a nearly full disk); the rest is
+    written in a loop, and a write that makes no progress raises ``OSError``."""
+    view = memoryview(data)
+    done = 0
+    try:
+        while done < len(data):
+            n = os.write(fd, view[done:])
+            if n <= 0:
+                raise OSError(errno.ENOSPC, "no progress writing the journal")
+            done += n
+    except OSError as exc:
+        exc.written = done  # type: ignore[attr-defined]
+        raise
 
 
 class JournalLocked(JournalError):
@@ -110,6 +148,11 @@ class Journal:
         self.path = path
         self.records = records
         self._fd = fd
+        self.broken = False
+        """A write failed: the file may end in a torn record; nothing more is appended."""
+        self.torn_start: int | None = None
+        """Left unrepaired (``repair=False``): the exposure a torn last record may have
+        started (see :func:`torn_started`)."""
 
     @classmethod
     def create(cls, path: str | Path, header: dict[str, Any] | None = None) -> Journal:
@@ -203,6 +246,8 @@ class Journal:
             records.append(record)
         if not records or records[0].get("event") != "plan":
             raise JournalError("not an exposure journal (no plan record)", path)
+        journal = cls(path, records, fd)
+        started = torn_started(torn, journal.state()) if torn else None
         if torn and repair:
             try:
                 os.ftruncate(fd, len(raw) - len(torn))
@@ -210,22 +255,33 @@ class Journal:
             except OSError as exc:
                 raise JournalError(f"cannot repair the journal: {exc.strerror}",
                                    path) from None
-        journal = cls(path, records, fd)
-        if torn and repair:
-            journal.append({"event": "repair", "dropped": torn.decode("utf-8", "replace")})
+            journal.append({"event": "repair", "dropped": torn.decode("utf-8", "replace"),
+                            "started": started})
+        elif torn:
+            journal.torn_start = started
         journal.state()  # validate
         return journal
 
     def append(self, record: dict[str, Any]) -> dict[str, Any]:
-        """Append one record and flush it to disk before returning."""
+        """Append one record and flush it to disk before returning: the whole line is
+        written (a short write is continued until every byte is out) and ``fsync``ed.
+        Any failure raises :class:`JournalWriteError`; the file may then end in a torn
+        line, which :meth:`open` reads as the start of that record's action (never as
+        "it never happened")."""
         record = {**record, "seq": len(self.records), "time": time.time()}
+        if self.broken:
+            raise JournalWriteError("the journal failed an earlier write; nothing more is "
+                                    "written to it", self.path, record)
         data = (json.dumps(record, separators=(",", ":")) + "\n").encode("utf-8")
         try:
-            os.write(self._fd, data)
+            write_all(self._fd, data)
             os.fsync(self._fd)
         except OSError as exc:
-            raise JournalError(f"cannot write the journal: {exc.strerror} (the job stops "
-                               "here)", self.path) from None
+            self.broken = True  # a record after a torn one would hide it as damage
+            raise JournalWriteError(
+                f"cannot write the journal ({record['event']} record): "
+                f"{exc.strerror or exc}", self.path, record,
+                getattr(exc, "written", len(data))) from None
         self.records.append(record)
         return record
 
@@ -285,14 +341,38 @@ class Journal:
                 if st.next_index != st.exposures or st.pending is not None:
                     self._bad(f"{where}: complete with exposures left")
                 st.complete = True
-            elif event not in ("repair",):
+            elif event == "repair":
+                started = r.get("started")
+                if started is not None and st.pending is None and started == st.next_index:
+                    st.pending = started
+            else:
                 self._bad(f"{where}: unknown event")
         if len(set(st.done)) != len(st.done):
             self._bad("an exposure is recorded done twice")
+        if self.torn_start is not None and st.pending is None \
+                and self.torn_start == st.next_index:
+            st.pending = self.torn_start
         return st
 
     def _bad(self, message: str) -> None:
         raise JournalError(f"inconsistent journal: {message}; inspect it by hand", self.path)
+
+
+def torn_started(torn: bytes, before: JournalState) -> int | None:
+    """The exposure a torn last record may have started: a record cut short was being
+    written when the process stopped, and the action it announced may have begun (the
+    job only acts after a record is whole, but a record can reach the disk whole and
+    its process die before ``fsync`` returns). A torn ``start`` of exposure ``i`` (or a
+    record too short to tell what it was, while no exposure is pending) counts as
+    "exposure ``i`` started, not finished", so the operator decides; a torn ``done``
+    leaves its exposure pending anyway; other torn records announced nothing."""
+    text = torn.decode("utf-8", "replace")
+    kind = re.match(r'\{"event":"(\w+)"', text)
+    if before.pending is not None or before.complete:
+        return None
+    if kind is None or kind.group(1) == "start":
+        return before.next_index
+    return None
 
 
 def _fsync_dir(path: Path) -> None:
