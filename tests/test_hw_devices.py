@@ -200,3 +200,24 @@ def test_a_simulator_must_define_its_command_set():
 
     with pytest.raises(TypeError, match="abstract methods '?alarm'?, '?reject"):
         Half("unused-link", EventLog(None))  # type: ignore[abstract]
+
+
+def test_a_vanished_port_is_a_lost_device_whatever_pyserial_raises(monkeypatch):
+    """pyserial's ``flush`` on a vanished tty raises ``termios.error`` (not an OSError):
+    every port failure is :class:`DeviceDisconnected`, never a traceback."""
+    import termios
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    link = SerialLink(os.ttyname(slave), "SMC100", baudrate=57600, xonxoff=True)
+    link.open()
+    os.close(master)
+    os.close(slave)
+    port = link._serial
+    assert port is not None
+    with pytest.raises(termios.error):
+        port.flush()  # what the driver would meet
+    monkeypatch.setattr(port, "write", lambda data: len(data))  # the write "succeeds"
+    with pytest.raises(DeviceDisconnected, match=r"SMC100: serial port .* failed \(error:"):
+        link.write(b"1TS\r\n")
+    assert not link.is_open

@@ -15,6 +15,7 @@ import logging
 import os
 import select
 import stat
+import termios
 import time
 from collections.abc import Callable, Iterator
 from typing import TypeVar
@@ -34,6 +35,11 @@ from holostream.hw.devices import (
 
 log = logging.getLogger("holostream.hw")
 T = TypeVar("T")
+
+PORT_ERRORS = (serial.SerialException, OSError, termios.error, TypeError, ValueError)
+"""What a failing port raises through pyserial: ``SerialException``, ``OSError`` and
+also ``termios.error`` (``tcdrain``/``tcsetattr`` on a vanished tty), and ``TypeError`` /
+``ValueError`` from a port object closed underneath. Every one is a lost device."""
 
 
 class SerialLink:
@@ -61,7 +67,7 @@ class SerialLink:
             self._serial = serial.Serial(self.port, self.baudrate, timeout=0,
                                          write_timeout=2.0, xonxoff=self.xonxoff,
                                          exclusive=True)
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except PORT_ERRORS as exc:
             self._serial = None
             raise DeviceDisconnected(f"{self.name}: cannot open serial port {self.port}: "
                                      f"{exc}") from None
@@ -75,7 +81,7 @@ class SerialLink:
 
     def close(self) -> None:
         if self._serial is not None:
-            with contextlib.suppress(serial.SerialException, OSError):
+            with contextlib.suppress(*PORT_ERRORS):
                 self._serial.close()
         self._serial = None
         self._buffer.clear()
@@ -103,16 +109,17 @@ class SerialLink:
             raise DeviceDisconnected(f"{self.name}: serial port {self.port} is not open")
         return self._serial
 
-    def _lost(self, exc: Exception) -> DeviceDisconnected:
+    def _lost(self, exc: BaseException) -> DeviceDisconnected:
         self.close()
-        return DeviceDisconnected(f"{self.name}: serial port {self.port} failed ({exc})")
+        what = f"{type(exc).__name__}: {exc}" if isinstance(exc, termios.error) else str(exc)
+        return DeviceDisconnected(f"{self.name}: serial port {self.port} failed ({what})")
 
     def write(self, data: bytes) -> None:
         port = self._port()
         try:
             port.write(data)
             port.flush()
-        except (serial.SerialException, OSError) as exc:
+        except PORT_ERRORS as exc:
             raise self._lost(exc) from None
 
     def _fill(self, wait: float) -> None:
@@ -122,7 +129,7 @@ class SerialLink:
             if not ready:
                 return
             chunk = port.read(max(1, port.in_waiting))
-        except (serial.SerialException, OSError, TypeError, ValueError) as exc:
+        except PORT_ERRORS as exc:
             raise self._lost(exc) from None
         self._buffer.extend(chunk)
 
