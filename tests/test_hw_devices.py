@@ -64,7 +64,7 @@ def test_grbl_connect_homes_moves_and_times_the_exposure(sims):
 
 
 def test_grbl_soft_limit_and_error_replies(sims):
-    sim = sims("grbl", *GRBL_FAST, "--fault", "error:20@^G90 G0#2")
+    sim = sims("grbl", *GRBL_FAST, "--fault", "error:20@G53 G0#2")
     c = grbl(sim)
     c.move_to({"x": -10.0, "y": -10.0})
     with pytest.raises(DeviceReplyError, match="error:20"):
@@ -221,3 +221,40 @@ def test_a_vanished_port_is_a_lost_device_whatever_pyserial_raises(monkeypatch):
     with pytest.raises(DeviceDisconnected, match=r"SMC100: serial port .* failed \(error:"):
         link.write(b"1TS\r\n")
     assert not link.is_open
+
+
+def test_grbl_whatever_the_controller_settings_moves_in_machine_coordinates(sims):
+    """A stock controller with a G54 work offset, a G20 startup line, work positions in
+    the reports ($10=0) and inches ($13=1), and a G92 set by hand: the slit still goes
+    to the planned machine position, read back through WPos + WCO in inches."""
+    sim = sims("grbl", *GRBL_FAST, "--dwell-step", "0.005", "--offset", "G54=-50,-20,0",
+               "--startup", "G20", "--set", "10=0", "--set", "13=1")
+    c = grbl(sim)
+    assert c.command("$N") == ["$N0=G20", "$N1="]
+    c.command("G92 X1 Y1")  # an offset left by another program
+    assert c.move_to({"x": -100.0, "y": -50.5}) == pytest.approx({"x": -100.0, "y": -50.5},
+                                                                  abs=0.003)
+    assert sim.events("move")[-1]["to"][:2] == [-100.0, -50.5]
+    assert c.position() == pytest.approx({"x": -100.0, "y": -50.5}, abs=0.003)
+    # what the driver used to send lands elsewhere: work coordinates (WCO = G54 + G92 =
+    # -2, -2 mm) in the startup line's inches
+    c.command("G20 G90 G0 X-1 Y-1")
+    assert sim.events("move")[-1]["to"][:2] == pytest.approx([-27.4, -27.4], abs=1e-3)
+    c.connect()  # a reset: G92 cleared; the startup line (G20) runs again after $H
+    assert c.command("$H") == [">G20:ok"]  # its echo is accepted, not "unrecognised"
+    c.command("G21 G90")
+    assert c.move_to({"x": -30.0, "y": -40.0}) == pytest.approx({"x": -30.0, "y": -40.0},
+                                                                 abs=0.003)
+    assert sim.events("move")[-1]["to"][:2] == [-30.0, -40.0]
+    assert c.expose(0.02) == pytest.approx(0.02)
+    assert c.is_closed()
+    c.close()
+    opened, closed = shutter_intervals(sim.events())[-1]
+    assert closed - opened == pytest.approx(0.02, abs=0.001)
+
+
+def test_grbl_dwells_longer_than_its_counter_are_split():
+    c = GrblController(SerialLink("/dev/null", "GRBL"), dwell_step=0.05)
+    assert c.dwell_lines(0.01) == (["G4 P0.050"], 0.05)
+    lines, total = c.dwell_lines(4000.0)  # 80000 steps: one G4 would wrap to 14464
+    assert lines == ["G4 P3250.000", "G4 P750.000"] and total == pytest.approx(4000.0)

@@ -127,7 +127,7 @@ def test_full_rainbow_job(tmp_path, frames100):
 # open?, ens?) comes before the shutter could open: an ordinary fault, no decision
 FAULTS = {
     "grbl-noreply": ("grbl", "noreply@^M8$#4", "grbl", "grbl", True),
-    "grbl-delay": ("grbl", "delay:0.6@^G90 G0#5", "grbl", "grbl", False),
+    "grbl-delay": ("grbl", "delay:0.6@G53 G0#5", "grbl", "grbl", False),
     "grbl-garble": ("grbl", "garble@^M9$#3", "grbl", "grbl", True),
     "grbl-alarm": ("grbl", r"alarm@^G4 P\d*\.\d#5", "grbl", "grbl", True),
     "grbl-disconnect": ("grbl", r"disconnect:0.2@^G4 P\d*\.\d#4", "grbl", "grbl", True),
@@ -136,7 +136,7 @@ FAULTS = {
     "sc10-setup-disconnect": ("sc10", r"disconnect:0.2@^open\?$#2", "smc100", "sc10", False),
     "smc100-alarm": ("smc100", "alarm@^1PA#4", "smc100", "sc10", False),
     "smc100-delay": ("smc100", r"delay:0.6@^2TE$#3", "smc100", "sc10", False),
-    "grbl-error": ("grbl", "error@^G90 G0#3", "grbl", "grbl", False),
+    "grbl-error": ("grbl", "error@G53 G0#3", "grbl", "grbl", False),
     "sc10-noreply": ("sc10", "noreply@^ens$#2", "smc100", "sc10", True),
     "sc10-delay": ("sc10", "delay:0.6@^open=#2", "smc100", "sc10", False),  # set-up
     "sc10-setup-noreply": ("sc10", "noreply@^open=#2", "smc100", "sc10", False),

@@ -54,26 +54,61 @@ ALARMS = {1: "hard limit triggered (position likely lost)",
           9: "homing fail: limit switch not found"}
 
 
+MAX_DWELL_STEPS = 65000
+"""Steps per ``G4``: GRBL counts a dwell in a ``uint16_t`` (``nuts_bolts.c``
+``delay_sec``: ``ceil(1000/DWELL_TIME_STEP*seconds)``), so 65536 steps or more wrap
+around; longer exposures are split into several dwells, kept below 65535 with a margin
+for GRBL's 32-bit float arithmetic."""
+
+
 @dataclass(frozen=True)
 class GrblStatus:
+    """One status report: ``state``, the machine position (mm, whatever ``$10``/``$13``
+    made the controller report) and the raw ``fields``."""
+
     state: str
     mpos: tuple[float, ...]
     fields: Mapping[str, str]
 
+    @property
+    def accessories(self) -> str | None:
+        """The accessory state (``A:`` letters, "" when absent) if this report carries
+        the override refresh (``Ov:``), which it always comes with; else ``None``
+        (interface.md: ``A:`` is omitted when no accessory is on)."""
+        if "Ov" not in self.fields:
+            return None
+        return self.fields.get("A", "")
 
-def parse_status(line: str) -> GrblStatus:
+
+def _vector(text: str, line: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ProtocolError(f"GRBL: bad position in {line!r}") from None
+
+
+def parse_status(line: str, wco: tuple[float, ...] | None = None,
+                 inches: bool = False) -> tuple[GrblStatus, tuple[float, ...] | None]:
+    """A status report ``<State|MPos:…|…>`` or ``<State|WPos:…|…|WCO:…>``, and the work
+    coordinate offset known after it (``WCO`` comes only every 10–30 reports: a WPos
+    report needs the last one, ``wco``). ``inches``: ``$13=1``, positions in inches."""
     if not (line.startswith("<") and line.endswith(">")):
         raise ProtocolError(f"GRBL: not a status report: {line!r}")
     parts = line[1:-1].split("|")
     fields = dict(p.split(":", 1) for p in parts[1:] if ":" in p)
-    pos = fields.get("MPos")
-    if pos is None:
-        raise ProtocolError(f"GRBL: status report without MPos: {line!r}")
-    try:
-        mpos = tuple(float(v) for v in pos.split(","))
-    except ValueError:
-        raise ProtocolError(f"GRBL: bad position in {line!r}") from None
-    return GrblStatus(parts[0], mpos, fields)
+    scale = 25.4 if inches else 1.0
+    if "WCO" in fields:
+        wco = tuple(v * scale for v in _vector(fields["WCO"], line))
+    if "MPos" in fields:
+        mpos = tuple(v * scale for v in _vector(fields["MPos"], line))
+    elif "WPos" in fields:
+        if wco is None:
+            raise ProtocolError(f"GRBL: work position without a known offset (WCO): {line!r}")
+        wpos = _vector(fields["WPos"], line)
+        mpos = tuple(v * scale + w for v, w in zip(wpos, wco, strict=False))
+    else:
+        raise ProtocolError(f"GRBL: status report without a position: {line!r}")
+    return GrblStatus(parts[0], mpos, fields), wco
 
 
 class GrblController(SerialDevice):
@@ -97,6 +132,7 @@ class GrblController(SerialDevice):
         self.settings: dict[int, float] = {}
         self.connected = False
         self._last: GrblStatus | None = None
+        self._wco: tuple[float, ...] | None = None
 
     # ------------------------------------------------------------ framing
 
@@ -114,7 +150,15 @@ class GrblController(SerialDevice):
                 raise DeviceAlarm(f"GRBL reset itself during {what} (power or USB glitch?)")
             if line == "" or line.startswith("<"):
                 continue
-            if line.startswith("[") and line.endswith("]") or re.fullmatch(r"\$\d+=.*", line):
+            if line.startswith(">") and re.fullmatch(r">.*:(ok|error:\d+)", line):
+                # a stored startup line ($N) ran, after a reset or homing: its modal state
+                # (G20, G91, G55…) is why every move states G21 G90 G53 itself
+                if not line.endswith(":ok"):
+                    log.warning("GRBL: a startup line failed: %s", line)
+                lines.append(line)
+                continue
+            if line.startswith("[") and line.endswith("]") or re.fullmatch(r"\$N?\d+=.*",
+                                                                            line):
                 lines.append(line)
                 continue
             raise ProtocolError(f"GRBL: unrecognised reply {line!r} to {what}")
@@ -144,12 +188,35 @@ class GrblController(SerialDevice):
         return self._ask_twice(self._status, drain_for=0.2)
 
     def _status(self) -> GrblStatus:
-        self.link.write(b"?")
+        inches = bool(self.settings.get(13))
+        for _ in range(40):  # WCO comes at least every 30 reports
+            self.link.write(b"?")
+            line = self._status_line()
+            try:
+                status, self._wco = parse_status(line, self._wco, inches)
+            except ProtocolError:
+                if "WPos:" in line and "WCO:" not in line and self._wco is None:
+                    continue  # a work position before the first offset: ask again
+                raise
+            self._last = status
+            return status
+        raise ProtocolError("GRBL: no work coordinate offset (WCO) in 40 status reports")
+
+    def accessories(self) -> str:
+        """The accessory state from the status reports (``A:`` letters: S spindle CW, C
+        CCW, F flood, M mist; "" none): reports are asked for until one carries the
+        override refresh that it comes with (at once after a change, else within 10)."""
+        for _ in range(40):
+            acc = self.status().accessories
+            if acc is not None:
+                return acc
+        raise ProtocolError("GRBL: no accessory state (Ov/A) in 40 status reports")
+
+    def _status_line(self) -> str:
         for received in self.link.lines(self.timeout, what="status report"):
             line = received.strip()
             if line.startswith("<"):
-                self._last = parse_status(line)
-                return self._last
+                return line
             if line.startswith("ALARM:"):
                 raise DeviceAlarm(f"GRBL alarm: {_explained(line, ALARMS)}")
         raise AssertionError("unreachable: lines() ends by DeviceTimeout")
@@ -157,6 +224,7 @@ class GrblController(SerialDevice):
     def reset(self) -> list[str]:
         """Soft reset (``0x18``): wait for the welcome; returns the lines that followed."""
         self._last = None
+        self._wco = None  # G92 is cleared, the startup lines may select another system
         self.link.write(b"\x18")
         for received in self.link.lines(max(2.0, self.timeout),
                                         what="welcome after a soft reset"):
@@ -178,6 +246,8 @@ class GrblController(SerialDevice):
             m = re.fullmatch(r"\$(\d+)=([-+]?[\d.]+)", line)
             if m:
                 self.settings[int(m.group(1))] = float(m.group(2))
+        if self.settings.get(13):
+            log.info("GRBL: $13=1, the controller reports inches (converted)")
         if self.output == "laser" and not self.settings.get(32):
             raise HardwareError("GRBL: the shutter is the laser output but laser mode is off "
                                 "($32=0); set $32=1 or use grbl_output = \"flood\"")
@@ -196,6 +266,9 @@ class GrblController(SerialDevice):
                                 "grbl_home = \"never\" if you reference the stage by hand")
         else:
             self.home()  # every job starts referenced (a power cycle loses the position)
+        # whatever the startup lines ($N) or a previous program left: millimetres,
+        # absolute; moves are in machine coordinates (G53), so no work offset applies
+        self.command("G21 G90")
         self.connected = True
 
     def home(self) -> None:
@@ -222,14 +295,18 @@ class GrblController(SerialDevice):
     def move_to(self, target: Mapping[str, float]) -> dict[str, float]:
         here = self._last.mpos if self._last is not None else self.status().mpos
         words = " ".join(f"{a.upper()}{target[a]:.4f}" for a in self.axes if a in target)
-        self.command(f"G90 G0 {words}")
+        self.command(f"G21 G90 G53 G0 {words}")
         self.command("G4 P0", timeout=2.0 * self._move_time(target, here) + self.timeout)
         st = self.status()
         if not st.state.startswith("Idle"):
             raise DeviceAlarm(f"GRBL: not Idle after a move ({st.state})")
         pos = dict(zip(self.axes, st.mpos, strict=False))
+        # half a step, plus the report's rounding (3 decimals in mm, 4 in inches)
+        rounding = 0.5e-4 * 25.4 if self.settings.get(13) else 0.5e-3
+        if not int(self.settings.get(10, 1)) & 1:
+            rounding *= 2  # WPos and WCO, each rounded
         tolerance = max(0.0015, 0.5 / min(self.settings.get(100, 250.0),
-                                          self.settings.get(101, 250.0)))
+                                          self.settings.get(101, 250.0)) + rounding)
         for a in target:
             if abs(pos[a] - target[a]) > tolerance:
                 raise DeviceAlarm(f"GRBL: stage at {a} = {pos[a]:.3f} mm, "
@@ -253,28 +330,41 @@ class GrblController(SerialDevice):
     def prepare(self, seconds: float) -> None:
         """Nothing to set up: the dwell is part of the exposure's own lines."""
 
-    def expose(self, seconds: float) -> float:
+    def dwell_lines(self, seconds: float) -> tuple[list[str], float]:
+        """The ``G4`` lines that time ``seconds`` (whole dwell steps, rounded up, at most
+        :data:`MAX_DWELL_STEPS` a line) and the time they give."""
         steps = max(1, math.ceil(seconds / self.dwell_step - 1e-6))
-        dwell = steps * self.dwell_step
-        p = f"G4 P{dwell:.3f}"
+        out = []
+        left = steps
+        while left > 0:
+            n = min(left, MAX_DWELL_STEPS)
+            out.append(f"G4 P{n * self.dwell_step:.3f}")
+            left -= n
+        return out, steps * self.dwell_step
+
+    def expose(self, seconds: float) -> float:
+        """Output on, dwell, output off, sent as one block so the controller times it;
+        then the output is confirmed off from the status report's accessory state."""
+        dwells, dwell = self.dwell_lines(seconds)
         if self.output == "flood":
-            lines = ["M8", p, "M9"]
+            lines = ["M8", *dwells, "M9"]
         else:
-            lines = [f"G1 M3 S{self.power:g}", p, "M5 G0"]
+            lines = [f"G1 M3 S{self.power:g}", *dwells, "M5 G0"]
         self.commands(lines, timeout=dwell + 2 * self.timeout)
+        if not self.is_closed():
+            raise HardwareError("GRBL: the shutter output is still on after the exposure "
+                                "(the status report's accessory state)")
         return dwell
 
     def is_closed(self) -> bool:
-        lines = self.command("$G")
-        modal = next((s for s in lines if s.startswith("[GC:")), None)
-        if modal is None:
-            raise ProtocolError(f"GRBL: no parser state in reply to $G: {lines}")
-        words = modal[4:-1].split()
-        return "M9" in words and "M5" in words if self.output == "flood" else "M5" in words
+        """Whether the controller reports the shutter output off: ``F`` (flood) or
+        ``S``/``C`` (laser) absent from the status report's accessory state ``A:``."""
+        acc = self.accessories()
+        return "F" not in acc if self.output == "flood" else not ({"S", "C"} & set(acc))
 
     def close_shutter(self) -> None:
-        """Soft reset (kills the output at once, even mid-dwell), then confirm ``M9``/``M5``;
-        reconnects once if the port was lost."""
+        """Soft reset (kills the output at once, even mid-dwell), then confirm it off from
+        the accessory state; reconnects once if the port was lost."""
         self._close_shutter_with(self._reset_closed)
 
     def _reset_closed(self) -> None:

@@ -51,6 +51,12 @@ DEFAULTS = {0: 10, 1: 25, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0, 10: 1, 11: 0.010, 12: 0.
             112: 500.0, 120: 500.0, 121: 500.0, 122: 100.0, 130: 320.0, 131: 254.0,
             132: 50.0}
 WORD = re.compile(r"([A-Z])([-+]?(?:\d+\.?\d*|\.\d+))")
+GCODE_GROUPS = {0: "motion", 1: "motion", 4: "nonmodal", 10: "nonmodal", 53: "nonmodal",
+                92: "nonmodal", 92.1: "nonmodal", 17: "plane", 20: "units", 21: "units",
+                90: "distance", 91: "distance", 94: "feed", 54: "coord", 55: "coord",
+                56: "coord", 57: "coord", 58: "coord", 59: "coord"}
+MCODE_GROUPS = {3: "spindle", 4: "spindle", 5: "spindle", 8: "coolant", 9: "coolant",
+                0: "stop", 2: "stop", 30: "stop"}
 
 
 class GrblSim(PtyServer):
@@ -80,6 +86,12 @@ class GrblSim(PtyServer):
         self.beam = False
         self.reports = 0
         self.accessory_changed = True
+        self.coord = 0  # G54
+        self.offsets = [[0.0, 0.0, 0.0] for _ in range(6)]  # G54..G59 (kept in EEPROM)
+        self.g92 = [0.0, 0.0, 0.0]  # cleared by a reset (GRBL 1.1)
+        self.wco_counter = 0
+        self.startup = ["", ""]  # $N0, $N1 (kept in EEPROM)
+        self._sink: list[str] | None = None
 
     # ------------------------------------------------------------ helpers
 
@@ -87,10 +99,29 @@ class GrblSim(PtyServer):
         self.send(text + "\r\n", ctx)
 
     def ok(self, ctx: Context | None) -> None:
+        if self._sink is not None:
+            self._sink.append("ok")
+            return
         self.reply("ok", ctx)
 
     def error(self, code: int, ctx: Context | None) -> None:
+        if self._sink is not None:
+            self._sink.append(f"error:{code}")
+            return
         self.reply(f"error:{code}", ctx)
+
+    def run_startup_lines(self) -> None:
+        """``system_execute_startup``: each stored ``$N`` line, echoed ``>LINE:ok`` (or
+        ``>LINE:error:N``); after a reset out of alarm and after homing."""
+        for line in self.startup:
+            if not line:
+                continue
+            self._sink = []
+            try:
+                self.gcode(line, Context(line))
+            finally:
+                result, self._sink = self._sink, None
+            self.reply(f">{line}:{result[0] if result else 'ok'}")
 
     def set_state(self, state: str) -> None:
         if state != self.state:
@@ -173,22 +204,40 @@ class GrblSim(PtyServer):
         return byte[0] >= 0x80
 
     def status_report(self, ctx: Context) -> None:
+        """``report_realtime_status``: MPos (``$10`` bit 0 set) or WPos; ``WCO`` when the
+        offsets changed and every 10th (idle) or 30th (busy) report; ``Ov`` and the
+        accessory state ``A:`` when those changed and every 10th report otherwise, never
+        in a report that carries WCO; positions in inches when ``$13=1``."""
         self.settle_moves()
         pos = self.position()
         state = self.state
         if state == "Hold":
             state = "Hold:0"
-        fields = [state, "MPos:" + ",".join(f"{v:.3f}" for v in pos)]
+        unit = 25.4 if self.settings[13] else 1.0
+        digits = 4 if self.settings[13] else 3
+
+        def vector(values: Sequence[float]) -> str:
+            return ",".join(f"{v / unit:.{digits}f}" for v in values)
+        wco = self.wco()
+        if int(self.settings[10]) & 1:
+            fields = [state, "MPos:" + vector(pos)]
+        else:
+            fields = [state, "WPos:" + vector([p - w for p, w in zip(pos, wco, strict=True)])]
         moving = any(m.start <= self.now() < m.end for m in self.moves)
-        fields.append(f"FS:{self.feed if moving else 0:.0f},{self.speed:.0f}")
+        fields.append(f"FS:{(self.feed if moving else 0) / unit:.0f},{self.speed:.0f}")
         self.reports += 1
-        if self.accessory_changed or self.reports % 10 == 0:
-            fields.append("Ov:100,100,100")
-            acc = ("S" if self.spindle == "M3" else "C" if self.spindle == "M4" else "")
-            acc += "F" if self.flood else ""
-            if acc:
-                fields.append(f"A:{acc}")
-            self.accessory_changed = False
+        if self.wco_counter <= 0:
+            fields.append("WCO:" + vector(wco))
+            self.wco_counter = 30 if moving else 10
+        else:
+            self.wco_counter -= 1
+            if self.accessory_changed or self.reports % 10 == 0:
+                fields.append("Ov:100,100,100")
+                acc = ("S" if self.spindle == "M3" else "C" if self.spindle == "M4" else "")
+                acc += "F" if self.flood else ""
+                if acc:
+                    fields.append(f"A:{acc}")
+                self.accessory_changed = False
         self.send("<" + "|".join(fields) + ">\r\n", ctx)
 
     def feed_hold(self) -> None:
@@ -233,6 +282,8 @@ class GrblSim(PtyServer):
         self._halt()
         self._rx.clear()
         self.motion_mode, self.absolute, self.feed = "G0", True, 0.0
+        self.metric, self.coord, self.g92 = True, 0, [0.0, 0.0, 0.0]  # gc_init
+        self.wco_counter = 0
         self.update_beam()
         alarm = moving or self.state == "Alarm" or self.critical
         self.critical = False
@@ -246,6 +297,7 @@ class GrblSim(PtyServer):
             self.reply("[MSG:'$H'|'$X' to unlock]")
         else:
             self.set_state("Idle")
+            self.run_startup_lines()
         self.accessory_changed = True
 
     # ------------------------------------------------------------ faults
@@ -299,10 +351,33 @@ class GrblSim(PtyServer):
         elif text == "$G":
             spindle = self.spindle
             coolant = "M8" if self.flood else "M9"
-            self.reply(f"[GC:{self.motion_mode} G54 G17 {'G21' if self.metric else 'G20'} "
+            self.reply(f"[GC:{self.motion_mode} G{54 + self.coord} G17 "
+                       f"{'G21' if self.metric else 'G20'} "
                        f"{'G90' if self.absolute else 'G91'} G94 M0 {spindle} {coolant} T0 "
                        f"F{self.feed:g} S{self.speed:g}]")
             self.ok(ctx)
+        elif text == "$#":
+            unit = 25.4 if self.settings[13] else 1.0
+            for n, offset in enumerate(self.offsets):
+                self.reply(f"[G{54 + n}:" + ",".join(f"{v / unit:.3f}" for v in offset) + "]")
+            self.reply("[G28:0.000,0.000,0.000]")
+            self.reply("[G30:0.000,0.000,0.000]")
+            self.reply("[G92:" + ",".join(f"{v / unit:.3f}" for v in self.g92) + "]")
+            self.reply("[TLO:0.000]")
+            self.reply("[PRB:0.000,0.000,0.000:0]")
+            self.ok(ctx)
+        elif text == "$N":
+            for n, line in enumerate(self.startup):
+                self.reply(f"$N{n}={line}")
+            self.ok(ctx)
+        elif m := re.fullmatch(r"\$N(\d)=(.*)", text):
+            if int(m.group(1)) > 1:
+                self.error(3, ctx)
+            elif self.state != "Idle":
+                self.error(8, ctx)
+            else:
+                self.startup[int(m.group(1))] = m.group(2)
+                self.ok(ctx)
         elif text == "$I":
             self.reply("[VER:1.1h.20190825:holostream simulator]")
             self.reply("[OPT:V,15,128]")
@@ -344,10 +419,14 @@ class GrblSim(PtyServer):
             self.mpos = [-pulloff, -pulloff, -pulloff]
             self.log("home", pos=self.mpos)
             self.set_state("Idle")
+            self.run_startup_lines()
             self.ok(ctx)
         self.at(done, finish)
 
     def gcode(self, text: str, ctx: Context) -> None:
+        """One G-code block: parsed and checked whole (as ``gc_execute_line``), then
+        applied: modal state, offsets (``G10 L2/L20``, ``G92``, ``G92.1``), then motion,
+        dwell and outputs."""
         words = [(m.group(1), float(m.group(2))) for m in WORD.finditer(text)]
         rest = WORD.sub("", text)
         if rest:
@@ -358,71 +437,113 @@ class GrblSim(PtyServer):
             if letter not in "GM" and letters.count(letter) > 1:
                 self.error(25, ctx)
                 return
-        axes = {k: v for k, v in words if k in "XYZ"}
-        dwell = None
-        motion = None
-        spindle = coolant = None
+        values = {k: v for k, v in words if k not in "GM"}
+        axes = {k: v for k, v in values.items() if k in "XYZ"}
+        groups: dict[str, float] = {}
         for k, v in words:
             if k == "G":
-                if v in (0, 1):
-                    motion = f"G{int(v)}"
-                elif v == 4:
-                    dwell = True
-                elif v == 90:
-                    self.absolute = True
-                elif v == 91:
-                    self.absolute = False
-                elif v == 21:
-                    self.metric = True
-                elif v == 20:
-                    self.metric = False
-                elif v not in (17, 54, 94):
+                group = GCODE_GROUPS.get(round(v, 1))
+                if group is None:
                     self.error(20, ctx)
                     return
             elif k == "M":
-                if v in (3, 4, 5):
-                    spindle = f"M{int(v)}"
-                elif v in (8, 9):
-                    coolant = v == 8
-                elif v not in (0, 2, 30):
+                group = MCODE_GROUPS.get(v)
+                if group is None:
                     self.error(20, ctx)
                     return
-            elif k == "F":
-                if v < 0:
-                    self.error(4, ctx)
+            else:
+                if k not in "XYZFPSL":
+                    self.error(20, ctx)
                     return
-                self.feed = v
-            elif k == "S":
-                if v < 0:
-                    self.error(4, ctx)
-                    return
-                self.speed = v
-            elif k not in "XYZP":
-                self.error(20, ctx)
+                continue
+            key = f"{k}:{group}"
+            if key in groups:
+                self.error(21, ctx)  # two commands in one modal group
                 return
-        if dwell:
-            p = dict(words).get("P")
-            if p is None:
-                self.error(28, ctx)
-                return
-            if p < 0:
+            groups[key] = v
+        for k in ("F", "S", "P"):
+            if values.get(k, 0.0) < 0 and not (k == "P" and "G:nonmodal" in groups
+                                                and groups["G:nonmodal"] == 10):
                 self.error(4, ctx)
                 return
-            if axes:
-                self.error(24 if motion else 36, ctx)
+        nonmodal = groups.get("G:nonmodal")
+        motion = groups.get("G:motion")
+        metric = {20: False, 21: True}.get(groups.get("G:units", -1), self.metric)
+        absolute = {90: True, 91: False}.get(groups.get("G:distance", -1), self.absolute)
+        scale = 1.0 if metric else 25.4
+        motion_mode = f"G{int(motion)}" if motion is not None else self.motion_mode
+        if nonmodal == 4:
+            if "P" not in values:
+                self.error(28, ctx)
                 return
-        if motion:
-            self.motion_mode = motion
+            if axes:
+                self.error(24 if motion is not None else 36, ctx)
+                return
+        if nonmodal in (10, 92, 92.1) and motion is not None:
+            self.error(24, ctx)
+            return
+        if nonmodal == 10:
+            p, L = values.get("P"), values.get("L")
+            if p is None or L not in (2, 20):
+                self.error(28 if p is None else 36, ctx)
+                return
+            if not (0 <= p <= 6 and p == int(p)):
+                self.error(29, ctx)  # unsupported coordinate system
+                return
+        if nonmodal == 53 and motion_mode not in ("G0", "G1"):
+            self.error(31, ctx)
+            return
+        # ---- apply (the block is valid)
+        if "F" in values:
+            self.feed = values["F"]
+        if "S" in values:
+            self.speed = values["S"]
+        self.metric, self.absolute, self.motion_mode = metric, absolute, motion_mode
+        if "G:coord" in groups:
+            self.coord = int(groups["G:coord"]) - 54
+            self.wco_changed()
+        if nonmodal == 10:
+            n = int(values["P"]) - 1 if values["P"] else self.coord
+            here = self.position()
+            for i, name in enumerate("XYZ"):
+                if name in axes:
+                    v = axes[name] * scale
+                    self.offsets[n][i] = v if values["L"] == 2 else here[i] - self.g92[i] - v
+            self.wco_changed()
+            self.ok(ctx)
+            return
+        if nonmodal == 92:
+            here = self.planned_target()
+            for i, name in enumerate("XYZ"):
+                if name in axes:
+                    self.g92[i] = here[i] - self.offsets[self.coord][i] - axes[name] * scale
+            self.wco_changed()
+            self.ok(ctx)
+            return
+        if nonmodal == 92.1:
+            self.g92 = [0.0, 0.0, 0.0]
+            self.wco_changed()
+            self.ok(ctx)
+            return
+        spindle = {3: "M3", 4: "M4", 5: "M5"}.get(groups.get("M:spindle", -1))
+        coolant = {8: True, 9: False}.get(groups.get("M:coolant", -1))
+        dwell = nonmodal == 4
+        target: list[float] = []
         if axes:
             if self.motion_mode == "G1" and self.feed <= 0:
                 self.error(22, ctx)
                 return
             target = list(self.planned_target())
-            scale = 1.0 if self.metric else 25.4
+            wco = self.wco()
             for i, name in enumerate("XYZ"):
                 if name in axes:
                     v = axes[name] * scale
-                    target[i] = v if self.absolute else target[i] + v
+                    if nonmodal == 53:
+                        target[i] = v
+                    elif self.absolute:
+                        target[i] = v + wco[i]
+                    else:
+                        target[i] += v
             if self.settings[20] and not self.within_travel(target):
                 self.soft_limit()
                 return
@@ -437,7 +558,9 @@ class GrblSim(PtyServer):
         start = self.planner_end()
         done = start
         if dwell:
-            done += math.ceil(dict(words)["P"] / self.dwell_step - 1e-9) * self.dwell_step
+            # nuts_bolts.c delay_sec: uint16_t i = ceil(1000/DWELL_TIME_STEP*seconds)
+            steps = math.ceil(values["P"] / self.dwell_step - 1e-9)
+            done += (steps % 65536) * self.dwell_step
         self.busy_until = done
 
         def switch() -> None:
@@ -462,6 +585,14 @@ class GrblSim(PtyServer):
             finish()
         else:
             self.at(done, finish)
+
+    def wco(self) -> list[float]:
+        """The work coordinate offset: the active system's (G54…) plus G92's (mm)."""
+        return [a + b for a, b in zip(self.offsets[self.coord], self.g92, strict=True)]
+
+    def wco_changed(self) -> None:
+        self.wco_counter = 0  # the next status report carries WCO
+        self.log("offsets", wco=self.wco(), coord=f"G{54 + self.coord}")
 
     def planned_target(self) -> tuple[float, ...]:
         return self.moves[-1].p1 if self.moves else tuple(self.position())
@@ -500,6 +631,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="dwell resolution in s (GRBL's DWELL_TIME_STEP, 50 ms)")
     parser.add_argument("--homing-time", type=float, default=1.0, help="seconds a $H takes")
     parser.add_argument("--shutter", choices=["flood", "laser"], default="flood")
+    parser.add_argument("--startup", action="append", default=[], metavar="LINE",
+                        help="a stored startup line ($N0, then $N1), e.g. G20G55")
+    parser.add_argument("--offset", action="append", default=[], metavar="G5x=X,Y,Z",
+                        help="a stored work offset, e.g. G54=-10,-5,0 (mm)")
 
     def make(args, log, faults):
         settings = dict(DEFAULTS)
@@ -507,9 +642,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             key, _, value = item.lstrip("$").partition("=")
             settings[int(key)] = float(value) if isinstance(DEFAULTS[int(key)], float) \
                 else int(float(value))
-        return GrblSim(args.pty_link, log, faults, settings=settings,
-                       dwell_step=args.dwell_step, homing_time=args.homing_time,
-                       shutter=args.shutter)
+        sim = GrblSim(args.pty_link, log, faults, settings=settings,
+                      dwell_step=args.dwell_step, homing_time=args.homing_time,
+                      shutter=args.shutter)
+        for n, line in enumerate(args.startup[:2]):
+            sim.startup[n] = line.replace(" ", "").upper()
+        for item in args.offset:
+            name, _, values = item.upper().partition("=")
+            sim.offsets[int(name[1:]) - 54] = [float(v) for v in values.split(",")]
+        return sim
     return serve(make, parser, argv)
 
 
