@@ -258,3 +258,34 @@ def test_grbl_dwells_longer_than_its_counter_are_split():
     assert c.dwell_lines(0.01) == (["G4 P0.050"], 0.05)
     lines, total = c.dwell_lines(4000.0)  # 80000 steps: one G4 would wrap to 14464
     assert lines == ["G4 P3250.000", "G4 P750.000"] and total == pytest.approx(4000.0)
+
+
+def test_sc10_close_near_the_end_of_a_shot_never_reopens_it(sims):
+    """The simulator's line has a speed (here 10 ms a byte, ~1000 baud, for margins of
+    50 ms and more on a loaded machine): a query and the toggle after it take ~180 ms.
+    A blind ``ens?`` → ``ens`` begun 160 ms before the end of the opening as the
+    controller's echo dates it (~100 ms before it really ends) reaches the controller
+    after its timer has closed and disabled the shutter, and re-opens it (the issue's
+    reproduction, 3.9 ms at 9600 baud). ``close_shutter`` at the same
+    moment lets the timer end the shot: one opening, of the planned length."""
+    sim = sims("sc10", "--byte-time", "0.01")
+    sh = SC10Shutter(SerialLink(str(sim.link), "SC10", baudrate=9600), timeout=2.0)
+    sh.connect()
+    for close in ("blind toggle", "close_shutter"):
+        sh.prepare(0.5)
+        shot = sh.trigger(500)
+        time.sleep(max(0.0, shot.latest - 0.16 - time.monotonic()))
+        if close == "blind toggle":
+            assert sh.query("ens?") == "1"  # still running when asked...
+            sh.transact("ens")  # ...but over when the toggle arrives
+            time.sleep(0.1)
+            sh.shot = None
+            sh.close_shutter()  # (ends the re-opened shot)
+        else:
+            sh.close_shutter()
+        assert sh.is_closed()
+    sh.close()
+    intervals = shutter_intervals(sim.events())
+    blind, safe = intervals[:2], intervals[2:]
+    assert len(blind) == 2 and blind[0][1] - blind[0][0] == pytest.approx(0.5, abs=1e-3)
+    assert len(safe) == 1 and safe[0][1] - safe[0][0] == pytest.approx(0.5, abs=1e-3)

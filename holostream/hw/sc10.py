@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 
 from holostream.hw.devices import (
     DeviceAlarm,
@@ -33,6 +34,19 @@ log = logging.getLogger("holostream.hw")
 ERRORS = ("CMD_NOT_DEFINED", "CMD_ARG_INVALID")
 
 
+MARGIN = 0.005
+"""Seconds added to every timing bound (the controller's own 1 ms resolution, jitter)."""
+
+
+@dataclass
+class Shot:
+    """A timed opening the controller is running: it ends between ``earliest`` (the
+    ``ens`` was sent then, plus the opening time) and ``latest`` (its echo came back)."""
+
+    earliest: float
+    latest: float
+
+
 class SC10Shutter(SerialDevice):
     """An SC10 in single mode, internal trigger."""
 
@@ -42,11 +56,20 @@ class SC10Shutter(SerialDevice):
         super().__init__(link, timeout=timeout)
         self._open_ms: int | None = None
         self._armed: int | None = None
+        self.shot: Shot | None = None
+        self._trips: list[float] = []
+
+    @property
+    def round_trip(self) -> float:
+        """The longest of the recent command round trips (s): how late a command sent
+        now may reach the controller, and its answer come back."""
+        return max(self._trips, default=0.05)
 
     # ------------------------------------------------------------ framing
 
     def transact(self, command: str, timeout: float | None = None) -> str | None:
         """Send a command; return its value line (queries) or ``None``."""
+        sent = time.monotonic()
         self.link.write(command.encode("ascii") + b"\r")
         wait = self.timeout if timeout is None else timeout
         for raw in self.link.replies(wait, what=f"reply to {command!r}", terminators=(b">",)):
@@ -58,6 +81,7 @@ class SC10Shutter(SerialDevice):
                     raise ProtocolError(f"SC10: garbled reply {raw!r} to {command!r}")
                 log.warning("SC10: skipping stale output %r", raw)
                 continue
+            self._trips = [*self._trips[-7:], time.monotonic() - sent]
             values = parts[parts.index(command) + 1:]
             if len(values) > 1 or any(garbled(v) for v in values):
                 raise ProtocolError(f"SC10: unexpected reply {raw!r} to {command!r}")
@@ -107,46 +131,80 @@ class SC10Shutter(SerialDevice):
             if self.query("open?") != str(ms):
                 raise ProtocolError(f"SC10: open time not accepted ({ms} ms)")
             self._open_ms = ms
-        if self.query("ens?") != "0":
-            raise HardwareError("SC10: enabled before the exposure (not idle)")
+        if self.query("ens?") != "0" or self.query("closed?") != "1":
+            raise HardwareError("SC10: not idle and closed before the exposure")
         self._armed = ms
 
     def expose(self, seconds: float) -> float:
-        """Trigger one timed opening (after :meth:`prepare`, or preparing first) and wait
-        until the controller has closed again."""
+        """Trigger one timed opening (after :meth:`prepare`, or preparing first), check
+        it opened (when it lasts longer than a few round trips), wait until the
+        controller's timer has closed it, and confirm it closed on time."""
         ms = max(1, int(round(seconds * 1000)))
         if self._armed != ms:
             self.prepare(seconds)
-        self._armed = None
-        self.transact("ens")
-        start = time.monotonic()
-        time.sleep(max(0.0, ms / 1000.0 - 0.002))
-        deadline = start + ms / 1000.0 + self.timeout
-        while True:
-            if self.query("closed?") == "1" and self.query("ens?") == "0":
-                break
+        shot = self.trigger(ms)
+        length = ms / 1000.0
+        if length > 3 * self.round_trip + MARGIN and self.query("closed?") == "1":
+            raise HardwareError("SC10: the shutter did not open (closed? = 1 during the "
+                                "exposure)")
+        time.sleep(max(0.0, shot.latest - time.monotonic()))
+        deadline = shot.latest + max(3 * self.round_trip, 0.02) + MARGIN
+        while not (self.query("closed?") == "1" and self.query("ens?") == "0"):
             if time.monotonic() > deadline:
-                raise DeviceTimeout(f"SC10: still open {self.timeout:g} s after a "
+                raise HardwareError(f"SC10: the shutter did not close at the end of the "
                                     f"{ms} ms exposure")
             time.sleep(0.001)
+        self.shot = None
         if self.query("interlock?") != "0":
             raise DeviceAlarm("SC10: the interlock tripped during the exposure "
                               "(it may be incomplete)")
-        return ms / 1000.0
+        return length
+
+    def trigger(self, ms: int) -> Shot:
+        """Send the ``ens`` that starts a timed opening of ``ms`` (set up by
+        :meth:`prepare`); the opening's end is known within the command's round trip."""
+        self._armed = None
+        length = ms / 1000.0
+        sent = time.monotonic()
+        # from here on the shutter may be open; if the echo never comes, the opening
+        # may have started any time until the reply's timeout
+        self.shot = Shot(sent + length, sent + length + self.timeout)
+        self.transact("ens")
+        self.shot = Shot(sent + length, time.monotonic() + length)
+        return self.shot
 
     def is_closed(self) -> bool:
         return self.query("closed?") == "1"
 
     def close_shutter(self) -> None:
-        """Close now (``ens`` during an opening closes it), reconnecting once if needed."""
+        """Close now, in a way that cannot re-open it (``ens`` toggles): the state is read
+        again right before a toggle; a toggle is only sent if it reaches the controller
+        before its own timer could end the opening (else the timer ends it); the
+        shutter is confirmed closed afterwards. Reconnects once if the port was lost."""
         self._armed = None
         self._close_shutter_with(self._disable_until_closed)
 
+    def _timer_ends_first(self) -> bool:
+        """Whether the running opening's timer may end before a toggle sent now arrives."""
+        return self.shot is not None and (
+            time.monotonic() + self.round_trip + MARGIN >= self.shot.earliest)
+
     def _disable_until_closed(self) -> None:
         deadline = time.monotonic() + 2 * self.timeout
-        while self.query("closed?") != "1" or self.query("ens?") != "0":
-            if self.query("ens?") == "1":
-                self.transact("ens")
+        if self.shot is not None:
+            deadline = max(deadline, self.shot.latest + 2 * self.timeout)
+        while True:
+            if self._timer_ends_first():
+                assert self.shot is not None
+                time.sleep(max(0.0, self.shot.latest + MARGIN - time.monotonic()))
+                self.shot = None  # ended by the controller's own timer
+            closed, enabled = self.query("closed?"), self.query("ens?")
+            if closed == "1" and enabled == "0":
+                self.shot = None
+                return
+            if enabled == "1" and self.query("ens?") == "1" and not self._timer_ends_first():
+                self.transact("ens")  # re-checked just now, and ahead of the timer
+                self.shot = None
             if time.monotonic() > deadline:
                 raise HardwareError("SC10: the shutter does not close")
             time.sleep(0.002)

@@ -18,7 +18,16 @@ Faults are requested with ``--fault KIND[:PARAM]@PATTERN[#N]``: on the ``N``-th
 - ``error[:CODE]``: the line is refused with the device's error reply;
 - ``alarm[:CODE]``: the device enters its alarm/fault state as the line arrives;
 - ``disconnect[:S]``: the port vanishes (the pty is closed, the link removed) and a new
-  one appears at the same link ``S`` s later (default 0.5; negative: never).
+  one appears at the same link ``S`` s later (default 0.5; negative: never);
+- ``stuck[:S]``: the shutter stays where it is for ``S`` s (default 0.2) whatever it is
+  told (a sticking blade, an output that does not drop), and says so when asked;
+- ``signal:SIG[,SIG…][+D]``: as the line arrives, the process holding the port (the
+  job) gets ``SIG`` (``INT``, ``TERM``, ``KILL``), ``D`` s later (default 0), several
+  3 ms apart; the line is then executed as usual (the operator's Ctrl-C, a kill).
+
+``--byte-time S`` models the serial line's speed: a line is received ``S`` s per byte
+after it was sent, and a reply leaves the device as fast (10 bits a byte: 1.04 ms at
+9600 baud), so a timer can run out between a query and the command sent after it.
 """
 
 from __future__ import annotations
@@ -43,7 +52,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-FAULT_KINDS = ("noreply", "delay", "garble", "error", "alarm", "disconnect")
+FAULT_KINDS = ("noreply", "delay", "garble", "error", "alarm", "disconnect", "stuck",
+               "signal")
 
 
 @dataclass
@@ -141,6 +151,11 @@ class PtyServer(abc.ABC):
         self.running = True
         self.reconnect_at: float | None = None
         self.model_now: float | None = None
+        self.byte_time = 0.0
+        """Seconds per byte on the line (0: instant, as a pty)."""
+        self._rx_free = 0.0
+        self._tx_free = 0.0
+        self._port_gen = 0
         log.clock = self.clock
 
     def clock(self) -> float:
@@ -152,6 +167,7 @@ class PtyServer(abc.ABC):
 
     def open_port(self) -> None:
         master, slave = os.openpty()
+        self._port_gen += 1
         tty.setraw(slave)
         os.set_blocking(master, False)
         self.master, self.slave = master, slave
@@ -183,23 +199,45 @@ class PtyServer(abc.ABC):
         self.reconnect_at = time.monotonic() + seconds if seconds >= 0 else None
 
     def send(self, data: bytes | str, ctx: Context | None = None) -> None:
-        """Write to the port (dropped if nobody can read it)."""
+        """Write to the port (dropped if nobody can read it); with a ``byte_time`` the
+        bytes leave at the line's speed, after what is already on its way."""
         if isinstance(data, str):
             data = data.encode("latin-1")
         if ctx is not None and ctx.garble:
             data = garble(data)
         if self.master is None:
             return
+        if self.byte_time > 0:
+            now = time.monotonic()
+            self._tx_free = max(now, self._tx_free) + len(data) * self.byte_time
+            gen = self._port_gen
+            self.at(self._tx_free, lambda: self._write(data, gen), keep=True)
+            return
+        self._write(data, self._port_gen)
+
+    def _write(self, data: bytes, gen: int) -> None:
+        port = self.master
+        if port is None or gen != self._port_gen:
+            return  # the port this was meant for is gone
         try:
-            os.write(self.master, data)
+            os.write(port, data)
         except OSError as exc:
             if exc.errno not in (errno.EAGAIN, errno.EIO):
                 raise
 
     # ------------------------------------------------------------ timers and loop
 
-    def at(self, when: float, fn: Callable[[], None]) -> None:
+    def at(self, when: float, fn: Callable[[], None], keep: bool = False) -> None:
+        """Run ``fn`` at ``when``; ``keep``: not a device timer (bytes on the wire, a
+        signal), so a device reset (:meth:`drop_timers`) does not cancel it."""
+        if keep:
+            fn.keep = True  # type: ignore[attr-defined]
         heapq.heappush(self.timers, (when, next(self._seq), fn))
+
+    def drop_timers(self) -> None:
+        """Cancel the device's own timers (motion, dwell, shutter), not the line's."""
+        self.timers = [t for t in self.timers if getattr(t[2], "keep", False)]
+        heapq.heapify(self.timers)
 
     def run(self) -> None:
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "running", False))
@@ -229,8 +267,9 @@ class PtyServer(abc.ABC):
                 wait = 0.1
                 if self.timers:
                     wait = min(wait, max(0.0, self.timers[0][0] - time.monotonic()))
-                if self.queue and self.busy_until > time.monotonic():
-                    wait = min(wait, max(0.0, self.busy_until - time.monotonic()))
+                if self.queue:
+                    due = max(self.busy_until, self.queue[0][2])
+                    wait = min(wait, max(0.0, due - time.monotonic()))
                 if self.master is None:
                     time.sleep(min(wait, 0.01))
                     continue
@@ -258,15 +297,18 @@ class PtyServer(abc.ABC):
         arrived together (stamped with the read's time, as a controller's receive buffer
         would have them), so the simulator's own scheduling does not delay later ones."""
         now = time.monotonic()
+        self._rx_free = max(now, self._rx_free)
         for b in data:
             byte = bytes((b,))
+            self._rx_free += self.byte_time
             if self.realtime(byte):
                 continue
             if byte in self.terminators:
                 line = self._rx.decode("latin-1")
                 self._rx.clear()
                 if self.accept_line(line):
-                    self.queue.append((line, None, now))
+                    self.queue.append((line, None, self._rx_free if self.byte_time
+                                       else now))
             else:
                 self._rx.extend(byte)
         self.pump()
@@ -277,7 +319,8 @@ class PtyServer(abc.ABC):
 
     def pump(self) -> None:
         """Execute queued lines in order while the device is not busy."""
-        while self.queue and self.running and time.monotonic() >= self.busy_until:
+        while self.queue and self.running and time.monotonic() >= max(self.busy_until,
+                                                                        self.queue[0][2]):
             line, ctx, arrived = self.queue.pop(0)
             self.model_now = max(arrived, self.busy_until)
             try:
@@ -314,7 +357,48 @@ class PtyServer(abc.ABC):
             if fault.kind == "disconnect":
                 self.disconnect(float(fault.param) if fault.param else 0.5)
                 return None
+            if fault.kind == "stuck":
+                self.stuck(float(fault.param) if fault.param else 0.2)
+                return Context(key)
+            if fault.kind == "signal":
+                self.signal_holder(fault.param or "INT")
+                return Context(key)
         return Context(key)
+
+    def holders(self) -> list[int]:
+        """The processes (other than this one) that have the port open (Linux /proc)."""
+        if self.slave is None:
+            return []
+        name = os.ttyname(self.slave)
+        found = []
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit() or int(entry.name) == os.getpid():
+                continue
+            with contextlib.suppress(OSError):
+                for fd in (entry / "fd").iterdir():
+                    with contextlib.suppress(OSError):
+                        if os.readlink(fd) == name:
+                            found.append(int(entry.name))
+                            break
+        return found
+
+    def signal_holder(self, spec: str) -> None:
+        """``SIG[,SIG…][+D]``: signal the port's holders ``D`` s from now, 3 ms apart."""
+        names, _, delay = spec.partition("+")
+        when = self.clock() + (float(delay) if delay else 0.0)
+        pids = self.holders()
+        self.log("signal", signals=names, pids=pids, at=when)
+        for k, name in enumerate(names.split(",")):
+            signum = getattr(signal, f"SIG{name.strip().upper()}")
+
+            def fire(signum: int = signum) -> None:
+                for pid in pids:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.kill(pid, signum)
+            if when + 0.003 * k <= self.clock() and k == 0:
+                fire()
+            else:
+                self.at(when + 0.003 * k, fire, keep=True)
 
     def fault_on_realtime(self, key: str) -> Context | None:
         """Faults for a realtime query (e.g. GRBL's ``?``): only noreply and garble."""
@@ -337,6 +421,9 @@ class PtyServer(abc.ABC):
     def realtime(self, byte: bytes) -> bool:
         """Handle a realtime byte outside the line stream; True if consumed."""
         return False
+
+    def stuck(self, seconds: float) -> None:  # noqa: B027
+        """The shutter stays where it is for ``seconds`` (fault ``stuck``)."""
 
     @abc.abstractmethod
     def execute(self, line: str, ctx: Context) -> None:
@@ -424,6 +511,9 @@ def common_arguments(description: str) -> argparse.ArgumentParser:
     parser.add_argument("--log", help="JSON-lines event log to append to")
     parser.add_argument("--fault", action="append", default=[],
                         help="KIND[:PARAM]@PATTERN[#N] (repeatable)")
+    parser.add_argument("--byte-time", type=float, default=None,
+                        help="seconds per byte on the line (default: the device's baud "
+                        "rate for the SC10, 0 for the others)")
     return parser
 
 
@@ -436,6 +526,8 @@ def serve(make: Callable[[argparse.Namespace, EventLog, list[Fault]], PtyServer]
         parser.error(str(exc))
     log = EventLog(args.log)
     server = make(args, log, faults)
+    if args.byte_time is not None:
+        server.byte_time = args.byte_time
     server.run()
     return 0
 

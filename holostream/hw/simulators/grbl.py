@@ -92,6 +92,8 @@ class GrblSim(PtyServer):
         self.wco_counter = 0
         self.startup = ["", ""]  # $N0, $N1 (kept in EEPROM)
         self._sink: list[str] | None = None
+        self.stuck_until = 0.0
+        self.flood_wanted, self.spindle_wanted = False, "M5"
 
     # ------------------------------------------------------------ helpers
 
@@ -152,6 +154,18 @@ class GrblSim(PtyServer):
     def planner_end(self) -> float:
         return max([self.now()] + [m.end for m in self.moves])
 
+    def stuck(self, seconds: float) -> None:
+        """The shutter output ignores being switched off for ``seconds`` (the status
+        report shows it on); a soft reset re-initialises the pins and clears it."""
+        self.stuck_until = self.clock() + seconds
+        self.log("stuck", seconds=seconds)
+
+        def free() -> None:
+            self.stuck_until = 0.0
+            self.set_flood(self.flood_wanted)
+            self.set_spindle(self.spindle_wanted)
+        self.at(self.stuck_until, free)
+
     def update_beam(self) -> None:
         if self.shutter_output == "flood":
             beam = self.flood
@@ -163,6 +177,9 @@ class GrblSim(PtyServer):
             self.log("shutter", open=beam, output=self.shutter_output)
 
     def set_flood(self, on: bool) -> None:
+        self.flood_wanted = on
+        if not on and self.clock() < self.stuck_until:
+            return
         if on != self.flood:
             self.flood = on
             self.accessory_changed = True
@@ -172,6 +189,9 @@ class GrblSim(PtyServer):
     def set_spindle(self, mode: str, speed: float | None = None) -> None:
         if speed is not None:
             self.speed = speed
+        self.spindle_wanted = mode
+        if mode == "M5" and self.clock() < self.stuck_until:
+            return
         if mode != self.spindle:
             self.spindle = mode
             self.accessory_changed = True
@@ -266,12 +286,13 @@ class GrblSim(PtyServer):
         self.moves, self.held = [], []
         self.queue.clear()
         self.busy_until = 0.0
-        self.timers.clear()
+        self.drop_timers()
         self.homing = False
         self.set_flood(False)
         self.set_spindle("M5", 0.0)
 
     def soft_reset(self) -> None:
+        self.stuck_until = 0.0  # the reset re-initialises the output pins
         t = self.now()
         moving = any(m.end > t for m in self.moves) or self.homing
         if self.moves:

@@ -37,12 +37,17 @@ class SC10Sim(PtyServer):
 
     def __init__(self, link: str, log: EventLog, faults: Sequence[Fault]) -> None:
         super().__init__(link, log, faults)
+        self.byte_time = 10 / 9600  # the SC10's 9600 baud, 8N1 (--byte-time changes it)
         self.params = {"mode": 1, "trig": 0, "xto": 0, "open": 10, "shut": 10, "rep": 1,
                        "baud": 0}
         self.enabled = False
         self.open = False
         self.interlock_until = 0.0
         self.cycle = 0
+        self.want_open = False
+        """Where the controller drives the blade; ``open`` is where it is (they differ
+        while it is stuck)."""
+        self.stuck_until = 0.0
 
     def accept_line(self, line: str) -> bool:
         return True
@@ -55,9 +60,18 @@ class SC10Sim(PtyServer):
     def set_open(self, value: bool) -> None:
         if value and self.clock() < self.interlock_until:
             value = False
+        self.want_open = value
+        if self.clock() < self.stuck_until:
+            return  # the blade does not follow until it frees itself
         if value != self.open:
             self.open = value
             self.log("shutter", open=value)
+
+    def stuck(self, seconds: float) -> None:
+        """The blade sticks where it is for ``seconds``, then follows the controller."""
+        self.stuck_until = self.clock() + seconds
+        self.log("stuck", seconds=seconds, open=self.open)
+        self.at(self.stuck_until, lambda: self.set_open(self.want_open))
 
     def set_enabled(self, value: bool) -> None:
         if value != self.enabled:
