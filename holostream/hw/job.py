@@ -33,8 +33,9 @@ from typing import Any
 
 from holostream.errors import HolostreamError, ParameterError
 from holostream.hw.devices import Display, HardwareError, Shutter, Stage
-from holostream.hw.journal import Journal, JournalError, JournalState
+from holostream.hw.journal import Journal, JournalError, JournalState, JournalWriteError
 from holostream.hw.plan import Exposure, ExposurePlan
+from holostream.hw.plates import PlateError, PlateRegistry
 from holostream.hw.separation import separation_image
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
@@ -43,10 +44,15 @@ log = logging.getLogger("holostream.hw")
 
 
 class JobFault(HardwareError):
-    """The job stopped on a fault; the message says what happened and how to resume."""
+    """The job stopped on a fault: the message is one line saying what happened;
+    ``commands`` are the exact command lines to go on (one, or the two decisions)."""
+
+    def __init__(self, message: str, commands: Sequence[str] = ()) -> None:
+        super().__init__(message)
+        self.commands = list(commands)
 
 
-class DecisionRequired(HardwareError):
+class DecisionRequired(JobFault):
     """An exposure was started but not recorded as finished: the operator must decide."""
 
     exit_code = 4
@@ -101,6 +107,7 @@ class JobResult:
     remaining: int
     complete: bool
     journal: Path
+    plate: str | None = None
 
 
 def plan_header(plan: ExposurePlan) -> dict[str, Any]:
@@ -119,9 +126,12 @@ class ExposureJob:
     def __init__(self, plan: ExposurePlan, frames: FrameStore, journal_path: str | Path,
                  rig_factory: Callable[[], Rig], *, resume: bool = False,
                  assume_exposed: bool = False, redo_last: bool = False,
-                 progress: bool = True, resume_command: str | None = None) -> None:
+                 progress: bool = True, resume_command: str | None = None,
+                 plate: str | None = None, new_plate: bool = False,
+                 registry: PlateRegistry | None = None) -> None:
         if assume_exposed and redo_last:
             raise ParameterError("choose one of --assume-exposed and --redo-last")
+        self.plate, self.new_plate, self.registry = plate, new_plate, registry
         self.plan, self.frames = plan, frames
         self.journal_path = Path(journal_path)
         self.rig_factory = rig_factory
@@ -152,6 +162,12 @@ class ExposureJob:
                     "the journal belongs to another plan (different frames, printer, "
                     "calibration, mode or display size): resume with exactly the same "
                     "inputs, or start a new plate with another --journal", self.journal_path)
+            recorded = journal.header.get("plate")
+            if self.plate is not None and recorded is not None and self.plate != recorded:
+                journal.close()
+                raise PlateError(f"this journal is for plate {recorded}, not {self.plate}",
+                                 self.journal_path)
+            self.plate = recorded or self.plate
             return journal, st
         if self.assume_exposed or self.redo_last:
             raise ParameterError("--assume-exposed and --redo-last only apply with --resume")
@@ -166,14 +182,18 @@ class ExposureJob:
         e = self.plan.exposures[st.pending]
         if not (self.assume_exposed or self.redo_last):
             raise DecisionRequired(
-                f"exposure {e.index + 1}/{len(self.plan)} ({e.label()}) was started but not "
-                "recorded as finished: the plate may or may not have received it. Decide "
-                "and resume with --assume-exposed (count it as done; nothing is exposed "
-                "twice) or --redo-last (expose that slit again)", self.journal_path)
+                f"{self.journal_path}: exposure {e.index + 1}/{len(self.plan)} ({e.label()}) "
+                "was started but not recorded as finished: the plate may or may not have "
+                "received it; decide: --assume-exposed counts it as done, --redo-last "
+                "exposes it again", self._decisions())
         decision = "assume-exposed" if self.assume_exposed else "redo"
         journal.append({"event": "decision", "i": st.pending, "decision": decision})
         log.warning("exposure %d (%s): operator decision %s", e.index + 1, e.label(), decision)
         return journal.state()
+
+    def _decisions(self) -> list[str]:
+        return [f"{self.resume_command} --assume-exposed",
+                f"{self.resume_command} --redo-last"]
 
     # ------------------------------------------------------------ run
 
@@ -209,7 +229,7 @@ class ExposureJob:
         try:
             if st is not None and st.complete:
                 log.info("the journal records the plate as complete; nothing to do")
-                return JobResult(0, 0, True, self.journal_path)
+                return JobResult(0, 0, True, self.journal_path, self.plate)
             if st is not None:
                 st = self._decide(journal, st)
             try:
@@ -220,14 +240,19 @@ class ExposureJob:
                     journal.discard()
                 raise
             if st is None:
-                journal.begin(plan_header(self.plan))
+                if self.registry is not None:
+                    self.plate = self.registry.claim(self.journal_path, self.plan.digest,
+                                                     self.plate, self.new_plate)
+                journal.begin({**plan_header(self.plan), "plate": self.plate})
                 st = journal.state()
+            if self.plate:
+                log.warning("plate %s (journal %s)", self.plate, self.journal_path)
             journal.append({"event": "session", "session": st.sessions + 1,
                             "pid": os.getpid(), "resume": self.resume})
             start = st.next_index
             exposed = self._run_from(start)
             journal.append({"event": "complete"})
-            return JobResult(exposed, 0, True, self.journal_path)
+            return JobResult(exposed, 0, True, self.journal_path, self.plate)
         except BaseException as exc:
             if self.touched and not self.faulted:
                 raise self._fault(exc) from exc
@@ -315,35 +340,45 @@ class ExposureJob:
                 exc.__context__, KeyboardInterrupt):
             what = f"{_describe(exc.__context__)}, then {what}"
         during = self.in_exposure
+        failed = exc if isinstance(exc, JournalWriteError) else None
         record = {"event": "fault", "i": e.index if e else None, "during_exposure": during,
                   "message": what, "shutter": shutter, "stage": stage}
         if self.deferred:
             record["deferred"] = list(self.deferred)
-        if self.journal is not None and not isinstance(exc, JournalError):
+        if self.journal is not None and not self.journal.broken:
             try:
                 self.journal.append(record)
             except JournalError as err:
                 log.error("%s", err)
+                failed = failed or (err if isinstance(err, JournalWriteError) else None)
         where = (f"at exposure {e.index + 1}/{len(self.plan)} ({e.label()})" if e
                  else "before the first exposure of this session")
         safety = (f"shutter {shutter}" + ("" if shutter in ("closed", "not opened")
                                           else " (CHECK THE SHUTTER BY HAND)")
                   + f", stage {stage}")
-        if during:
-            advice = (f"that exposure was interrupted and may be partial: resume with "
-                      f"`{self.resume_command} --assume-exposed` (count it as done) or "
-                      f"`{self.resume_command} --redo-last` (expose it again)")
-        else:
-            advice = f"resume with `{self.resume_command}`"
         if self.deferred:
-            safety += (f" ({' and '.join(self.deferred)} arrived meanwhile: deferred until "
-                       "the shutter was closed)")
-        message = f"the job stopped {where}: {what}; {safety}; {advice}"
+            safety += f" ({' and '.join(self.deferred)} deferred until it was closed)"
+        commands = [self.resume_command]
+        advice = "resume with"
+        if during:
+            advice = ("that exposure may be partial: decide (--assume-exposed counts it "
+                      "as done, --redo-last exposes it again) and resume with one of")
+            commands = self._decisions()
+        elif failed is not None and failed.record.get("event") == "done":
+            advice = ("the exposure ran to its end but its done record was not written: "
+                      "a decision will be needed; it was exposed, so resume with "
+                      "--assume-exposed (or --redo-last to expose it again)")
+            commands = self._decisions()
+        elif failed is not None and failed.record.get("event") == "start" and failed.written:
+            advice = ("its start record was cut short (the shutter was never opened): a "
+                      "decision will be needed; resume with --redo-last")
+            commands = [f"{self.resume_command} --redo-last"]
+        message = f"stopped {where}: {what}; {safety}; {advice}"
         if isinstance(exc, HolostreamError) and not isinstance(exc, HardwareError):
-            err: HardwareError = JobFault(message)
-            err.exit_code = exc.exit_code
+            err: HardwareError = JobFault(message, commands)
+            err.exit_code = 3 if isinstance(exc, JournalWriteError) else exc.exit_code
             return err
-        return JobFault(message)
+        return JobFault(message, commands)
 
 
 def _make_safe(rig: Rig, device: Any, action: Callable[[], None], done: str,

@@ -106,7 +106,11 @@ def _lock(fd: int, path: Path) -> None:
 
 def lock_holder(fd: int) -> int | None:
     """The pid holding a ``flock`` on the file of ``fd`` (Linux ``/proc/locks``), if known."""
-    st = os.fstat(fd)
+    return lock_holder_of(os.fstat(fd))
+
+
+def lock_holder_of(st: os.stat_result) -> int | None:
+    """The pid holding a ``flock`` on the file ``st`` describes, if known."""
     want = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
     try:
         text = Path("/proc/locks").read_text()

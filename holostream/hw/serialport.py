@@ -69,6 +69,10 @@ class SerialLink:
                                          exclusive=True)
         except PORT_ERRORS as exc:
             self._serial = None
+            if "exclusively lock" in str(exc):
+                raise PortInUse(f"{self.name}: serial port {self.port} is held by another "
+                                f"program (pid {port_holder(self.port) or 'unknown'}), "
+                                "e.g. another job on this printer") from None
             raise DeviceDisconnected(f"{self.name}: cannot open serial port {self.port}: "
                                      f"{exc}") from None
         self._buffer.clear()
@@ -248,6 +252,25 @@ class SerialDevice:
                 log.warning("%s: %s; reconnecting to close the shutter", self.device,
                             unprefixed(exc, self.device))
                 self.link.close()
+
+
+class PortInUse(DeviceDisconnected):
+    """The port is open (exclusively) by another program: bad input, exit 2, as the
+    docs say; nothing was sent to the device."""
+
+    exit_code = 2
+
+
+def port_holder(port: str) -> int | None:
+    """The pid holding the exclusive ``flock`` pyserial takes on ``port``, if known
+    (by its inode in ``/proc/locks``: the port is not opened, which could reset the
+    controller behind a USB adapter)."""
+    from holostream.hw.journal import lock_holder_of
+
+    try:
+        return lock_holder_of(os.stat(port))
+    except OSError:
+        return None
 
 
 def garbled(text: str) -> bool:
