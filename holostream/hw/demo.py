@@ -63,13 +63,16 @@ class SimulatedPrinter:
                  settle: float = 0.0, dwell_step: float = 0.005,
                  display_size: tuple[int, int] = (32, 24), timeout: float = 0.3,
                  faults: Mapping[str, Sequence[str]] | None = None,
-                 stage_override: Mapping[str, Mapping[str, float]] | None = None) -> None:
+                 stage_override: Mapping[str, Mapping[str, float]] | None = None,
+                 sim_args: Mapping[str, Sequence[str]] | None = None) -> None:
         self.workdir = Path(workdir)
         self.stage, self.shutter = stage, shutter
         self.views, self.exposure, self.settle = views, exposure, settle
         self.dwell_step, self.display_size, self.timeout = dwell_step, display_size, timeout
         self.faults = {k: list(v) for k, v in (faults or {}).items()}
         self.stage_override = stage_override or {}
+        self.sim_args = {k: list(v) for k, v in (sim_args or {}).items()}
+        """Extra simulator options per simulator (after the fast defaults)."""
         self.sims: dict[str, SimulatorProcess] = {}
         self.printer_path = self.workdir / "printer.toml"
 
@@ -77,11 +80,12 @@ class SimulatedPrinter:
 
     def _args(self, name: str, faults: Sequence[str]) -> list[str]:
         fault_args = [a for f in faults for a in ("--fault", f)]
+        extra = self.sim_args.get(name, [])
         if name == "grbl":
-            return [*GRBL_FAST, "--dwell-step", str(self.dwell_step), *fault_args]
+            return [*GRBL_FAST, "--dwell-step", str(self.dwell_step), *extra, *fault_args]
         if name == "smc100":
-            return [*SMC100_FAST, "--addresses", "1,2", *fault_args]
-        return fault_args
+            return [*SMC100_FAST, "--addresses", "1,2", *extra, *fault_args]
+        return [*extra, *fault_args]
 
     def start(self, name: str, faults: Sequence[str] | None = None,
               wait: bool = True) -> SimulatorProcess:

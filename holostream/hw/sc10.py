@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from holostream.hw.devices import (
     DeviceAlarm,
     DeviceReplyError,
-    DeviceTimeout,
     HardwareError,
     ProtocolError,
 )

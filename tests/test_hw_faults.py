@@ -1,0 +1,262 @@
+"""The fault matrix: every fault kind at every phase of an exposure, on GRBL and on
+SC10 + SMC100, each resumed as the job's message says, then checked from the
+simulators' own event logs: every slit exposed exactly once, at its planned machine
+position, at rest, and the shutter never left open while the job reported it closed.
+
+The simulators run fast (short moves, 30 ms exposures, a fast SC10 line) but speak
+their real protocols over real pseudo-terminals. A fault is injected by the simulator
+on the command line that starts the phase (``--fault KIND@PATTERN#N``), by a signal it
+sends to the job at that moment (``signal:…``), or, for the journal, by the disk
+(``os.write`` tearing or refusing the record of that phase). Combinations that cannot
+happen are counted as such, with the reason. ``pytest -s`` prints the counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import io
+import os
+import shlex
+import subprocess
+import sys
+from collections import Counter
+from dataclasses import dataclass
+
+import pytest
+
+from holostream.hw.cli import add_cli
+from holostream.hw.demo import SimulatedPrinter, synthetic_frames
+from holostream.hw.expose import run_expose
+from holostream.hw.journal import Journal
+from holostream.hw.plan import make_plan
+from holostream.hw.printer import load_printer
+from holostream.hw.simulators.analysis import shutter_intervals
+
+PHASES = ("before the move", "during the move", "before the shutter opens", "while open",
+          "while closing", "before the done record")
+KINDS = ("SIGKILL", "SIGTERM", "two Ctrl-C", "port lost and back", "port lost for good",
+         "controller alarm", "reply lost", "reply garbled", "shutter does not confirm",
+         "journal write torn", "disk full", "timer ends mid-command")
+DEVICES = ("grbl", "sc10+smc100")
+EXPOSURE = 0.03
+
+# (simulator, pattern of the line that starts the phase) per device and phase; the
+# SC10's "while open" / "while closing" / "before done" lines are those of exposure 1
+# (its queries are counted from the connect), the others hit exposure 2
+LINES = {
+    "grbl": {
+        "before the move": ("grbl", "G53 G0#2"),
+        "during the move": ("grbl", r"^G4 P0$#2"),
+        "before the shutter opens": ("grbl", r"^M8$#2"),
+        "while open": ("grbl", r"^G4 P0\.\d*[1-9]#2"),
+        "while closing": ("grbl", r"^M9$#2"),
+    },
+    "sc10+smc100": {
+        "before the move": ("smc100", r"^1PA#2"),
+        "during the move": ("smc100", r"^2PA#2"),
+        "before the shutter opens": ("sc10", r"^ens$#2"),
+        "while open": ("sc10", r"^closed\?$#3"),
+        "while closing": ("sc10", r"^closed\?$#4"),
+        "before the done record": ("sc10", r"^interlock\?$#2"),
+    },
+}
+SIGNALS = {"SIGKILL": "KILL", "SIGTERM": "TERM", "two Ctrl-C": "INT,INT"}
+LINE_FAULTS = {"port lost and back": "disconnect:0.2", "port lost for good": "disconnect:-1",
+               "controller alarm": "alarm", "reply lost": "noreply",
+               "reply garbled": "garble"}
+
+
+@dataclass
+class Trial:
+    device: str
+    kind: str
+    phase: str
+    faults: dict[str, list[str]]
+    journal_fault: tuple[str, str] | None = None  # (record event, "torn" | "full")
+    subprocess: bool = False
+
+
+def trial(device: str, kind: str, phase: str) -> Trial | str:
+    """The trial for one combination, or why it cannot happen."""
+    lines = LINES[device]
+    if kind in ("journal write torn", "disk full"):
+        record = {"before the shutter opens": "start", "before the done record": "done"}
+        if phase not in record:
+            return "the journal is written only before the shutter opens and before done"
+        return Trial(device, kind, phase, {},
+                     (record[phase], "torn" if kind == "journal write torn" else "full"))
+    if kind == "timer ends mid-command":
+        if phase not in ("while open", "while closing"):
+            return "no controller timer runs in this phase"
+        # a stop request that reaches the controller when its timer has less than a
+        # round trip left ("while open"), or just as it ends ("while closing")
+        sim, pattern = ("grbl", r"^G4 P0\.\d*[1-9]#2") if device == "grbl" else (
+            "sc10", r"^ens$#2")
+        delay = EXPOSURE - 0.002 if phase == "while open" else EXPOSURE
+        return Trial(device, kind, phase, {sim: [f"signal:TERM+{delay:g}@{pattern}"]},
+                     subprocess=True)
+    if kind == "shutter does not confirm":
+        ok = {"grbl": ("before the shutter opens", "while open", "while closing"),
+              "sc10+smc100": ("while open",)}[device]
+        if phase not in ok:
+            return "the shutter is not commanded to close in this phase"
+        sim, pattern = lines[phase]
+        return Trial(device, kind, phase, {sim: [f"stuck:0.15@{pattern}"]})
+    if kind in SIGNALS:
+        if phase == "before the done record" and device == "grbl":
+            sim, pattern = "grbl", r"^M9$#2"  # as M9's ok leaves: the job confirms, records
+            spec = f"signal:{SIGNALS[kind]}+0.001@{pattern}"
+        else:
+            sim, pattern = lines[phase]
+            spec = f"signal:{SIGNALS[kind]}@{pattern}"
+        return Trial(device, kind, phase, {sim: [spec]}, subprocess=True)
+    if phase not in lines:
+        return ("GRBL gets no command line between its output's confirmation and the "
+                "done record (only status queries)")
+    sim, pattern = lines[phase]
+    return Trial(device, kind, phase, {sim: [f"{LINE_FAULTS[kind]}@{pattern}"]})
+
+
+@pytest.fixture(scope="module")
+def frames3(tmp_path_factory):
+    return synthetic_frames(tmp_path_factory.mktemp("f3") / "frames.zarr", views=3)
+
+
+def _printer(workdir, device: str, faults) -> SimulatedPrinter:
+    stage, shutter = ("grbl", "grbl") if device == "grbl" else ("smc100", "sc10")
+    # moves of 3 mm take ~0.1 s, so a line sent right after a move's start finds it moving
+    return SimulatedPrinter(workdir, stage=stage, shutter=shutter, views=3,
+                            exposure=(EXPOSURE,) * 3, timeout=0.3, faults=faults,
+                            sim_args={"grbl": ["--set", "110=18000", "--set", "111=18000",
+                                               "--set", "120=1000", "--set", "121=1000"],
+                                      "smc100": ["--velocity", "30", "--accel", "1000"],
+                                      "sc10": ["--byte-time", "0.0002"]})
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="holostream")
+    add_cli(parser.add_subparsers())
+    return parser
+
+
+def _run_command(command: str) -> tuple[int, str]:
+    """Run a ``holostream expose …`` line as printed, in this process; (code, stderr)."""
+    words = shlex.split(command)
+    assert words[:2] == ["holostream", "expose"], command
+    args = _parser().parse_args(words[1:])
+    args.quiet = True
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = args.func(args)
+    return code, err.getvalue()
+
+
+@contextlib.contextmanager
+def _disk(event: str, how: str, index: int = 1):
+    """``os.write`` of the journal's ``event`` record of exposure ``index`` tears (a
+    part is written, then the file-size limit) or fails (the disk is full)."""
+    real = os.write
+    state = {"hit": False}
+
+    def write(fd, data):
+        raw = bytes(data)
+        if state["hit"] and raw.startswith(b"{"):
+            raise OSError(errno.EFBIG if how == "torn" else errno.ENOSPC, "disk")
+        if raw.startswith(f'{{"event":"{event}","i":{index},'.encode()):
+            state["hit"] = True
+            if how == "torn":
+                return real(fd, raw[:30])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, data)
+    os.write = write  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        os.write = real  # type: ignore[assignment]
+
+
+def _first_run(t: Trial, sp: SimulatedPrinter, frames, journal) -> tuple[int, str]:
+    if t.subprocess:
+        job = subprocess.run(
+            [sys.executable, "-m", "holostream.cli", "-q", "expose", str(frames.path),
+             "--printer", str(sp.printer_path), "--journal", str(journal), "--mode",
+             "achromatic"], capture_output=True, text=True, timeout=60)
+        return job.returncode, job.stderr
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), (
+            _disk(*t.journal_fault) if t.journal_fault else contextlib.nullcontext()):
+        code = run_expose(frames.path, sp.printer_path, journal=journal, mode="achromatic",
+                          progress=False)
+    return code, err.getvalue()
+
+
+def _commands(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if line.startswith("holostream expose ")]
+
+
+def _opened(sp: SimulatedPrinter) -> int:
+    return len(sp.physical_exposures())
+
+
+def run_trial(t: Trial, workdir, frames) -> None:
+    """One fault, then resumes as told, then the checks (raises AssertionError)."""
+    journal = workdir / "plate.jsonl"
+    with _printer(workdir / "sim", t.device, t.faults) as sp:
+        code, err = _first_run(t, sp, frames, journal)
+        shutter_log = sp.sims[sp.shutter]
+        if "shutter closed" in err:  # what the job reported: the device must agree
+            assert all(c is not None for _, c in shutter_intervals(shutter_log.events())), err
+        for name in t.faults:  # power-cycle the faulted controller (the fault gone)
+            sp.start(name, faults=[])
+        base = (f"holostream expose {shlex.quote(str(frames.path))} --printer "
+                f"{shlex.quote(str(sp.printer_path))} --mode achromatic --journal "
+                f"{shlex.quote(str(journal))} --resume")
+        runs = 0
+        while code != 0:
+            runs += 1
+            assert runs <= 4, (code, err)
+            assert code in (3, 4, -9, 137, 143, 130) or err.count("\n") >= 1, (code, err)
+            commands = _commands(err) or [base]
+            if len(commands) > 1:  # a decision: the operator looks at the plate
+                with Journal.open(journal, repair=False) as j:
+                    done = len(j.state().done)
+                opened = _opened(sp) > done
+                commands = [c for c in commands
+                            if c.endswith("--assume-exposed" if opened else "--redo-last")]
+            code, err = _run_command(commands[0])
+        plan = make_plan(frames, load_printer(sp.printer_path), mode="achromatic")
+        physical = sp.physical_exposures()
+        where = Counter((round(p.position["x"], 3), round(p.position["y"], 3))
+                        for p in physical)
+        planned = {(round(e.target["x"], 3), round(e.target["y"], 3)) for e in plan.exposures}
+        assert set(where) == planned, (where, planned)
+        assert max(where.values()) == 1, where
+        assert all(p.closed is not None and not p.moved for p in physical)
+
+
+def test_fault_matrix(tmp_path, frames3, capsys):
+    tried = held = meaningless = 0
+    failures = []
+    for device in DEVICES:
+        for kind in KINDS:
+            for phase in PHASES:
+                t = trial(device, kind, phase)
+                if isinstance(t, str):
+                    meaningless += 1
+                    continue
+                tried += 1
+                workdir = tmp_path / f"{tried:03d}"
+                try:
+                    run_trial(t, workdir, frames3)
+                    held += 1
+                except AssertionError as exc:
+                    failures.append(f"{device} / {kind} / {phase}: {str(exc)[:300]}")
+    with capsys.disabled():
+        print(f"\nfault matrix: {len(KINDS)} faults × {len(PHASES)} phases × "
+              f"{len(DEVICES)} devices = {len(KINDS) * len(PHASES) * len(DEVICES)}: "
+              f"{held} held / {tried} tried, {meaningless} physically meaningless")
+        for f in failures:
+            print("  FAILED", f)
+    assert not failures
