@@ -242,3 +242,18 @@ def test_an_interrupted_render_is_named_incomplete(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "the render is incomplete: views 1, 3 (2 of 4) are missing" in err, err
     assert "no such" not in err
+
+
+@pytest.mark.parametrize("devices, why", [
+    ({"timeout": 1e9}, "devices.timeout = 1e+09 s is outside 0.05..30 s"),
+    ({"grbl_dwell_step": 0.0001}, "outside 0.001..0.255 s"),
+    ({"grbl_dwell_step": 0.0505}, "whole number of milliseconds"),
+    ({"reconnect": 1e6}, "devices.reconnect"),
+])
+def test_device_bounds_are_what_the_devices_can_do(devices, why):
+    from holostream.hw.printer import Printer
+
+    import re
+
+    with pytest.raises(ParameterError, match=re.escape(why)):
+        Printer.from_dict({"devices": devices})

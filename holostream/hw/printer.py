@@ -151,6 +151,15 @@ class Axis:
         return d / v + v / a if d >= v * v / a else 2.0 * math.sqrt(d / a)
 
 
+DEVICE_BOUNDS = {
+    "timeout": (0.05, 30.0, "a reply takes a few ms at 115200 baud and ~20 ms at the "
+                "SC10's 9600; longer than 30 s would leave a fault unnoticed"),
+    "reconnect": (0.1, 60.0, "how long a lost port is retried before the job gives up"),
+    "grbl_dwell_step": (0.001, 0.255, "GRBL's DWELL_TIME_STEP, 1..255 ms"),
+    "display_timeout": (0.1, 600.0, "how long the display program may take to confirm"),
+}
+"""What the devices can do: values outside are refused (name: low, high, why)."""
+
 STAGE_KINDS = ("grbl", "smc100")
 SHUTTER_KINDS = ("grbl", "sc10")
 DISPLAY_KINDS = ("directory",)
@@ -209,8 +218,21 @@ class Devices:
                      "display_timeout"):
             object.__setattr__(self, name, _number(f"devices.{name}", getattr(self, name),
                                                    positive=True))
+        for name, (low, high, why) in DEVICE_BOUNDS.items():
+            value = getattr(self, name)
+            if not low <= value <= high:
+                raise ParameterError(f"devices.{name} = {value:g} s is outside "
+                                     f"{low:g}..{high:g} s ({why})")
+        step_ms = self.grbl_dwell_step * 1000
+        if abs(step_ms - round(step_ms)) > 1e-6:
+            raise ParameterError(f"devices.grbl_dwell_step = {self.grbl_dwell_step:g} s: "
+                                 "GRBL's DWELL_TIME_STEP is a whole number of milliseconds "
+                                 "(1..255; 50 in stock builds)")
         object.__setattr__(self, "display_latency",
                            _number("devices.display_latency", self.display_latency))
+        if not 0 <= self.display_latency <= 10:
+            raise ParameterError(f"devices.display_latency = {self.display_latency:g} s is "
+                                 "outside 0..10 s")
         if not isinstance(self.ports, Mapping) or not all(
                 isinstance(v, str) for v in self.ports.values()):
             raise ParameterError("devices.ports must map controller names to port paths")
