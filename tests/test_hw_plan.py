@@ -251,9 +251,9 @@ def test_an_interrupted_render_is_named_incomplete(tmp_path, capsys):
     ({"reconnect": 1e6}, "devices.reconnect"),
 ])
 def test_device_bounds_are_what_the_devices_can_do(devices, why):
-    from holostream.hw.printer import Printer
-
     import re
+
+    from holostream.hw.printer import Printer
 
     with pytest.raises(ParameterError, match=re.escape(why)):
         Printer.from_dict({"devices": devices})
