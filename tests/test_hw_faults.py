@@ -22,7 +22,9 @@ import shlex
 import subprocess
 import sys
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
@@ -236,23 +238,38 @@ def run_trial(t: Trial, workdir, frames) -> None:
         assert all(p.closed is not None and not p.moved for p in physical)
 
 
+def _trial_in_worker(combo: tuple[str, str, str], workdir: str, frames: str) -> str | None:
+    """One trial in a worker process (its jobs handle signals in its main thread, and
+    trials overlap their waits): None if it held, else what failed."""
+    from holostream.store.frames import FrameStore
+
+    t = trial(*combo)
+    assert isinstance(t, Trial)
+    try:
+        run_trial(t, Path(workdir), FrameStore(frames))
+    except Exception as exc:  # noqa: BLE001 - reported with the combination
+        return f"{' / '.join(combo)}: {type(exc).__name__}: {str(exc)[:400]}"
+    return None
+
+
+def run_matrix(workdir: Path, frames, workers: int = 4) -> tuple[int, int, int, list[str]]:
+    """Every combination: (held, tried, meaningless, failures)."""
+    import multiprocessing
+
+    combos = [(d, k, p) for d in DEVICES for k in KINDS for p in PHASES]
+    trials = [c for c in combos if isinstance(trial(*c), Trial)]
+    meaningless = len(combos) - len(trials)
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        results = list(pool.map(_trial_in_worker, trials,
+                                [str(workdir / f"{n:03d}") for n in range(len(trials))],
+                                [str(frames.path)] * len(trials)))
+    failures = [r for r in results if r is not None]
+    return len(trials) - len(failures), len(trials), meaningless, failures
+
+
 def test_fault_matrix(tmp_path, frames3, capsys):
-    tried = held = meaningless = 0
-    failures = []
-    for device in DEVICES:
-        for kind in KINDS:
-            for phase in PHASES:
-                t = trial(device, kind, phase)
-                if isinstance(t, str):
-                    meaningless += 1
-                    continue
-                tried += 1
-                workdir = tmp_path / f"{tried:03d}"
-                try:
-                    run_trial(t, workdir, frames3)
-                    held += 1
-                except AssertionError as exc:
-                    failures.append(f"{device} / {kind} / {phase}: {str(exc)[:300]}")
+    workers = int(os.environ.get("HOLOSTREAM_FAULT_WORKERS", "4"))
+    held, tried, meaningless, failures = run_matrix(tmp_path, frames3, workers)
     with capsys.disabled():
         print(f"\nfault matrix: {len(KINDS)} faults × {len(PHASES)} phases × "
               f"{len(DEVICES)} devices = {len(KINDS) * len(PHASES) * len(DEVICES)}: "
@@ -260,3 +277,9 @@ def test_fault_matrix(tmp_path, frames3, capsys):
         for f in failures:
             print("  FAILED", f)
     assert not failures
+
+
+if __name__ == "__main__":  # one trial by hand: DEVICE KIND PHASE WORKDIR FRAMES
+    failure = _trial_in_worker(tuple(sys.argv[1:4]), sys.argv[4], sys.argv[5])
+    print(failure or "held")
+    sys.exit(1 if failure else 0)

@@ -422,3 +422,28 @@ def test_the_documented_by_hand_recipe_works(tmp_path):
     assert outputs[4].strip() == "12 openings"
     with Journal.open(tmp_path / "hs" / "plate.jsonl") as j:
         assert j.state().complete
+
+
+def test_a_plate_with_exposures_is_not_exposed_again_under_another_journal(tmp_path, frames4,
+                                                                          capsys):
+    first, second = tmp_path / "plate.jsonl", tmp_path / "again.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4) as sp:
+        assert run_expose(frames4.path, sp.printer_path, journal=first, progress=False) == 0
+        plate = Journal.open(first).header["plate"]
+        assert plate.startswith("P-") and plate in capsys.readouterr().out
+        opened = len(sp.physical_exposures())
+        # another journal (or mode) on the same printer: the plate may still be in it
+        for kw in ({}, {"mode": "achromatic"}, {"plate": plate, "new_plate": True}):
+            assert run_expose(frames4.path, sp.printer_path, journal=second, progress=False,
+                              **kw) == 2, kw
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and plate in err, err
+            assert ("--new-plate" in err) if "plate" not in kw else ("already has" in err)
+            assert not second.exists()
+        assert len(sp.physical_exposures()) == opened  # nothing was exposed again
+        # the operator loaded a fresh plate and says so
+        assert run_expose(frames4.path, sp.printer_path, journal=second, progress=False,
+                          new_plate=True, plate="H1-0002") == 0
+        assert Journal.open(second).header["plate"] == "H1-0002"
+        registry = (sp.printer_path.parent / "printer.plates.jsonl").read_text()
+        assert [json.loads(x)["plate"] for x in registry.splitlines()] == [plate, "H1-0002"]

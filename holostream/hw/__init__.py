@@ -12,9 +12,10 @@
   their shared base), and
   :mod:`~holostream.hw.display`; :mod:`~holostream.hw.rig` builds them.
 - :mod:`~holostream.hw.journal` and :mod:`~holostream.hw.job`: resumable, journalled
-  exposure jobs; :mod:`~holostream.hw.cli`: ``printer show`` and ``expose``
-  (:func:`~holostream.hw.cli.add_cli`, :func:`~holostream.hw.cli.printer_show`,
-  :func:`~holostream.hw.cli.run_expose`).
+  exposure jobs; :mod:`~holostream.hw.plates`: the plate registry (a job is tied to a
+  plate); :mod:`~holostream.hw.expose`: ``expose`` as a library call
+  (:func:`~holostream.hw.expose.run_expose`, :func:`~holostream.hw.expose.printer_show`);
+  :mod:`~holostream.hw.cli`: their argument parsing (:func:`~holostream.hw.cli.add_cli`).
 - :mod:`~holostream.hw.simulators`: the three controllers and a display program, each
   in its own process on a pseudo-terminal; :mod:`~holostream.hw.demo`: the simulated
   printer (``run_print_demo``).

@@ -8,16 +8,22 @@ Protocol (gnea/grbl ``doc/markdown/interface.md``, ``commands.md``,
 
 Commands used: ``0x18`` soft reset (at connect, and to stop: it kills coolant and
 spindle at once, even mid-dwell, and halts motion), ``?`` status
-(``<State|MPos:x,y,z|…>``), ``!`` feed hold, ``$$`` settings (``$22`` homing,
-``$32`` laser mode, ``$100/$101`` steps, ``$110/$111`` rates, ``$120/$121`` accelerations,
-``$130/$131`` travel), ``$G`` parser state (to confirm ``M9``/``M5``), ``$H`` homing
-(at every connect: a job only runs on a referenced stage; with homing disabled only if
-``home="never"`` says the operator referenced it by hand),
-``G90 G0 X… Y…`` moves, ``G4 P0`` to wait for the planner, and the exposure
-``M8`` / ``G4 P<s>`` / ``M9`` (flood output as the shutter line) or ``G1 M3 S<power>`` /
-``G4 P<s>`` / ``M5 G0`` (laser mode), sent together so the controller times the dwell.
-GRBL dwells in whole ``DWELL_TIME_STEP``s (50 ms unless rebuilt), rounding up.
-Machine coordinates after homing lie in ``[−$13x, 0]``.
+(``<State|MPos:x,y,z|…>``, or ``WPos`` with ``WCO`` every 10–30 reports when ``$10``
+bit 0 is clear; inches when ``$13=1``; the accessory state ``A:`` with ``Ov:``), ``!``
+feed hold, ``$$`` settings (``$10``, ``$13``, ``$22`` homing, ``$32`` laser mode,
+``$100/$101`` steps, ``$110/$111`` rates, ``$120/$121`` accelerations, ``$130/$131``
+travel), ``$H`` homing (at every connect: a job only runs on a referenced stage; with
+homing disabled only if ``home="never"`` says the operator referenced it by hand; the
+startup lines ``$N`` then run and echo ``>LINE:ok``), ``G21 G90`` after it, moves as
+``G21 G90 G53 G0 X… Y…`` (machine coordinates, millimetres: no work offset ``G54``…
+``G59``/``G10``/``G92`` and no ``G20`` left by a startup line applies), ``G4 P0`` to
+wait for the planner, and the exposure ``M8`` / ``G4 P<s>``… / ``M9`` (flood output as
+the shutter line) or ``G1 M3 S<power>`` / ``G4 P<s>``… / ``M5 G0`` (laser mode), sent
+together so the controller times the dwell; the output is then confirmed off from the
+status report's accessory state (``$G``, always M5/M9 after a reset, is not evidence).
+GRBL dwells in whole ``DWELL_TIME_STEP``s (50 ms unless rebuilt), rounding up, counted
+in a ``uint16_t``: longer dwells are split (:data:`MAX_DWELL_STEPS`). Machine
+coordinates after homing lie in ``[−$13x, 0]``.
 """
 
 from __future__ import annotations

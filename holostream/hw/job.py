@@ -241,8 +241,12 @@ class ExposureJob:
                 raise
             if st is None:
                 if self.registry is not None:
-                    self.plate = self.registry.claim(self.journal_path, self.plan.digest,
-                                                     self.plate, self.new_plate)
+                    try:
+                        self.plate = self.registry.claim(self.journal_path, self.plan.digest,
+                                                         self.plate, self.new_plate)
+                    except BaseException:
+                        journal.discard()  # refused: no journal is left behind
+                        raise
                 journal.begin({**plan_header(self.plan), "plate": self.plate})
                 st = journal.state()
             if self.plate:

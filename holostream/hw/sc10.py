@@ -13,6 +13,13 @@ opening, and during one it closes at once), ``ens?``, ``closed?``. The controlle
 times the exposure (1 ms resolution, 1..999999 ms). :meth:`SC10Shutter.prepare` sets
 the time up and checks the unit is idle; :meth:`SC10Shutter.expose` then only sends
 the trigger, so a fault in the set-up is known to have exposed nothing.
+
+``ens`` is a toggle, so closing must never be blind: just after the controller's own
+timer has ended an opening, a toggle opens the shutter again.
+:meth:`SC10Shutter.close_shutter` re-reads the state right before a toggle, sends it
+only when it reaches the controller before the running opening's timer could end (the
+opening's end is known to within the ``ens`` round trip, :class:`Shot`; the line's round
+trips are measured), otherwise lets the timer end the opening, and confirms it closed.
 """
 
 from __future__ import annotations

@@ -246,9 +246,12 @@ class PtyServer(abc.ABC):
         self.open_port()
         self.on_start()
         self.log("ready")
+        powered = True
         try:
             while self.running:
                 if os.getppid() != parent:  # the process that started us died (SIGKILL)
+                    self.on_exit()
+                    powered = False
                     self.log("orphaned")
                     break
                 now = time.monotonic()
@@ -286,6 +289,9 @@ class PtyServer(abc.ABC):
                         raise
                     self.receive(data)
         finally:
+            self.model_now = None
+            if powered:
+                self.on_exit()
             self.log("exit")
             self.close_port()
             self.log.close()
@@ -417,6 +423,9 @@ class PtyServer(abc.ABC):
 
     def on_disconnect(self) -> None:  # noqa: B027
         """Called when the port vanishes."""
+
+    def on_exit(self) -> None:  # noqa: B027
+        """Called as the simulator stops: the controller loses power (outputs off)."""
 
     def realtime(self, byte: bytes) -> bool:
         """Handle a realtime byte outside the line stream; True if consumed."""

@@ -342,6 +342,12 @@ class GrblSim(PtyServer):
     def on_disconnect(self) -> None:
         """USB gone: the controller itself keeps running (outputs unchanged)."""
 
+    def on_exit(self) -> None:
+        """Power off: every output drops (the shutter line with it)."""
+        self.stuck_until = 0.0
+        self.set_flood(False)
+        self.set_spindle("M5", 0.0)
+
     # ------------------------------------------------------------ lines
 
     def execute(self, line: str, ctx: Context) -> None:

@@ -67,6 +67,11 @@ class SC10Sim(PtyServer):
             self.open = value
             self.log("shutter", open=value)
 
+    def on_exit(self) -> None:
+        """Power off: the shutter (normally closed) closes."""
+        self.stuck_until = 0.0
+        self.set_open(False)
+
     def stuck(self, seconds: float) -> None:
         """The blade sticks where it is for ``seconds``, then follows the controller."""
         self.stuck_until = self.clock() + seconds
