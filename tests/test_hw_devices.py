@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -93,6 +94,7 @@ def test_grbl_lost_port_mid_exposure_is_closed_after_reconnecting(sims):
 
 
 def test_grbl_garbled_status_is_asked_again_and_laser_mode_output(sims, caplog):
+    caplog.set_level(logging.DEBUG, logger="holostream.hw")  # the retry is a debug record
     sim = sims("grbl", *GRBL_FAST, "--set", "32=1", "--shutter", "laser",
                "--fault", r"garble@^\?$#3")
     c = grbl(sim, output="laser", power=500)

@@ -18,6 +18,7 @@ import contextlib
 import errno
 import io
 import os
+import re
 import shlex
 import subprocess
 import sys
@@ -46,7 +47,9 @@ EXPOSURE = 0.03
 
 # (simulator, pattern of the line that starts the phase) per device and phase; the
 # SC10's "while open" / "while closing" / "before done" lines are those of exposure 1
-# (its queries are counted from the connect), the others hit exposure 2
+# (its queries are counted from the connect: closed? is asked at connect, by the job's
+# first check, in the set-up, right after ens, then at the end), the others hit
+# exposure 2
 LINES = {
     "grbl": {
         "before the move": ("grbl", "G53 G0#2"),
@@ -59,8 +62,8 @@ LINES = {
         "before the move": ("smc100", r"^1PA#2"),
         "during the move": ("smc100", r"^2PA#2"),
         "before the shutter opens": ("sc10", r"^ens$#2"),
-        "while open": ("sc10", r"^closed\?$#3"),
-        "while closing": ("sc10", r"^closed\?$#4"),
+        "while open": ("sc10", r"^closed\?$#4"),
+        "while closing": ("sc10", r"^closed\?$#5"),
         "before the done record": ("sc10", r"^interlock\?$#2"),
     },
 }
@@ -207,8 +210,12 @@ def run_trial(t: Trial, workdir, frames) -> None:
     journal = workdir / "plate.jsonl"
     with _printer(workdir / "sim", t.device, t.faults) as sp:
         code, err = _first_run(t, sp, frames, journal)
+        if code in (3, 4):  # one line saying what happened, then the command(s) alone
+            lines = err.splitlines()
+            assert len(lines) in (2, 3) and lines[0].startswith("holostream: error: "), err
+            assert all(c.startswith("holostream expose ") for c in lines[1:]), err
         shutter_log = sp.sims[sp.shutter]
-        if "shutter closed" in err:  # what the job reported: the device must agree
+        if re.search(r"; shutter closed[,;]", err):  # as reported: the device must agree
             assert all(c is not None for _, c in shutter_intervals(shutter_log.events())), err
         for name in t.faults:  # power-cycle the faulted controller (the fault gone)
             sp.start(name, faults=[])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -247,6 +248,7 @@ def test_plan_beyond_travel_is_refused_before_any_motion(tmp_path, frames4, caps
 
 
 def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys, caplog):
+    caplog.set_level(logging.DEBUG, logger="holostream.hw")  # the details are debug records
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4,
                           faults={"grbl": [r"disconnect:-1@^G4 P\d*\.\d#2"]}) as sp:

@@ -146,7 +146,10 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                           lambda: build_rig(printer, chosen, display_dir),
                           resume=resume, assume_exposed=assume_exposed, redo_last=redo_last,
                           progress=progress, plate=plate, new_plate=new_plate,
-                          registry=registry,
+                          registry=registry, announce=lambda p, new: print(
+                              f"plate {p}" + (" (write it on the plate's holder)" if new
+                                              else "") + f", journal {journal_path}",
+                              flush=True),
                           resume_command=resume_command(frames, printer_toml, chosen,
                                                         journal_path, extra))
         # call site for the frame store's completeness check (store/frames.py, issue 13

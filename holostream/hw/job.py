@@ -98,7 +98,7 @@ class Rig:
             try:
                 device.close()
             except Exception as exc:  # noqa: BLE001 - closing must not mask the real error
-                log.warning("closing %s: %s", type(device).__name__, exc)
+                log.debug("closing %s: %s", type(device).__name__, exc)
 
 
 @dataclass
@@ -128,10 +128,14 @@ class ExposureJob:
                  assume_exposed: bool = False, redo_last: bool = False,
                  progress: bool = True, resume_command: str | None = None,
                  plate: str | None = None, new_plate: bool = False,
-                 registry: PlateRegistry | None = None) -> None:
+                 registry: PlateRegistry | None = None,
+                 announce: Callable[[str, bool], None] | None = None) -> None:
         if assume_exposed and redo_last:
             raise ParameterError("choose one of --assume-exposed and --redo-last")
         self.plate, self.new_plate, self.registry = plate, new_plate, registry
+        self.announce = announce
+        """Called with the plate's identifier once the job has it (before any motion),
+        and whether the plate is new (its identifier just registered)."""
         self.plan, self.frames = plan, frames
         self.journal_path = Path(journal_path)
         self.rig_factory = rig_factory
@@ -188,7 +192,7 @@ class ExposureJob:
                 "exposes it again", self._decisions())
         decision = "assume-exposed" if self.assume_exposed else "redo"
         journal.append({"event": "decision", "i": st.pending, "decision": decision})
-        log.warning("exposure %d (%s): operator decision %s", e.index + 1, e.label(), decision)
+        log.info("exposure %d (%s): operator decision %s", e.index + 1, e.label(), decision)
         return journal.state()
 
     def _decisions(self) -> list[str]:
@@ -206,7 +210,7 @@ class ExposureJob:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
             if self.deferred:
-                log.warning("deferred until the job had stopped safely: %s",
+                log.debug("deferred until the job had stopped safely: %s",
                             ", ".join(self.deferred))
 
     def _handle_signals(self) -> dict[int, Any]:
@@ -249,8 +253,8 @@ class ExposureJob:
                         raise
                 journal.begin({**plan_header(self.plan), "plate": self.plate})
                 st = journal.state()
-            if self.plate:
-                log.warning("plate %s (journal %s)", self.plate, self.journal_path)
+            if self.plate and self.announce is not None:
+                self.announce(self.plate, st.sessions == 0)
             journal.append({"event": "session", "session": st.sessions + 1,
                             "pid": os.getpid(), "resume": self.resume})
             start = st.next_index
@@ -353,7 +357,7 @@ class ExposureJob:
             try:
                 self.journal.append(record)
             except JournalError as err:
-                log.error("%s", err)
+                log.debug("%s", err)
                 failed = failed or (err if isinstance(err, JournalWriteError) else None)
         where = (f"at exposure {e.index + 1}/{len(self.plan)} ({e.label()})" if e
                  else "before the first exposure of this session")
@@ -365,17 +369,16 @@ class ExposureJob:
         commands = [self.resume_command]
         advice = "resume with"
         if during:
-            advice = ("that exposure may be partial: decide (--assume-exposed counts it "
-                      "as done, --redo-last exposes it again) and resume with one of")
+            advice = ("it may be partial: count it as done (--assume-exposed) or expose it "
+                      "again (--redo-last)")
             commands = self._decisions()
         elif failed is not None and failed.record.get("event") == "done":
-            advice = ("the exposure ran to its end but its done record was not written: "
-                      "a decision will be needed; it was exposed, so resume with "
-                      "--assume-exposed (or --redo-last to expose it again)")
+            advice = ("it ran to its end but its done record was not written: a decision "
+                      "is needed, it was exposed (--assume-exposed)")
             commands = self._decisions()
         elif failed is not None and failed.record.get("event") == "start" and failed.written:
-            advice = ("its start record was cut short (the shutter was never opened): a "
-                      "decision will be needed; resume with --redo-last")
+            advice = ("its start record was cut short, the shutter was never opened: a "
+                      "decision is needed (--redo-last)")
             commands = [f"{self.resume_command} --redo-last"]
         message = f"stopped {where}: {what}; {safety}; {advice}"
         if isinstance(exc, HolostreamError) and not isinstance(exc, HardwareError):
@@ -395,7 +398,7 @@ def _make_safe(rig: Rig, device: Any, action: Callable[[], None], done: str,
     try:
         action()
     except Exception as err:  # noqa: BLE001 - report, keep going to the other device
-        log.error("%s", failure(err))
+        log.debug("%s", failure(err))
         return "unknown"
     return done
 

@@ -85,7 +85,7 @@ class SC10Shutter(SerialDevice):
             if command not in parts:
                 if any(garbled(p) for p in parts) or not parts:
                     raise ProtocolError(f"SC10: garbled reply {raw!r} to {command!r}")
-                log.warning("SC10: skipping stale output %r", raw)
+                log.debug("SC10: skipping stale output %r", raw)
                 continue
             self._trips = [*self._trips[-7:], time.monotonic() - sent]
             values = parts[parts.index(command) + 1:]
@@ -143,14 +143,17 @@ class SC10Shutter(SerialDevice):
 
     def expose(self, seconds: float) -> float:
         """Trigger one timed opening (after :meth:`prepare`, or preparing first), check
-        it opened (when it lasts longer than a few round trips), wait until the
-        controller's timer has closed it, and confirm it closed on time."""
+        it opened (when a query can reach the controller before its timer ends: an
+        opening shorter than a round trip cannot be seen), wait until the controller's
+        timer has closed it, and confirm it closed on time."""
         ms = max(1, int(round(seconds * 1000)))
         if self._armed != ms:
             self.prepare(seconds)
         shot = self.trigger(ms)
         length = ms / 1000.0
-        if length > 3 * self.round_trip + MARGIN and self.query("closed?") == "1":
+        last = self._trips[-1] if self._trips else self.round_trip
+        if shot.earliest - time.monotonic() > last + MARGIN and self.query("closed?") == "1" \
+                and time.monotonic() < shot.earliest:
             raise HardwareError("SC10: the shutter did not open (closed? = 1 during the "
                                 "exposure)")
         time.sleep(max(0.0, shot.latest - time.monotonic()))

@@ -97,7 +97,7 @@ class SerialLink:
         while True:
             try:
                 self.open()
-                log.warning("%s: reconnected to %s", self.name, self.port)
+                log.debug("%s: reconnected to %s", self.name, self.port)
                 return
             except DeviceDisconnected:
                 if time.monotonic() >= deadline:
@@ -231,7 +231,7 @@ class SerialDevice:
         try:
             return ask()
         except (DeviceTimeout, ProtocolError) as exc:
-            log.warning("%s: %s; asking again", self.device, unprefixed(exc, self.device))
+            log.debug("%s: %s; asking again", self.device, unprefixed(exc, self.device))
             self.link.drain(0.02, drain_for)
         return ask()
 
@@ -249,7 +249,7 @@ class SerialDevice:
                 if attempt:
                     raise HardwareError(f"{self.device}: could not confirm the shutter "
                                         f"closed: {unprefixed(exc, self.device)}") from exc
-                log.warning("%s: %s; reconnecting to close the shutter", self.device,
+                log.debug("%s: %s; reconnecting to close the shutter", self.device,
                             unprefixed(exc, self.device))
                 self.link.close()
 

@@ -85,7 +85,7 @@ class SMC100Stage(SerialDevice):
                     raise ProtocolError(f"SMC100: garbled reply {line!r}")
                 if line.upper().startswith(prefix):
                     return line[len(prefix):].strip()
-                log.warning("SMC100: skipping stale reply %r", line)
+                log.debug("SMC100: skipping stale reply %r", line)
             raise AssertionError("unreachable: lines() ends by DeviceTimeout")
         return self._ask_twice(ask) if retry else ask()
 
