@@ -214,6 +214,8 @@ def run_trial(t: Trial, workdir, frames) -> None:
             lines = err.splitlines()
             assert len(lines) in (2, 3) and lines[0].startswith("holostream: error: "), err
             assert all(c.startswith("holostream expose ") for c in lines[1:]), err
+        if t.journal_fault and t.journal_fault[0] == "done":  # the slit was exposed
+            assert code == 3 and "a decision is needed" in err, err
         shutter_log = sp.sims[sp.shutter]
         if re.search(r"; shutter closed[,;]", err):  # as reported: the device must agree
             assert all(c is not None for _, c in shutter_intervals(shutter_log.events())), err

@@ -449,3 +449,22 @@ def test_a_plate_with_exposures_is_not_exposed_again_under_another_journal(tmp_p
         assert Journal.open(second).header["plate"] == "H1-0002"
         registry = (sp.printer_path.parent / "printer.plates.jsonl").read_text()
         assert [json.loads(x)["plate"] for x in registry.splitlines()] == [plate, "H1-0002"]
+
+
+def test_a_port_held_by_another_program_is_refused_with_exit_2(tmp_path, frames4, capsys):
+    """As the docs say (bad input, exit 2), naming who holds it; nothing is sent."""
+    import serial
+
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4) as sp:
+        other = serial.Serial(str(sp.sims["grbl"].link), 115200, exclusive=True)
+        try:
+            assert run_expose(frames4.path, sp.printer_path, journal=journal,
+                              progress=False) == 2
+        finally:
+            other.close()
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "is held by another program" in err, err
+        assert f"(pid {os.getpid()})" in err, err
+        assert not journal.exists()
+        assert [e["event"] for e in sp.sims["grbl"].events()] == ["port", "ready"]
