@@ -104,9 +104,9 @@ def trial(device: str, kind: str, phase: str) -> Trial | str:
                      subprocess=True)
     if kind == "shutter does not confirm":
         ok = {"grbl": ("before the shutter opens", "while open", "while closing"),
-              "sc10+smc100": ("while open",)}[device]
-        if phase not in ok:
-            return "the shutter is not commanded to close in this phase"
+              "sc10+smc100": ("before the shutter opens", "while open")}[device]
+        if phase not in ok:  # (SC10 before it opens: the blade sticks closed, no opening)
+            return "the shutter is not commanded to move in this phase"
         sim, pattern = lines[phase]
         return Trial(device, kind, phase, {sim: [f"stuck:0.15@{pattern}"]})
     if kind in SIGNALS:
