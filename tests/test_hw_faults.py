@@ -43,7 +43,9 @@ KINDS = ("SIGKILL", "SIGTERM", "two Ctrl-C", "port lost and back", "port lost fo
          "controller alarm", "reply lost", "reply garbled", "shutter does not confirm",
          "journal write torn", "disk full", "timer ends mid-command")
 DEVICES = ("grbl", "sc10+smc100")
-EXPOSURE = 0.03
+EXPOSURE = {"grbl": 0.03, "sc10+smc100": 0.08}
+"""Exposure time (s): the SC10's is long enough for a ``closed?`` to reach it while
+open (the driver confirms the opening only then) even on a loaded machine."""
 
 # (simulator, pattern of the line that starts the phase) per device and phase; the
 # SC10's "while open" / "while closing" / "before done" lines are those of exposure 1
@@ -99,7 +101,7 @@ def trial(device: str, kind: str, phase: str) -> Trial | str:
         # round trip left ("while open"), or just as it ends ("while closing")
         sim, pattern = ("grbl", r"^G4 P0\.\d*[1-9]#2") if device == "grbl" else (
             "sc10", r"^ens$#2")
-        delay = EXPOSURE - 0.002 if phase == "while open" else EXPOSURE
+        delay = EXPOSURE[device] - 0.002 if phase == "while open" else EXPOSURE[device]
         return Trial(device, kind, phase, {sim: [f"signal:TERM+{delay:g}@{pattern}"]},
                      subprocess=True)
     if kind == "shutter does not confirm":
@@ -108,7 +110,7 @@ def trial(device: str, kind: str, phase: str) -> Trial | str:
         if phase not in ok:  # (SC10 before it opens: the blade sticks closed, no opening)
             return "the shutter is not commanded to move in this phase"
         sim, pattern = lines[phase]
-        return Trial(device, kind, phase, {sim: [f"stuck:0.15@{pattern}"]})
+        return Trial(device, kind, phase, {sim: [f"stuck:0.4@{pattern}"]})
     if kind in SIGNALS:
         if phase == "before the done record" and device == "grbl":
             sim, pattern = "grbl", r"^M9$#2"  # as M9's ok leaves: the job confirms, records
@@ -131,11 +133,15 @@ def frames3(tmp_path_factory):
 
 def _printer(workdir, device: str, faults) -> SimulatedPrinter:
     stage, shutter = ("grbl", "grbl") if device == "grbl" else ("smc100", "sc10")
-    # moves of 3 mm take ~0.1 s, so a line sent right after a move's start finds it moving
+    # moves of 3 mm take ~0.1 s, so a line sent right after a move's start finds it
+    # moving; the GRBL is set up as a stock controller may be: a G54 work offset, a G20
+    # startup line, work positions ($10=0) in inches ($13=1) in its reports
     return SimulatedPrinter(workdir, stage=stage, shutter=shutter, views=3,
-                            exposure=(EXPOSURE,) * 3, timeout=0.3, faults=faults,
+                            exposure=(EXPOSURE[device],) * 3, timeout=0.3, faults=faults,
                             sim_args={"grbl": ["--set", "110=18000", "--set", "111=18000",
-                                               "--set", "120=1000", "--set", "121=1000"],
+                                               "--set", "120=1000", "--set", "121=1000",
+                                               "--offset", "G54=-40,-30,0", "--startup",
+                                               "G20", "--set", "10=0", "--set", "13=1"],
                                       "smc100": ["--velocity", "30", "--accel", "1000"],
                                       "sc10": ["--byte-time", "0.0002"]})
 
@@ -163,16 +169,16 @@ def _disk(event: str, how: str, index: int = 1):
     """``os.write`` of the journal's ``event`` record of exposure ``index`` tears (a
     part is written, then the file-size limit) or fails (the disk is full)."""
     real = os.write
-    state = {"hit": False}
+    journal_fd: list[int] = []
 
     def write(fd, data):
         raw = bytes(data)
-        if state["hit"] and raw.startswith(b"{"):
+        if fd in journal_fd:  # the limit is reached: the rest of it, and all after
             raise OSError(errno.EFBIG if how == "torn" else errno.ENOSPC, "disk")
         if raw.startswith(f'{{"event":"{event}","i":{index},'.encode()):
-            state["hit"] = True
+            journal_fd.append(fd)
             if how == "torn":
-                return real(fd, raw[:30])
+                return real(fd, raw[:30])  # a short count, no error (RLIMIT_FSIZE)
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(fd, data)
     os.write = write  # type: ignore[assignment]

@@ -152,8 +152,10 @@ class SC10Shutter(SerialDevice):
         shot = self.trigger(ms)
         length = ms / 1000.0
         last = self._trips[-1] if self._trips else self.round_trip
-        if shot.earliest - time.monotonic() > last + MARGIN and self.query("closed?") == "1" \
-                and time.monotonic() < shot.earliest:
+        if shot.earliest - time.monotonic() <= last + MARGIN:
+            log.debug("SC10: a %d ms opening is too short to see open (round trip %.1f ms)",
+                      ms, last * 1000)
+        elif self.query("closed?") == "1" and time.monotonic() < shot.earliest:
             raise HardwareError("SC10: the shutter did not open (closed? = 1 during the "
                                 "exposure)")
         time.sleep(max(0.0, shot.latest - time.monotonic()))
