@@ -291,3 +291,16 @@ def test_sc10_close_near_the_end_of_a_shot_never_reopens_it(sims):
     blind, safe = intervals[:2], intervals[2:]
     assert len(blind) == 2 and blind[0][1] - blind[0][0] == pytest.approx(0.5, abs=1e-3)
     assert len(safe) == 1 and safe[0][1] - safe[0][0] == pytest.approx(0.5, abs=1e-3)
+
+
+def test_grbl_simulator_wraps_the_dwell_counter_as_the_firmware(sims):
+    """``delay_sec`` counts steps in a uint16_t: with 1 ms steps, ``G4 P66`` (66000
+    steps) dwells 464 steps, 0.464 s, not 66 s. Why the driver splits long dwells."""
+    sim = sims("grbl", *GRBL_FAST, "--dwell-step", "0.001")
+    c = grbl(sim, dwell_step=0.001)
+    t0 = time.monotonic()
+    c.command("G4 P66", timeout=10.0)  # a 66 s dwell would time out here
+    assert 0.46 <= time.monotonic() - t0 < 5.0
+    lines, total = c.dwell_lines(66.0)
+    assert lines == ["G4 P65.000", "G4 P1.000"] and total == pytest.approx(66.0)
+    c.close()
