@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -127,7 +128,7 @@ def test_full_rainbow_job(tmp_path, frames100):
 # open?, ens?) comes before the shutter could open: an ordinary fault, no decision
 FAULTS = {
     "grbl-noreply": ("grbl", "noreply@^M8$#4", "grbl", "grbl", True),
-    "grbl-delay": ("grbl", "delay:0.6@^G90 G0#5", "grbl", "grbl", False),
+    "grbl-delay": ("grbl", "delay:0.6@G53 G0#5", "grbl", "grbl", False),
     "grbl-garble": ("grbl", "garble@^M9$#3", "grbl", "grbl", True),
     "grbl-alarm": ("grbl", r"alarm@^G4 P\d*\.\d#5", "grbl", "grbl", True),
     "grbl-disconnect": ("grbl", r"disconnect:0.2@^G4 P\d*\.\d#4", "grbl", "grbl", True),
@@ -136,7 +137,7 @@ FAULTS = {
     "sc10-setup-disconnect": ("sc10", r"disconnect:0.2@^open\?$#2", "smc100", "sc10", False),
     "smc100-alarm": ("smc100", "alarm@^1PA#4", "smc100", "sc10", False),
     "smc100-delay": ("smc100", r"delay:0.6@^2TE$#3", "smc100", "sc10", False),
-    "grbl-error": ("grbl", "error@^G90 G0#3", "grbl", "grbl", False),
+    "grbl-error": ("grbl", "error@G53 G0#3", "grbl", "grbl", False),
     "sc10-noreply": ("sc10", "noreply@^ens$#2", "smc100", "sc10", True),
     "sc10-delay": ("sc10", "delay:0.6@^open=#2", "smc100", "sc10", False),  # set-up
     "sc10-setup-noreply": ("sc10", "noreply@^open=#2", "smc100", "sc10", False),
@@ -247,6 +248,7 @@ def test_plan_beyond_travel_is_refused_before_any_motion(tmp_path, frames4, caps
 
 
 def test_unreachable_shutter_is_reported_as_unknown(tmp_path, frames4, capsys, caplog):
+    caplog.set_level(logging.DEBUG, logger="holostream.hw")  # the details are debug records
     journal = tmp_path / "plate.jsonl"
     with SimulatedPrinter(tmp_path / "sim", views=4,
                           faults={"grbl": [r"disconnect:-1@^G4 P\d*\.\d#2"]}) as sp:
@@ -422,3 +424,47 @@ def test_the_documented_by_hand_recipe_works(tmp_path):
     assert outputs[4].strip() == "12 openings"
     with Journal.open(tmp_path / "hs" / "plate.jsonl") as j:
         assert j.state().complete
+
+
+def test_a_plate_with_exposures_is_not_exposed_again_under_another_journal(tmp_path, frames4,
+                                                                          capsys):
+    first, second = tmp_path / "plate.jsonl", tmp_path / "again.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4) as sp:
+        assert run_expose(frames4.path, sp.printer_path, journal=first, progress=False) == 0
+        plate = Journal.open(first).header["plate"]
+        assert plate.startswith("P-") and plate in capsys.readouterr().out
+        opened = len(sp.physical_exposures())
+        # another journal (or mode) on the same printer: the plate may still be in it
+        for kw in ({}, {"mode": "achromatic"}, {"plate": plate, "new_plate": True}):
+            assert run_expose(frames4.path, sp.printer_path, journal=second, progress=False,
+                              **kw) == 2, kw
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and plate in err, err
+            assert ("--new-plate" in err) if "plate" not in kw else ("already has" in err)
+            assert not second.exists()
+        assert len(sp.physical_exposures()) == opened  # nothing was exposed again
+        # the operator loaded a fresh plate and says so
+        assert run_expose(frames4.path, sp.printer_path, journal=second, progress=False,
+                          new_plate=True, plate="H1-0002") == 0
+        assert Journal.open(second).header["plate"] == "H1-0002"
+        registry = (sp.printer_path.parent / "printer.plates.jsonl").read_text()
+        assert [json.loads(x)["plate"] for x in registry.splitlines()] == [plate, "H1-0002"]
+
+
+def test_a_port_held_by_another_program_is_refused_with_exit_2(tmp_path, frames4, capsys):
+    """As the docs say (bad input, exit 2), naming who holds it; nothing is sent."""
+    import serial
+
+    journal = tmp_path / "plate.jsonl"
+    with SimulatedPrinter(tmp_path / "sim", views=4) as sp:
+        other = serial.Serial(str(sp.sims["grbl"].link), 115200, exclusive=True)
+        try:
+            assert run_expose(frames4.path, sp.printer_path, journal=journal,
+                              progress=False) == 2
+        finally:
+            other.close()
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "is held by another program" in err, err
+        assert f"(pid {os.getpid()})" in err, err
+        assert not journal.exists()
+        assert [e["event"] for e in sp.sims["grbl"].events()] == ["port", "ready"]
