@@ -107,3 +107,15 @@ def test_a_partial_store_with_a_damaged_finished_view_is_refused(tmp_path: Path,
     err = capsys.readouterr().err.strip()
     assert code == 2 and "damaged frame store: views 2 (1 of 6)" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_expose_refuses_a_damaged_store(damaged: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """A plate is never exposed from holes: expose (even --dry-run) refuses in one line,
+    before any journal or device is touched."""
+    journal = tmp_path / "j.jsonl"
+    code = cli.main(["-q", "expose", str(damaged), "--dry-run", "--journal", str(journal)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and "views 1, 4–5, 9 (4 of 12) have missing chunks" in err[0]
+    assert not journal.exists()

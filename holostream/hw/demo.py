@@ -195,6 +195,7 @@ def run_print_demo(out: str | Path, frames: str | Path | None = None,
         frames = out / "synthetic-frames.zarr"
         synthetic_frames(frames, views=100)
     store = FrameStore(frames)
+    store.verify_complete()
     # SIGTERM before (or after) the job: stop the simulators on the way out (the job
     # handles SIGTERM itself while it runs); after a SIGKILL they exit on their own
     previous = None

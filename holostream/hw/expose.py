@@ -152,8 +152,6 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                               flush=True),
                           resume_command=resume_command(frames, printer_toml, chosen,
                                                         journal_path, extra))
-        # call site for the frame store's completeness check (store/frames.py, issue 13
-        # item 12, another branch): verify `store` here, before any device is driven
         result = job.run()  # handles SIGINT and SIGTERM itself while it runs
         if result.exposed:
             print(f"exposed {result.exposed} of {len(plan)}; plate {result.plate} is "
@@ -203,4 +201,6 @@ def open_frames(path: str | Path) -> FrameStore:
             what = "it was never published"
         raise StoreError(f"the render is incomplete: {what}; resume the render to finish "
                          "it before exposing", path)
-    return FrameStore(path)
+    store = FrameStore(path)
+    store.verify_complete()  # a plate is never exposed from holes (missing chunks)
+    return store
