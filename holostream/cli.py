@@ -50,7 +50,7 @@ def load_config(path: str | None, section_name: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- ingest
 
 _READER_KEYS = ("format", "shape", "dtype", "byte_order", "input_spacing", "header_bytes",
-                "series", "allow_gaps", "dataset")
+                "series", "allow_gaps", "dataset", "level")
 
 
 def _add_ingest(sub: argparse._SubParsersAction) -> None:
@@ -74,6 +74,8 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--allow-gaps", action="store_true", default=None,
                    help="DICOM: resample across missing slices instead of refusing")
     r.add_argument("--dataset", help="HDF5/Zarr: dataset path inside the file")
+    r.add_argument("--level", type=int,
+                   help="OME-Zarr: resolution level to read (0: full, 1: half ...)")
     q = p.add_argument_group("preprocessing (in this order)")
     q.add_argument("--nan-to", type=float, help="replace NaN/Inf by this value")
     q.add_argument("--spacing", help="resample planes to SZ mm (or SZ,SY,SX)")
@@ -116,7 +118,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     if args.input_spacing:
         cli["input_spacing"] = _floats(args.input_spacing, (3,), "--input-spacing")
     for key in ("format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps",
-                "dataset", "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin",
+                "dataset", "level", "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin",
                 "box", "out_dtype", "compressor"):
         if getattr(args, key) is not None:
             cli[key] = getattr(args, key)

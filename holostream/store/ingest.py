@@ -24,6 +24,7 @@ import numpy as np
 from holostream.errors import HolostreamError, InputError, Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
 from holostream.store import ingest_tasks as tasks
+from holostream.store import ngff
 from holostream.store.histogram import Histogram
 from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
 from holostream.store.ingest_tasks import naming as _naming
@@ -240,7 +241,8 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
     check_volume_size(pipeline.shape, pipeline.dtype, src,
                       None if isinstance(out, Location) else out.absolute().parent)
     size = state.get("task_planes")
-    todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size)
+    todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size,
+                                  multiple=ngff.task_multiple(pipeline.shape))
     if size is None:
         state["task_planes"] = todo_tasks[0][1] - todo_tasks[0][0]
         tasks.save_state(partial, state)
@@ -263,7 +265,8 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
             if m is None:
                 raise StoreError(f"the task of planes {k0}.. left no marker", partial)
             hist = Histogram.from_parts(pipeline.dtype, m)
-            writer.record(k0, [bytes(d) for d in m["digests"]], hist)
+            writer.record(k0, [bytes(d) for d in m["digests"]], hist,
+                          levels=bool(m["levels"][0]) if "levels" in m else False)
         h = writer.histogram
         if h.needs_second_pass:
             h.start_fixed()

@@ -146,7 +146,9 @@ def _open_data(partial: str) -> Any:
 
 
 def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
-    """Read, preprocess and write planes ``k0:k1``; leave their done marker."""
+    """Read, preprocess and write planes ``k0:k1`` (and the OME-Zarr level planes they
+    give); leave their done marker."""
+    from holostream.store.ngff import TaskLevels
     from holostream.store.volume import plane_digest
 
     pipe = _pipeline(recipe)
@@ -154,6 +156,7 @@ def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
     dtype = np.dtype(recipe.dtype)
     hist = Histogram(dtype)
     digests = []
+    levels = TaskLevels(recipe.partial, data.shape, k0, k1)
     for k in range(k0, k1):
         plane = np.ascontiguousarray(read_checked(pipe, k, recipe.src), dtype=dtype)
         if plane.shape != tuple(data.shape[1:]):
@@ -166,11 +169,13 @@ def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
                              recipe.partial) from exc
         digests.append(plane_digest(plane))
         hist.add(plane)
+        levels.push(plane)
         del plane
         if on_plane is not None:
             on_plane()
     parts = hist.to_parts()
     _save_marker(recipe.partial, f"planes-{k0}", k1=np.array([k1]),
+                 levels=np.array([levels.finish()]),
                  digests=np.frombuffer(b"".join(digests), np.uint8).reshape(-1, 32), **parts)
     log_task("planes", k0)
     return k1 - k0
@@ -210,10 +215,13 @@ def load_marker(partial: str | Path | Location, name: str) -> dict[str, np.ndarr
         return None  # torn by a kill: the task runs again
 
 
-def plan_tasks(nz: int, plane_bytes: int, size: int | None = None) -> list[tuple[int, int]]:
-    """Tasks of ``size`` consecutive planes (default: about :data:`TASK_BYTES` each)."""
+def plan_tasks(nz: int, plane_bytes: int, size: int | None = None, multiple: int = 1
+               ) -> list[tuple[int, int]]:
+    """Tasks of ``size`` consecutive planes (default: about :data:`TASK_BYTES` each,
+    rounded down to a ``multiple`` of planes, at least one multiple)."""
     if size is None:
         size = int(np.clip(TASK_BYTES // max(plane_bytes, 1), 1, MAX_TASK_PLANES))
+        size = max(multiple, size - size % multiple)
     return [(k0, min(k0 + size, nz)) for k0 in range(0, nz, size)]
 
 
@@ -326,6 +334,7 @@ def _stage_cost(s: PlaneSource, band: int, stack: int) -> tuple[int, int, int]:
 
 def working_set(pipeline: PlaneSource, band: int, stack: int) -> int:
     """Modelled bytes a process running tasks of ``pipeline`` holds beyond its base."""
+    from holostream.store.ngff import stream_bytes
     from holostream.store.preprocess import Stage
 
     chain = []
@@ -348,7 +357,7 @@ def working_set(pipeline: PlaneSource, band: int, stack: int) -> int:
     v = _voxels(pipeline)
     dt = np.dtype(pipeline.dtype)
     exact = dt.kind in "ui" and dt.itemsize <= 2
-    write = 3 * out + (8 * v + (2 << 20) if exact else 0)
+    write = 3 * out + (8 * v + (2 << 20) if exact else 0) + stream_bytes(pipeline.shape, dt)
     second = 0 if exact else 2 * out + 4 * 8 * v
     return max(held + transient + write, prior, second)
 

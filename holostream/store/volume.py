@@ -1,5 +1,7 @@
 """The volume store: a Zarr v3 group holding ``data`` (Z, Y, X), one plane per chunk,
-and the arrays derived from it (``gradient``, ``opacity``, ``occupancy``).
+and the arrays derived from it (``gradient``, ``opacity``, ``occupancy``). The group is
+also an OME-Zarr image (NGFF 0.5, :mod:`holostream.store.ngff`): ``data`` is its level 0,
+``ngff/1`` ... its downsampled levels, written while the planes stream.
 
 A store is written under a hidden temporary name beside its final path and renamed
 into place only when complete, so a path that exists and opens is always whole.
@@ -23,6 +25,7 @@ from zarr.codecs import BloscCodec
 
 from holostream import __version__
 from holostream.errors import Interrupted, StoreError
+from holostream.store import ngff
 from holostream.store.histogram import Histogram
 from holostream.store.location import Location, locate, open_group, rmtree
 from holostream.store.source import Geometry, Provenance
@@ -167,14 +170,15 @@ class VolumeWriter:
     Value range, histogram and content key are computed while writing. With ``partial``
     (a fixed path) the writer is resumable: an existing partial store there is reopened,
     planes written by other processes are added with :meth:`record`, and an interruption
-    (Ctrl-C) keeps the partial store.
+    (Ctrl-C) keeps the partial store. ``levels`` is how the OME-Zarr levels are
+    downsampled (``mean``; ``nearest`` for label volumes, see :mod:`~holostream.store.ngff`).
     """
 
     def __init__(self, path: str | Path, shape: tuple[int, int, int], dtype: np.dtype | str,
                  geometry: Geometry, *, modality: str | None = None,
                  provenance: Provenance | None = None, description: str = "",
                  overwrite: bool = False, compressor: str = DEFAULT_COMPRESSOR,
-                 partial: str | Path | None = None) -> None:
+                 partial: str | Path | None = None, levels: str = "mean") -> None:
         self.final = locate(path)
         check_output(self.final, overwrite)
         self.shape = tuple(int(n) for n in shape)
@@ -193,6 +197,10 @@ class VolumeWriter:
         self._hist = Histogram(self.dtype)
         self._group: zarr.Group | None = None
         self._data: zarr.Array | None = None
+        self.levels = levels
+        #: planes whose OME-Zarr level planes a task wrote (else: built in _finish)
+        self._levels_done = np.zeros(self.shape[0], bool)
+        self._pyramid: ngff.Pyramid | None = None  # levels of in-order write_plane calls
 
     def __enter__(self) -> VolumeWriter:
         if isinstance(self.tmp, Location) and not (self.resumable and interrupted(self.tmp)):
@@ -200,6 +208,7 @@ class VolumeWriter:
         if self.resumable and (self.tmp / "data" / "zarr.json").is_file():
             self._group = open_group(self.tmp, mode="r+")
             self._data = self._group["data"]  # type: ignore[assignment]
+            self._create_levels()  # a partial store of an older holostream has none
             return self
         self.tmp.mkdir(exist_ok=self.resumable)
         try:
@@ -211,13 +220,28 @@ class VolumeWriter:
                 "data", shape=self.shape, chunks=(1, *self.shape[1:]), dtype=self.dtype,
                 compressors=blosc(self.compressor, self.dtype.itemsize), fill_value=0,
                 dimension_names=("z", "y", "x"), overwrite=self.resumable)
+            self._create_levels()
         except BaseException:
             rmtree(self.tmp)
             raise
         return self
 
+    def _create_levels(self) -> None:
+        assert self._group is not None
+        ngff.create_levels(self._group, self.shape, self.dtype,
+                           blosc(self.compressor, self.dtype.itemsize), self.levels)
+        self._pyramid = None
+        if ngff.task_multiple(self.shape) > 1:
+            self._pyramid = ngff.Pyramid(ngff.level_shapes(self.shape), self.levels,
+                                         self._emit_level)
+
+    def _emit_level(self, level: int, k: int, plane: np.ndarray) -> None:
+        assert self._group is not None
+        self._group[f"{ngff.LEVEL_GROUP}/{level}"][k] = plane
+
     def write_plane(self, k: int, plane: np.ndarray) -> None:
         """Store plane ``k`` (in any order)."""
+        given = plane
         plane = np.ascontiguousarray(plane, dtype=self.dtype)
         if plane.shape != self.shape[1:]:
             raise StoreError(f"plane {k} has shape {plane.shape}, expected {self.shape[1:]}",
@@ -230,13 +254,22 @@ class VolumeWriter:
         self._digests[k] = plane_digest(plane)
         self._hist.add(plane)
         self._written[k] = True
+        if self._pyramid is not None:  # levels stream while planes come in order
+            if self._pyramid.pushed == k:
+                self._pyramid.push(plane.copy() if plane is given else plane)
+            else:
+                self._pyramid = None
 
-    def record(self, k0: int, digests: list[bytes], hist: Histogram) -> None:
+    def record(self, k0: int, digests: list[bytes], hist: Histogram,
+               levels: bool = False) -> None:
         """Count planes ``k0 .. k0 + len(digests) - 1`` that a task wrote into ``data``
-        itself: their digests and their part of the histogram."""
+        itself: their digests and their part of the histogram; ``levels``: the task also
+        wrote their OME-Zarr level planes (:class:`~holostream.store.ngff.TaskLevels`)."""
         for i, d in enumerate(digests):
             self._digests[k0 + i] = d
         self._written[k0:k0 + len(digests)] = True
+        self._levels_done[k0:k0 + len(digests)] = levels
+        self._pyramid = None
         self._hist.merge(hist)
 
     @property
@@ -266,6 +299,7 @@ class VolumeWriter:
             self._hist.start_fixed()
             for k in range(self.shape[0]):
                 self._hist.add_fixed(self._data[k])
+        self._finish_levels()
         for entry in WORK_ENTRIES:
             path = self.tmp / entry
             if path.is_dir():
@@ -287,8 +321,20 @@ class VolumeWriter:
             "compressor": self.compressor,
         }
         self._group.attrs.update(attrs)
+        self._group.attrs["ome"] = ngff.image_metadata(self.final.name, self.shape,
+                                                       self.geometry, self.levels)
         self._group.attrs["holostream"] = _marker("volume", complete=True)
         publish(self.tmp, self.final)
+
+    def _finish_levels(self) -> None:
+        """The OME-Zarr levels: the in-order stream's last planes, or every level in one
+        pass over ``data`` when neither that stream nor the tasks wrote them all."""
+        if self._pyramid is not None and self._pyramid.pushed == self.shape[0]:
+            self._pyramid.flush()
+        elif ngff.task_multiple(self.shape) > 1 and not self._levels_done.all():
+            assert self._data is not None
+            ngff.build_levels(self.tmp, self._data)
+        self._pyramid = None
 
 
 @dataclass

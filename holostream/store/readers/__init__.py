@@ -49,6 +49,8 @@ class ReaderOptions:
     allow_gaps: bool = False
     #: HDF5 / Zarr: path of the dataset inside the file (also ``file.h5:/path``)
     dataset: str | None = None
+    #: OME-Zarr: the resolution level to read (0: full resolution; ``--level``)
+    level: int | None = None
     #: output directory of the ingest, for the disk-space check
     out_dir: str | None = None
 

@@ -23,8 +23,8 @@ from holostream.store.readers._common import (
     resolve_spacing,
     split_inner_path,
     store_dtype,
-    unit_to_mm,
 )
+from holostream.store.readers.omezarr import open_level, parse_multiscales
 from holostream.store.source import Geometry
 
 #: a slab of chunk-aligned planes is cached if at most this big (or WINDOW_PLANES planes)
@@ -89,32 +89,6 @@ def _volume_arrays(group: Any) -> list[str]:
                   and all(n == 1 for n in node.shape[:-3]))
 
 
-def _ome(attrs: dict[str, Any]) -> tuple[str, tuple[float, float, float] | None] | None:
-    """Level-0 path and (sz, sy, sx) mm of an OME-Zarr image group, else None."""
-    ms = attrs.get("multiscales") or (attrs.get("ome") or {}).get("multiscales")
-    if not ms or not isinstance(ms, list):
-        return None
-    try:
-        m = ms[0]
-        level = m["datasets"][0]
-        scale: list[float] | None = None
-        for tr in [*level.get("coordinateTransformations", []),
-                   *m.get("coordinateTransformations", [])]:
-            if tr.get("type") == "scale":
-                s = [float(v) for v in tr["scale"]]
-                scale = s if scale is None else [a * b for a, b in zip(scale, s, strict=True)]
-        axes = m.get("axes", [])
-        spacing = None
-        if scale and len(scale) >= 3:
-            units = [unit_to_mm(a.get("unit")) if isinstance(a, dict) else None
-                     for a in axes[-3:]] if len(axes) >= 3 else [None] * 3
-            if all(u is not None for u in units):
-                spacing = tuple(float(s) * u for s, u in zip(scale[-3:], units, strict=True))
-        return str(level["path"]), spacing  # type: ignore[return-value]
-    except (KeyError, IndexError, TypeError, ValueError):
-        return None
-
-
 def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
     """Open a Zarr array (or the right array of a group) as a plane source."""
     zarr = _zarr()
@@ -123,9 +97,11 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
     node = _open_node(store_path)
     notes: list[str] = []
     file_spacing: tuple[float, ...] | None = None
+    file_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     geometry: Geometry | None = None
     modality: str | None = None
     kind = "Zarr array"
+    ome = None
     if isinstance(node, zarr.Group):
         group, attrs = node, dict(node.attrs)
         if inner is not None:
@@ -138,8 +114,14 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
             if isinstance(node, zarr.Group):
                 group, attrs = node, dict(node.attrs)
         if isinstance(node, zarr.Group):
-            ome = _ome(attrs)
-            if "data" in group and isinstance(group["data"], zarr.Array) and "spacing" in attrs:
+            ome = parse_multiscales(attrs, store_path)
+            ours = "data" in group and isinstance(group["data"], zarr.Array) \
+                and "spacing" in attrs
+            if ome is not None and (options.level is not None or not ours):  # a level
+                node, kind, file_spacing, file_origin, geometry = open_level(
+                    group, ome, options.level, store_path, attrs if ours else None, notes)
+                modality = attrs.get("modality") if ours else None
+            elif ours:
                 node, kind = group["data"], "holostream volume store"
                 try:
                     geometry = Geometry.from_attrs(attrs)
@@ -147,9 +129,6 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
                     raise InputError(f"volume store attributes are malformed ({exc})",
                                      store_path) from None
                 modality = attrs.get("modality")
-            elif ome is not None and ome[0] in group:
-                node, file_spacing, kind = group[ome[0]], ome[1], "OME-Zarr image"
-                notes.append(f"OME-Zarr: read resolution level {ome[0]!r}")
             else:
                 names = _volume_arrays(group)
                 if len(names) != 1:
@@ -158,6 +137,9 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
                     raise InputError(f"group holds {what}: choose one with --dataset or "
                                      "store.zarr:/path", store_path)
                 node = group[names[0]]
+    if options.level is not None and ome is None:
+        raise InputError("--level needs an OME-Zarr image (a group with 'multiscales')",
+                         store_path)
     array = node
     where = f"{store_path}:{array.path}" if array.path else store_path
     extra = leading_singletons(array.shape, where)
@@ -175,7 +157,7 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
         geometry = geometry.with_(spacing=spacing)
     else:
         spacing = resolve_spacing(options, file_spacing, notes, "the Zarr attributes")
-        geometry = Geometry(spacing=spacing)
+        geometry = Geometry(spacing=spacing, origin=file_origin)
     cz = int(array.chunks[extra])
     plane = shape[1] * shape[2] * disk.itemsize
     slab = 1
@@ -195,6 +177,7 @@ def open_zarr(path: str, options: ReaderOptions) -> ZarrSource:
                files=meta if array_dir.is_dir() else [*meta, array_dir],
                dirs=[array_dir] if array_dir.is_dir() else [],
                params={"array": array.path or "/", "spacing": list(spacing),
+                       **({"level": options.level} if options.level is not None else {}),
                        "zarr_format": int(array.metadata.zarr_format),
                        "chunks": list(array.chunks)},
                description=f"{kind} {root.name}{'/' + array.path if array.path else ''} "
