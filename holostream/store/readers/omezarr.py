@@ -51,6 +51,8 @@ class OmeImage:
     version: str
     name: str | None
     levels: tuple[Level, ...]
+    #: the axes' names and types, in array order (the last three are space axes)
+    axes: tuple[tuple[str, str | None], ...]
     #: whether scale and translation are in mm (every space axis had a known unit)
     in_mm: bool
 
@@ -145,7 +147,9 @@ def parse_multiscales(attrs: dict[str, Any], where: str | Path) -> OmeImage | No
     except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
         raise InputError(f"malformed OME-Zarr multiscales metadata ({exc})", where) from None
     name = m.get("name")
-    return OmeImage(version, name if isinstance(name, str) else None, tuple(levels), in_mm)
+    kinds = tuple((nm, a.get("type")) for nm, a in zip(names, axes, strict=True))
+    return OmeImage(version, name if isinstance(name, str) else None, tuple(levels), kinds,
+                    in_mm)
 
 
 def ome_geometry(ome: OmeImage, level: Level
@@ -185,6 +189,13 @@ def open_level(group: Any, ome: OmeImage, index: int | None, where: str,
         raise InputError(f"OME-Zarr level {level.path!r} is missing", where) from None
     if not isinstance(array, zarr.Array):
         raise InputError(f"OME-Zarr level {level.path!r} is not an array", where)
+    if len(array.shape) != len(ome.axes):
+        raise InputError(f"OME-Zarr level {level.path!r} has {len(array.shape)} dimensions "
+                         f"for {len(ome.axes)} axes", where)
+    for (name, kind), n in zip(ome.axes[:-3], array.shape, strict=False):
+        if n != 1:
+            raise InputError(f"the OME-Zarr image has {n} entries along its {kind or ''} "
+                             f"axis {name!r}; holostream reads a single 3-D volume", where)
     notes.append(f"OME-Zarr {ome.version}: read resolution level {index or 0} "
                  f"({level.path!r})")
     spacing, origin = ome_geometry(ome, level)
