@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from holostream.store.ngff import levels_info
 from holostream.store.volume import VolumeStore
 
 _LETTERS = {(0, 1): "L", (0, -1): "R", (1, 1): "P", (1, -1): "A", (2, 1): "S", (2, -1): "I"}
@@ -57,6 +58,7 @@ def info_dict(store: VolumeStore) -> dict[str, Any]:
         "compressor": a.get("compressor"),
         "provenance_format": a.get("provenance", {}).get("format"),
         "notes": a.get("provenance", {}).get("notes", []),
+        "ome_zarr": levels_info(store.group),
         "arrays": [{"name": s.name, "shape": list(s.shape), "dtype": s.dtype,
                     "current": s.current, "reason": s.reason} for s in store.status()],
     }
@@ -80,6 +82,7 @@ def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
         f"  origin      {_vec(d['origin_mm'])} mm (LPS)",
         f"  source      {d['provenance_format']}: {d['description']}",
         f"  content key {d['content_key']}",
+        f"  OME-Zarr    {_levels(d['ome_zarr'])}",
     ]
     for note in d["notes"]:
         lines.append(f"  note        {note}")
@@ -91,6 +94,13 @@ def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
     lines.append("  histogram (log counts)")
     lines.extend("    " + row for row in text_histogram(store.attrs.get("histogram"), width, rows))
     return "\n".join(lines)
+
+
+def _levels(ome: dict[str, Any] | None) -> str:
+    if ome is None:
+        return "no (a store of an older holostream)"
+    return f"NGFF {ome['version']}, levels " + ", ".join(
+        f"{lv['path']} {'x'.join(map(str, lv['shape']))}" for lv in ome["levels"])
 
 
 def _vec(v: Any) -> str:

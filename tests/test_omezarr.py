@@ -23,6 +23,7 @@ from zarr.storage import LocalStore
 
 from holostream.store import ingest_tasks, ngff
 from holostream.store.ingest import ingest, write_volume
+from holostream.store.location import locate, open_group
 from holostream.store.readers import ReaderOptions
 from holostream.store.source import ArraySource, Geometry
 from holostream.store.volume import VolumeWriter, open_volume
@@ -107,6 +108,29 @@ def test_an_ingested_store_is_a_valid_ngff_image(tmp_path: Path) -> None:
         assert arr.metadata.dimension_names == ("z", "y", "x")
         assert arr.chunks == (1, *arr.shape[1:])  # one plane per chunk, as data
     assert [a.name for a in store.status()] == ["data"]  # levels are not derived arrays
+    shown = json.loads(cli("info", "--json", out).stdout)["ome_zarr"]
+    assert shown == {"version": "0.5", "levels": [
+        {"path": p, "shape": list(lv.shape)} for p, lv in zip(
+            ["data", "ngff/1", "ngff/2"], levels, strict=True)]}
+
+
+def test_levels_in_a_store_at_a_url(tmp_path: Path) -> None:
+    """An ingest into a store at a URL (written in place, tasks opening the level arrays
+    through fsspec) gives the local store's levels and a valid NGFF image."""
+    np.save(tmp_path / "v.npy", volume())
+    reader = ReaderOptions(spacing=(1.0, 0.5, 0.5))
+    ingest(tmp_path / "v.npy", tmp_path / "local.zarr", reader=reader, progress=False)
+    url = "memory://holostream-test/url.zarr"
+    ingest(tmp_path / "v.npy", url, reader=reader, progress=False)
+    group = open_group(locate(url), mode="r")
+    Image.from_zarr(group)
+    local = levels_of(tmp_path / "local.zarr")
+    for path, want in zip(ngff.level_paths(SHAPE), local, strict=True):
+        np.testing.assert_array_equal(np.asarray(group[path][:]), want)
+    there, here = group.attrs["ome"], zarr.open_group(tmp_path / "local.zarr").attrs["ome"]
+    assert there["multiscales"][0].pop("name") == "url.zarr"
+    assert here["multiscales"][0].pop("name") == "local.zarr"
+    assert there == here
 
 
 def test_levels_are_the_same_serial_parallel_resumed_and_out_of_order(

@@ -298,3 +298,16 @@ def image_metadata(name: str, shape: Sequence[int], geometry: Geometry,
         "type": method,
         "metadata": {"description": how, "method": "holostream.store.ngff.downsample_pair"},
     }]}
+
+
+def levels_info(group: Any) -> dict[str, Any] | None:
+    """``{"version", "levels": [{"path", "shape"}, ...]}`` of a store's OME-Zarr image
+    (for ``holostream info``), or None for a store written without one."""
+    ome = group.attrs.get("ome")
+    try:
+        datasets = ome["multiscales"][0]["datasets"]
+        return {"version": ome["version"],
+                "levels": [{"path": d["path"], "shape": list(group[d["path"]].shape)}
+                           for d in datasets]}
+    except (KeyError, IndexError, TypeError):
+        return None
