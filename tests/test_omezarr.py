@@ -21,6 +21,8 @@ from pydantic_zarr.v3 import ArraySpec
 from scipy import ndimage
 from zarr.storage import LocalStore
 
+from holostream.raycast.derive import ClassifyParams, classify
+from holostream.raycast.transfer import TransferFunction
 from holostream.store import ingest_tasks, ngff
 from holostream.store.ingest import ingest, write_volume
 from holostream.store.location import locate, open_group
@@ -108,6 +110,11 @@ def test_an_ingested_store_is_a_valid_ngff_image(tmp_path: Path) -> None:
         assert arr.metadata.dimension_names == ("z", "y", "x")
         assert arr.chunks == (1, *arr.shape[1:])  # one plane per chunk, as data
     assert [a.name for a in store.status()] == ["data"]  # levels are not derived arrays
+    classify(out, ClassifyParams(tf=TransferFunction.parse("0:0,1500:0.5,3000:1")),
+             progress=False)  # derived arrays beside the levels: still the same image
+    assert Image.from_zarr(zarr.open_group(out, mode="r")).ome_attributes == \
+        image.ome_attributes
+    assert {"gradient", "opacity"} <= {a.name for a in open_volume(out).status()}
     shown = json.loads(cli("info", "--json", out).stdout)["ome_zarr"]
     assert shown == {"version": "0.5", "levels": [
         {"path": p, "shape": list(lv.shape)} for p, lv in zip(
