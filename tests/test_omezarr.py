@@ -165,8 +165,9 @@ def test_levels_are_the_same_serial_parallel_resumed_and_out_of_order(
     for a, b in zip(serial, levels_of(tmp_path / "par.zarr"), strict=True):
         np.testing.assert_array_equal(a, b)
 
-    # interrupted at plane 70: task 0 is done, task 64 has written planes 64..69 and
-    # level-1 planes 32..34; the resumed run recomputes tasks 64 and 128 only
+    # interrupted at plane 70: task 0 is done, task 64 has written planes 64..69 (its
+    # level planes are held until the task ends); the resumed run recomputes tasks 64
+    # and 128 only, rewriting a level plane torn by the interruption
     real_read = ingest_tasks.read_checked
 
     def interrupting(source, k, where):
@@ -179,9 +180,9 @@ def test_levels_are_the_same_serial_parallel_resumed_and_out_of_order(
     with pytest.raises(Exception, match="run the same command again to resume"):
         ingest(src, out, reader=reader, progress=False)
     partial = tmp_path / ".resumed.zarr.partial"
-    torn = zarr.open_array(partial / "ngff" / "1", mode="r+")
-    assert np.array_equal(torn[33], serial[1][33])  # written before the interruption
-    torn[33] = 7  # so the resumed run must write it again
+    assert np.array_equal(zarr.open_array(partial / "data")[69], vol[69])
+    assert not np.array_equal(zarr.open_array(partial / "data")[70], vol[70])
+    zarr.open_array(partial / "ngff" / "1", mode="r+")[33] = 7  # a torn level plane
     monkeypatch.setattr(ingest_tasks, "read_checked", real_read)
     log = tmp_path / "tasks.log"
     monkeypatch.setenv("HOLOSTREAM_TASK_LOG", str(log))

@@ -50,6 +50,9 @@ MIN_SIDE = 64
 #: at most this many downsampled levels (besides level 0)
 MAX_LEVELS = 3
 METHODS = ("mean", "nearest")
+#: level planes are written in blocks of about this many bytes (one zarr call per block:
+#: about 3x faster than a call per plane, measured with scripts/bench_ngff_levels.py)
+FLUSH_BYTES = 4 << 20
 AXES = ("z", "y", "x")
 
 Shape = tuple[int, int, int]
@@ -103,7 +106,9 @@ def downsample_pair(a: np.ndarray, b: np.ndarray | None, method: str = "mean"
         s = np.concatenate([s, s[-1:]], axis=0)
     if nx % 2:
         s = np.concatenate([s, s[:, -1:]], axis=1)
-    out = s.reshape(s.shape[0] // 2, 2, s.shape[1] // 2, 2).sum(axis=(1, 3))
+    out = s[0::2, 0::2] + s[1::2, 0::2]
+    out += s[0::2, 1::2]
+    out += s[1::2, 1::2]
     out *= 0.125
     if dtype.kind in "iub":
         np.rint(out, out=out)
@@ -158,16 +163,18 @@ class Pyramid:
 
 
 def stream_bytes(shape: Sequence[int], dtype: np.dtype | str) -> int:
-    """Bytes a :class:`Pyramid` holds at most: one pending plane per level plus the
-    temporaries of one :func:`downsample_pair` (the work-dtype sum, its padded copy and
-    the block sums); 0 without levels."""
+    """Bytes a :class:`Pyramid` and its :class:`LevelSink` hold at most: one pending
+    plane per level, the temporaries of one :func:`downsample_pair` (the work-dtype sum
+    and its padded copy, the block sums) and the sink's block with its stacked copy;
+    0 without levels."""
     shapes = level_shapes(shape)
     if len(shapes) == 1:
         return 0
     dt = np.dtype(dtype)
     pending = sum(s[1] * s[2] for s in shapes[:-1]) * dt.itemsize
     v = (shape[1] + 1) * (shape[2] + 1)
-    return pending + 2 * v * _work_dtype(dt).itemsize + v * dt.itemsize
+    block = FLUSH_BYTES + shapes[1][1] * shapes[1][2] * dt.itemsize
+    return pending + 2 * v * _work_dtype(dt).itemsize + v * dt.itemsize + 2 * block
 
 
 # ---------------------------------------------------------------- storage
@@ -205,10 +212,40 @@ def _open_levels(store: str | Path | Location, shape: Sequence[int]
     return method, arrays
 
 
-def _writer(arrays: list[Any]) -> Callable[[int, int, np.ndarray], None]:
-    def emit(level: int, k: int, plane: np.ndarray) -> None:
-        arrays[level - 1][k] = plane
-    return emit
+class LevelSink:
+    """The ``emit`` of a :class:`Pyramid` into level arrays (``arrays[L - 1]`` for level
+    ``L``): consecutive planes of a level are written as one block of about
+    :data:`FLUSH_BYTES`; :meth:`flush` writes what is held."""
+
+    def __init__(self, arrays: Sequence[Any]) -> None:
+        self._arrays = list(arrays)
+        self._runs: list[list[np.ndarray]] = [[] for _ in self._arrays]
+        self._start = [0] * len(self._arrays)
+        self._bytes = 0
+
+    def __call__(self, level: int, k: int, plane: np.ndarray) -> None:
+        i = level - 1
+        run = self._runs[i]
+        if run and self._start[i] + len(run) != k:
+            self._write(i)
+        if not run:
+            self._start[i] = k
+        run.append(plane)
+        self._bytes += plane.nbytes
+        if self._bytes >= FLUSH_BYTES:
+            self.flush()
+
+    def _write(self, i: int) -> None:
+        run = self._runs[i]
+        if run:
+            k0 = self._start[i]
+            self._arrays[i][k0:k0 + len(run)] = np.stack(run)
+            self._bytes -= sum(p.nbytes for p in run)
+            run.clear()
+
+    def flush(self) -> None:
+        for i in range(len(self._arrays)):
+            self._write(i)
 
 
 class TaskLevels:
@@ -223,6 +260,7 @@ class TaskLevels:
         multiple = task_multiple(self.shape)
         nz = self.shape[0]
         self._pyramid: Pyramid | None = None
+        self._sink: LevelSink | None = None
         self._trivial = multiple == 1
         aligned = k0 % multiple == 0 and (k1 % multiple == 0 or k1 == nz)
         if self._trivial or not aligned:
@@ -231,7 +269,8 @@ class TaskLevels:
         if opened is None:
             return
         method, arrays = opened
-        self._pyramid = Pyramid(level_shapes(self.shape), method, _writer(arrays), k0)
+        self._sink = LevelSink(arrays)
+        self._pyramid = Pyramid(level_shapes(self.shape), method, self._sink, k0)
 
     def push(self, plane: np.ndarray) -> None:
         if self._pyramid is not None:
@@ -240,10 +279,11 @@ class TaskLevels:
     def finish(self) -> bool:
         if self._trivial:
             return True
-        if self._pyramid is None:
+        if self._pyramid is None or self._sink is None:
             return False
         if self.k1 == self.shape[0]:
             self._pyramid.flush()
+        self._sink.flush()
         return True
 
 
@@ -254,10 +294,12 @@ def build_levels(store: str | Path | Location, data: Any) -> None:
     if opened is None:
         return
     method, arrays = opened
-    pyramid = Pyramid(level_shapes(shape), method, _writer(arrays))
+    sink = LevelSink(arrays)
+    pyramid = Pyramid(level_shapes(shape), method, sink)
     for k in range(shape[0]):
         pyramid.push(np.asarray(data[k]))
     pyramid.flush()
+    sink.flush()
 
 
 # ---------------------------------------------------------------- metadata

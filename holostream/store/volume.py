@@ -201,6 +201,7 @@ class VolumeWriter:
         #: planes whose OME-Zarr level planes a task wrote (else: built in _finish)
         self._levels_done = np.zeros(self.shape[0], bool)
         self._pyramid: ngff.Pyramid | None = None  # levels of in-order write_plane calls
+        self._sink: ngff.LevelSink | None = None
 
     def __enter__(self) -> VolumeWriter:
         if isinstance(self.tmp, Location) and not (self.resumable and interrupted(self.tmp)):
@@ -231,13 +232,11 @@ class VolumeWriter:
         ngff.create_levels(self._group, self.shape, self.dtype,
                            blosc(self.compressor, self.dtype.itemsize), self.levels)
         self._pyramid = None
-        if ngff.task_multiple(self.shape) > 1:
-            self._pyramid = ngff.Pyramid(ngff.level_shapes(self.shape), self.levels,
-                                         self._emit_level)
-
-    def _emit_level(self, level: int, k: int, plane: np.ndarray) -> None:
-        assert self._group is not None
-        self._group[f"{ngff.LEVEL_GROUP}/{level}"][k] = plane
+        shapes = ngff.level_shapes(self.shape)
+        if len(shapes) > 1:
+            self._sink = ngff.LevelSink([self._group[f"{ngff.LEVEL_GROUP}/{level}"]
+                                         for level in range(1, len(shapes))])
+            self._pyramid = ngff.Pyramid(shapes, self.levels, self._sink)
 
     def write_plane(self, k: int, plane: np.ndarray) -> None:
         """Store plane ``k`` (in any order)."""
@@ -330,7 +329,9 @@ class VolumeWriter:
         """The OME-Zarr levels: the in-order stream's last planes, or every level in one
         pass over ``data`` when neither that stream nor the tasks wrote them all."""
         if self._pyramid is not None and self._pyramid.pushed == self.shape[0]:
+            assert self._sink is not None
             self._pyramid.flush()
+            self._sink.flush()
         elif ngff.task_multiple(self.shape) > 1 and not self._levels_done.all():
             assert self._data is not None
             ngff.build_levels(self.tmp, self._data)
