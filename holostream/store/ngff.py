@@ -202,12 +202,12 @@ def _open_levels(store: str | Path | Location, shape: Sequence[int]
     if len(level_shapes(shape)) == 1:
         return None
     root = locate(store)
-    try:
-        sub = open_group(root / LEVEL_GROUP, mode="r")
+    try:  # Zarr v3 only: no probes for v2 keys (whose failed reads an interrupt leaves)
+        sub = open_group(root / LEVEL_GROUP, mode="r", zarr_format=3)
     except FileNotFoundError:
         return None
     method = str(sub.attrs.get("method", "mean"))
-    arrays = [open_array(root / LEVEL_GROUP / str(level), mode="r+")
+    arrays = [open_array(root / LEVEL_GROUP / str(level), mode="r+", zarr_format=3)
               for level in range(1, len(level_shapes(shape)))]
     return method, arrays
 
