@@ -1,4 +1,5 @@
-"""A volume store as an OME-Zarr image (OME-NGFF 0.5 on Zarr v3).
+"""A volume store as an OME-Zarr image (OME-NGFF 0.5 on Zarr v3; specification:
+https://ngff.openmicroscopy.org/0.5/, sections "multiscales" and "coordinateTransformations").
 
 The store's group carries, beside holostream's own attributes, the ``ome`` attribute of
 an NGFF 0.5 image: one ``multiscales`` entry with axes z, y, x (type ``space``, unit
