@@ -4,6 +4,7 @@ implementation (ome-zarr-models); OME-Zarr images written by it ingest at any le
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -203,6 +204,37 @@ def test_levels_are_the_same_serial_parallel_resumed_and_out_of_order(
     for name in ("stream.zarr", "reverse.zarr"):
         for a, b in zip(serial, levels_of(tmp_path / name), strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_resuming_a_partial_store_without_levels_builds_them(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A partial store left by an ingest without OME-Zarr levels (an older holostream)
+    resumes: the levels are made in one pass over the finished planes, the same values."""
+    vol = volume()
+    np.save(tmp_path / "v.npy", vol)
+    real_read = ingest_tasks.read_checked
+
+    def interrupting(source, k, where):
+        if k == 100:
+            raise KeyboardInterrupt
+        return real_read(source, k, where)
+
+    monkeypatch.setattr(ingest_tasks, "read_checked", interrupting)
+    out = tmp_path / "old.zarr"
+    with pytest.raises(Exception, match="run the same command again to resume"):
+        ingest(tmp_path / "v.npy", out, progress=False)
+    partial = tmp_path / ".old.zarr.partial"
+    shutil.rmtree(partial / "ngff")  # what an older holostream left
+    monkeypatch.setattr(ingest_tasks, "read_checked", real_read)
+    passes: list[int] = []
+    real_build = ngff.build_levels
+    monkeypatch.setattr(ngff, "build_levels", lambda *a: (passes.append(1), real_build(*a)))
+    ingest(tmp_path / "v.npy", out, progress=False)
+    assert passes == [1]
+    levels = levels_of(out)
+    np.testing.assert_array_equal(levels[1], reference_level(vol))
+    np.testing.assert_array_equal(levels[2], reference_level(levels[1]))
+    Image.from_zarr(zarr.open_group(out, mode="r"))
 
 
 def test_small_volumes_have_level_0_only_and_labels_keep_their_values(

@@ -181,20 +181,24 @@ def stream_bytes(shape: Sequence[int], dtype: np.dtype | str) -> int:
 # ---------------------------------------------------------------- storage
 
 def create_levels(group: Any, shape: Sequence[int], dtype: np.dtype, compressors: list[Any],
-                  method: str = "mean") -> None:
-    """Create the downsampled level arrays of a new store's ``group`` (those missing)."""
+                  method: str = "mean") -> bool:
+    """Create the downsampled level arrays of a new store's ``group`` (those missing);
+    whether any was created."""
     if method not in METHODS:
         raise ValueError(f"unknown downsampling method {method!r} (known: {METHODS})")
     shapes = level_shapes(shape)
     if len(shapes) == 1:
-        return
+        return False
     sub = group.require_group(LEVEL_GROUP)
     sub.attrs["method"] = method
+    created = False
     for level, lshape in enumerate(shapes[1:], start=1):
         if str(level) in sub:
             continue
+        created = True
         sub.create_array(str(level), shape=lshape, chunks=(1, *lshape[1:]), dtype=dtype,
                          compressors=compressors, fill_value=0, dimension_names=AXES)
+    return created
 
 
 def _open_levels(store: str | Path | Location, shape: Sequence[int]

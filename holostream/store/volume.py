@@ -202,6 +202,7 @@ class VolumeWriter:
         self._levels_done = np.zeros(self.shape[0], bool)
         self._pyramid: ngff.Pyramid | None = None  # levels of in-order write_plane calls
         self._sink: ngff.LevelSink | None = None
+        self._levels_rebuild = False  # resumed without level arrays: one pass at the end
 
     def __enter__(self) -> VolumeWriter:
         if isinstance(self.tmp, Location) and not (self.resumable and interrupted(self.tmp)):
@@ -209,7 +210,8 @@ class VolumeWriter:
         if self.resumable and (self.tmp / "data" / "zarr.json").is_file():
             self._group = open_group(self.tmp, mode="r+")
             self._data = self._group["data"]  # type: ignore[assignment]
-            self._create_levels()  # a partial store of an older holostream has none
+            # a partial store of an older holostream has no levels: all made at the end
+            self._levels_rebuild = self._create_levels()
             return self
         self.tmp.mkdir(exist_ok=self.resumable)
         try:
@@ -227,16 +229,17 @@ class VolumeWriter:
             raise
         return self
 
-    def _create_levels(self) -> None:
+    def _create_levels(self) -> bool:
         assert self._group is not None
-        ngff.create_levels(self._group, self.shape, self.dtype,
-                           blosc(self.compressor, self.dtype.itemsize), self.levels)
+        created = ngff.create_levels(self._group, self.shape, self.dtype,
+                                     blosc(self.compressor, self.dtype.itemsize), self.levels)
         self._pyramid = None
         shapes = ngff.level_shapes(self.shape)
         if len(shapes) > 1:
             self._sink = ngff.LevelSink([self._group[f"{ngff.LEVEL_GROUP}/{level}"]
                                          for level in range(1, len(shapes))])
             self._pyramid = ngff.Pyramid(shapes, self.levels, self._sink)
+        return created
 
     def write_plane(self, k: int, plane: np.ndarray) -> None:
         """Store plane ``k`` (in any order)."""
@@ -332,7 +335,8 @@ class VolumeWriter:
             assert self._sink is not None
             self._pyramid.flush()
             self._sink.flush()
-        elif ngff.task_multiple(self.shape) > 1 and not self._levels_done.all():
+        elif ngff.task_multiple(self.shape) > 1 and (self._levels_rebuild
+                                                     or not self._levels_done.all()):
             assert self._data is not None
             ngff.build_levels(self.tmp, self._data)
         self._pyramid = None
