@@ -24,6 +24,7 @@ import numpy as np
 from holostream.errors import HolostreamError, InputError, Interrupted, ParameterError, StoreError
 from holostream.progress import Progress
 from holostream.store import ingest_tasks as tasks
+from holostream.store import ngff
 from holostream.store.histogram import Histogram
 from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
 from holostream.store.ingest_tasks import naming as _naming
@@ -56,13 +57,19 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
     with VolumeWriter(out, source.shape, source.dtype, source.geometry,
                       modality=source.modality, provenance=source.provenance,
                       description=source.description, overwrite=overwrite,
-                      compressor=compressor) as writer, \
+                      compressor=compressor, levels=level_method(source)) as writer, \
             Progress(f"writing {out.name}", source.shape[0], enabled=progress) as bar:
         record_values(writer, source)
         for k in range(source.shape[0]):
             writer.write_plane(k, tasks.read_checked(source, k, where))
             bar.update()
     return VolumeStore(out)
+
+
+def level_method(source: PlaneSource) -> str:
+    """How the store's OME-Zarr levels are downsampled: ``nearest`` for a label volume (a
+    mean would invent labels), else ``mean``."""
+    return "nearest" if value_attrs(source).get("labels") else "mean"
 
 
 def record_values(writer: VolumeWriter, source: PlaneSource) -> None:
@@ -251,7 +258,8 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
     check_volume_size(pipeline.shape, pipeline.dtype, src,
                       None if isinstance(out, Location) else out.absolute().parent)
     size = state.get("task_planes")
-    todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size)
+    todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size,
+                                  multiple=ngff.task_multiple(pipeline.shape))
     if size is None:
         state["task_planes"] = todo_tasks[0][1] - todo_tasks[0][0]
         tasks.save_state(partial, state)
@@ -261,7 +269,8 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
     with VolumeWriter(out, pipeline.shape, pipeline.dtype, pipeline.geometry,
                       modality=pipeline.modality, provenance=pipeline.provenance,
                       description=pipeline.description, overwrite=overwrite,
-                      compressor=compressor, partial=partial) as writer:
+                      compressor=compressor, partial=partial,
+                      levels=level_method(pipeline)) as writer:
         record_values(writer, pipeline)
         todo = [t for t in todo_tasks if tasks.load_marker(partial, f"planes-{t[0]}") is None]
         if len(todo) < len(todo_tasks):
@@ -275,7 +284,8 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
             if m is None:
                 raise StoreError(f"the task of planes {k0}.. left no marker", partial)
             hist = Histogram.from_parts(pipeline.dtype, m)
-            writer.record(k0, [bytes(d) for d in m["digests"]], hist)
+            writer.record(k0, [bytes(d) for d in m["digests"]], hist,
+                          levels=bool(m["levels"][0]) if "levels" in m else False)
         h = writer.histogram
         if h.needs_second_pass:
             h.start_fixed()
