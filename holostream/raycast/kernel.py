@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -48,7 +49,13 @@ from numba import njit, prange
 
 from holostream.errors import ParameterError
 from holostream.raycast.camera import Camera
-from holostream.raycast.shading import GRADIENT_EPSILON, Shading
+from holostream.raycast.shading import (
+    PackedShading,
+    Shading,
+    depth_cue,
+    phong_colour,
+    phong_terms,
+)
 
 DEFAULT_SLAB = 16
 """Planes per :func:`sweep_slab` call in :func:`render_in_memory` (slabs overlap by one)."""
@@ -72,303 +79,351 @@ def occupancy_of(opacity: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- kernel
+# The sweep is ``_sweep`` (a prange over blocks) → ``_block`` (the items of one block),
+# whose loops over rows, plane pairs, views and sample depths call the helpers below. The
+# helpers are inlined into ``_block`` by numba (``inline="always"``): an array passed to
+# a function numba does not inline costs two atomic reference-count updates per call,
+# which once took 70 % of the sweep's time (docs/perf-notes.md, "Sweep kernel").
+
+
+class _Slab(NamedTuple):
+    """The planes of one :func:`sweep_slab` call and where they lie in the volume."""
+
+    opacity: np.ndarray  # (P, H, X) float32
+    gradient: np.ndarray  # (P, H, X, 3) float32, value per mm
+    occupancy: np.ndarray  # (P, H, 2) int32: first and last column with opacity > 0
+    tissue: np.ndarray  # (P, H, X) int32 index into tissue_rgb, or (1, 1, 1) unused
+    tissue_rgb: np.ndarray  # (m, 3) float64
+    use_tissue: bool
+    first_plane: int  # k0: global index of plane 0 of the slab
+    first_row: int  # r0: global index of row 0
+    planes: int  # Z, the volume's planes
+    sz: float  # spacing, mm
+    sy: float
+    sx: float
+
+
+class _Rays(NamedTuple):
+    """Per view ``v``, the straight rays of :class:`~holostream.raycast.camera.Camera`."""
+
+    x0: np.ndarray  # (V,) x of column 0's ray at z = z_c, mm
+    dx: np.ndarray  # (V,) x step between columns, mm
+    dxdz: np.ndarray  # (V,) the rays' slope dx/dz
+    to_eye: np.ndarray  # (V, 3) unit vector toward the eye
+    eye_plane: np.ndarray  # (V, 3) d_eye = e0 + e1·(x − x_c) + e2·(z − z_c)
+    path: np.ndarray  # (V,) ray length per unit depth
+    z_c: float
+    x_c: float
+
+
+class _March(NamedTuple):
+    """What to sample and how to composite."""
+
+    samples_per_voxel: int  # S
+    correct: bool  # opacity correction
+    a_max: float  # a ray stops once its coverage reaches a_max
+    j_start: int  # the global samples [j_start, j_stop) of this call
+    j_stop: int
+
+
+class _Pair(NamedTuple):
+    """The plane pair ``k, k + 1`` a sample depth lies in (``single``: plane ``k`` alone)."""
+
+    k: int  # global index of the front plane
+    ka: int  # slab index of the front plane
+    kb: int  # slab index of the back plane (= ka when single)
+    k_b: int  # global index of the back plane (= k when single)
+    slot_a: int  # cache slot of the front plane: k & 1
+    slot_b: int  # cache slot of the back plane
+    single: bool  # the last plane of the volume: no back plane
 
 
 @njit(cache=True, inline="always")
-def _power(x: float, n: float, n_int: int) -> float:
-    """``x ** n`` for ``x ≥ 0``; by repeated squaring when ``n`` is a whole number."""
-    if n_int < 0:
-        return x**n
-    result = 1.0
-    base = x
-    e = n_int
-    while e > 0:
-        if e & 1:
-            result *= base
-        base *= base
-        e >>= 1
-    return result
+def _occupied_columns(occ: np.ndarray, pair: _Pair, r: int) -> tuple[int, int]:
+    """The first and last column with opacity > 0 in either plane of the pair (row ``r``),
+    from the occupancy; ``(−1, −1)`` if both planes are empty in that row."""
+    lo_col, hi_col = occ[pair.ka, r, 0], occ[pair.ka, r, 1]
+    if not pair.single and occ[pair.kb, r, 0] >= 0:
+        if lo_col < 0:
+            lo_col, hi_col = occ[pair.kb, r, 0], occ[pair.kb, r, 1]
+        else:
+            lo_col = min(lo_col, occ[pair.kb, r, 0])
+            hi_col = max(hi_col, occ[pair.kb, r, 1])
+    return lo_col, hi_col
+
+
+@njit(cache=True, inline="always")
+def _nonempty_runs(opac: np.ndarray, pair: _Pair, r: int, lo_col: int, hi_col: int,
+                   sx: float, runs: tuple[np.ndarray, np.ndarray]) -> int:
+    """The runs of columns with opacity > 0 in either plane of the pair (gaps ≤ 2 columns
+    merged), as x ranges in mm widened by one column each side: a sample sees a run only
+    while its x lies inside ``[run_lo, run_hi]``. Returns the number of runs."""
+    run_lo, run_hi = runs
+    n_runs = 0
+    last_nz = -10
+    for ii in range(lo_col, hi_col + 1):
+        if opac[pair.ka, r, ii] > 0 or (not pair.single and opac[pair.kb, r, ii] > 0):
+            if n_runs > 0 and ii - last_nz <= 3:
+                run_hi[n_runs - 1] = (ii + 1) * sx
+            else:
+                run_lo[n_runs] = (ii - 1) * sx
+                run_hi[n_runs] = (ii + 1) * sx
+                n_runs += 1
+            last_nz = ii
+    return n_runs
+
+
+@njit(cache=True, inline="always")
+def _init_live_rays(nxt: np.ndarray, coverage: np.ndarray, va: int, vb: int, r: int,
+                    a_max: float) -> None:
+    """The "next live ray" union-find of row ``r`` for views ``va … vb − 1``: column ``c``
+    points to itself while its ray is live (coverage < a_max), else to ``c + 1``; the
+    sentinel ``nxt[·, W] = W`` ends every chain."""
+    width = nxt.shape[1] - 1
+    for v in range(va, vb):
+        for c in range(width):
+            nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
+        nxt[v - va, width] = width
+
+
+@njit(cache=True, inline="always")
+def _next_live(nxt: np.ndarray, vl: int, c: int) -> int:
+    """The first live ray at or right of column ``c`` (``W`` if none), halving the path."""
+    while nxt[vl, c] != c:
+        nxt[vl, c] = nxt[vl, nxt[vl, c]]
+        c = nxt[vl, c]
+    return c
+
+
+@njit(cache=True, inline="always")
+def _interpolated_opacity(opac: np.ndarray, pair: _Pair, r: int, i: int, f: float,
+                          w: float, one: bool) -> float:
+    """Opacity at fraction ``f`` between columns ``i, i + 1`` and ``w`` between the pair's
+    planes (bilinear, SPEC §5); 0 outside the volume and where all four voxels are 0."""
+    nx_vox = opac.shape[2]
+    in1 = 0 <= i < nx_vox
+    in2 = 0 <= i + 1 < nx_vox
+    a1 = np.float64(opac[pair.ka, r, i]) if in1 else 0.0
+    a2 = np.float64(opac[pair.ka, r, i + 1]) if in2 else 0.0
+    if one:
+        if a1 == 0.0 and a2 == 0.0:
+            return 0.0
+        return (1.0 - f) * a1 + f * a2
+    b1 = np.float64(opac[pair.kb, r, i]) if in1 else 0.0
+    b2 = np.float64(opac[pair.kb, r, i + 1]) if in2 else 0.0
+    if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
+        return 0.0
+    return (1.0 - w) * ((1.0 - f) * a1 + f * a2) + w * ((1.0 - f) * b1 + f * b2)
+
+
+@njit(cache=True, inline="always")
+def _corrected_opacity(alpha: float, expo: float, correct: bool) -> float:
+    """``α_s = 1 − (1 − α)^expo`` (``expo`` = path / S), or ``α`` without correction."""
+    if not correct:
+        return alpha
+    if alpha >= 1.0:
+        return 1.0
+    return 1.0 - math.exp(expo * math.log(1.0 - alpha))
+
+
+@njit(cache=True, inline="always")
+def _live_samples(nxt, vl, runs, n_runs, base, step, opac, pair, r, w, one, sx, expo,
+                  correct, hits) -> int:  # noqa: ANN001
+    """Pass 1 of a sample depth: the live rays of view ``vl`` near a non-empty run whose
+    sample has opacity > 0. Column ``c``'s ray is at ``x = base + c·step``. Writes each
+    hit's column, voxel column ``i``, fraction ``f`` and corrected opacity ``α_s`` to
+    ``hits`` and returns their number."""
+    hit_c, hit_i, hit_f, hit_a = hits
+    run_lo, run_hi = runs
+    width = nxt.shape[1] - 1
+    inv_step = 1.0 / step
+    n_hit = 0
+    c_done = 0
+    for run in range(n_runs):
+        c_a = max(c_done, math.floor((run_lo[run] - base) * inv_step) - 1)
+        c_b = min(width - 1, math.ceil((run_hi[run] - base) * inv_step) + 1)
+        if c_b < c_a:
+            continue
+        c_done = c_b + 1
+        nc = _next_live(nxt, vl, c_a)
+        while nc <= c_b:
+            c = nc
+            nc = _next_live(nxt, vl, c + 1)
+            fx = (base + c * step) / sx
+            i = math.floor(fx)
+            f = fx - i
+            alpha = _interpolated_opacity(opac, pair, r, i, f, w, one)
+            if alpha <= 0.0:
+                continue
+            hit_c[n_hit] = c
+            hit_i[n_hit] = i
+            hit_f[n_hit] = f
+            hit_a[n_hit] = _corrected_opacity(alpha, expo, correct)
+            n_hit += 1
+    return n_hit
+
+
+@njit(cache=True, inline="always")
+def _shade_voxels(n_hit, hits, one, pair, slab, r, y, v, vl, key0, eye, rays, sh, terms,
+                  colours) -> None:  # noqa: ANN001
+    """Pass 2 of a sample depth: view ``v``'s colours of the hits' voxels, each computed
+    once per plane (``c_stamp``), from view-independent terms computed once per plane for
+    all views of the item (``t_stamp``; :func:`~holostream.raycast.shading.phong_terms`)."""
+    hit_i = hits[1]
+    normal, diffuse, reflect, lit, t_stamp = terms
+    cc, c_stamp = colours
+    vx, vy, vz = eye
+    nx_vox = slab.opacity.shape[2]
+    for h in range(n_hit):
+        for q in range(2 if one else 4):
+            col = hit_i[h] + (q & 1)
+            sl = pair.slot_a if q < 2 else pair.slot_b
+            kg = pair.k if q < 2 else pair.k_b
+            if col < 0 or col >= nx_vox or c_stamp[vl, sl, col] == key0 + kg:
+                continue
+            c_stamp[vl, sl, col] = key0 + kg
+            kl = pair.ka if q < 2 else pair.kb
+            if t_stamp[sl, col] != kg:
+                t_stamp[sl, col] = kg
+                lit[sl, col] = phong_terms(
+                    np.float64(slab.gradient[kl, r, col, 0]),
+                    np.float64(slab.gradient[kl, r, col, 1]),
+                    np.float64(slab.gradient[kl, r, col, 2]),
+                    col * slab.sx, y, kg * slab.sz, sh, normal, diffuse, reflect, sl, col)
+            c0, c1, c2 = sh.ambient[0], sh.ambient[1], sh.ambient[2]
+            if lit[sl, col]:
+                d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx, vy, vz, sh)
+                if sh.depth_cue:
+                    d_eye = (rays.eye_plane[v, 0]
+                             + rays.eye_plane[v, 1] * (col * slab.sx - rays.x_c)
+                             + rays.eye_plane[v, 2] * (kg * slab.sz - rays.z_c))
+                    fdc = depth_cue(d_eye, sh)
+                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+            if slab.use_tissue:
+                tt = slab.tissue[kl, r, col]
+                rgb = slab.tissue_rgb
+                c0, c1, c2 = c0 * rgb[tt, 0], c1 * rgb[tt, 1], c2 * rgb[tt, 2]
+            cc[vl, sl, col, 0] = c0
+            cc[vl, sl, col, 1] = c1
+            cc[vl, sl, col, 2] = c2
+
+
+@njit(cache=True, inline="always")
+def _composite(n_hit, hits, one, w, pair, cc, color, coverage, nxt, v, vl, r,
+               a_max) -> None:  # noqa: ANN001
+    """Pass 3 of a sample depth: composite the hits front to back (SPEC §5),
+    ``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 − A)·α_s``, rounding the state to float32;
+    a ray whose coverage reaches ``a_max`` leaves the live-ray union-find."""
+    hit_c, hit_i, hit_f, hit_a = hits
+    nx_vox = cc.shape[2]
+    slot_a, slot_b = pair.slot_a, pair.slot_b
+    for h in range(n_hit):
+        c = hit_c[h]
+        i = hit_i[h]
+        f = hit_f[h]
+        in1 = 0 <= i < nx_vox
+        in2 = 0 <= i + 1 < nx_vox
+        acc_a = np.float64(coverage[v, r, c])
+        t = (1.0 - acc_a) * hit_a[h]
+        for ch in range(3):
+            ca1 = cc[vl, slot_a, i, ch] if in1 else 0.0
+            ca2 = cc[vl, slot_a, i + 1, ch] if in2 else 0.0
+            if one:
+                cs = (1.0 - f) * ca1 + f * ca2
+            else:
+                cb1 = cc[vl, slot_b, i, ch] if in1 else 0.0
+                cb2 = cc[vl, slot_b, i + 1, ch] if in2 else 0.0
+                cs = ((1.0 - w) * ((1.0 - f) * ca1 + f * ca2)
+                      + w * ((1.0 - f) * cb1 + f * cb2))
+            color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
+        new_a = np.float32(acc_a + t)
+        coverage[v, r, c] = new_a
+        if new_a >= a_max:
+            nxt[vl, c] = c + 1  # the ray terminates
 
 
 @njit(cache=True)
-def _block(
-    b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
-    k0, r0, nz, sz, sy, sx,
-    x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
-    amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale, dc_k,
-    s_per, correct, a_max, js, je, vchunk,
-):
+def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa: ANN001
     """The items ``b, b + n_blocks, …`` of a sweep (an item: one row, a group of views)."""
     n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
-    nx_vox = opac.shape[2]
-    n_lights = lkind.shape[0]
+    nx_vox = slab.opacity.shape[2]
+    n_lights = sh.kind.shape[0]
+    nz, k0, s_per = slab.planes, slab.first_plane, march.samples_per_voxel
     n_groups = (n_views + vchunk - 1) // vchunk
     n_items = n_rows * n_groups
-    k_first = js // s_per
-    k_last = (je - 1) // s_per
-    spec_at_zero = nspec == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
-    # view-independent shading of the two planes' voxels of the row, valid where b_stamp = plane
-    b_n = np.zeros((2, nx_vox, 3))
-    b_flag = np.zeros((2, nx_vox), dtype=np.int8)
-    b_d = np.zeros((2, 2, nx_vox, 3))  # diffuse sums: [0] normal as is, [1] flipped
-    b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))  # reflection vectors R_l
-    b_stamp = np.empty((2, nx_vox), dtype=np.int64)
+    k_first = march.j_start // s_per
+    k_last = (march.j_stop - 1) // s_per
+    # view-independent shading terms of the two planes' voxels of the row, valid where
+    # t_stamp = the plane (see shading.phong_terms)
+    normal = np.zeros((2, nx_vox, 3))
+    lit = np.zeros((2, nx_vox), dtype=np.int8)
+    diffuse = np.zeros((2, 2, nx_vox, 3))  # [0] the normal as is, [1] flipped
+    reflect = np.zeros((2, nx_vox, max(n_lights, 1), 3))
+    t_stamp = np.empty((2, nx_vox), dtype=np.int64)
+    terms = (normal, diffuse, reflect, lit, t_stamp)
     # each view's colours of the two planes' voxels, valid where c_stamp = key of the plane
     cc = np.empty((vchunk, 2, nx_vox, 3))
     c_stamp = np.full((vchunk, 2, nx_vox), -1, dtype=np.int64)
-    # per view, a union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
+    colours = (cc, c_stamp)
+    # per view, the union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
     nxt = np.empty((vchunk, width + 1), dtype=np.int64)
     # runs of non-empty voxels of the current plane pair, as x ranges (mm)
-    run_lo = np.empty(nx_vox + 1)
-    run_hi = np.empty(nx_vox + 1)
-    # the samples of one depth that will be composited
-    hit_c = np.empty(width, dtype=np.int64)
-    hit_i = np.empty(width, dtype=np.int64)
-    hit_f = np.empty(width)
-    hit_a = np.empty(width)
+    runs = (np.empty(nx_vox + 1), np.empty(nx_vox + 1))
+    # the samples of one depth that will be composited: column, voxel column, f, α_s
+    hits = (np.empty(width, dtype=np.int64), np.empty(width, dtype=np.int64),
+            np.empty(width), np.empty(width))
     count = 0
     for item in range(b, n_items, n_blocks):
         r = item // n_groups
         va = (item % n_groups) * vchunk
         vb = min(n_views, va + vchunk)
-        y = (r0 + r) * sy
-        b_stamp[:, :] = -1
+        y = (slab.first_row + r) * slab.sy
+        t_stamp[:, :] = -1
         key0 = item * (nz + 1)  # colour keys are unique per item and plane
         ready = False  # nxt is built from coverage when the row first has work
         for k in range(k_first, k_last + 1):
             ka = k - k0
             single = k == nz - 1
-            kb = ka if single else ka + 1
-            lo_col, hi_col = occ[ka, r, 0], occ[ka, r, 1]
-            if not single and occ[kb, r, 0] >= 0:
-                if lo_col < 0:
-                    lo_col, hi_col = occ[kb, r, 0], occ[kb, r, 1]
-                else:
-                    lo_col = min(lo_col, occ[kb, r, 0])
-                    hi_col = max(hi_col, occ[kb, r, 1])
+            pair = _Pair(k, ka, ka if single else ka + 1, k if single else k + 1, k & 1,
+                         (k & 1) if single else (k + 1) & 1, single)
+            lo_col, hi_col = _occupied_columns(slab.occupancy, pair, r)
             if lo_col < 0:
                 continue  # both planes empty in this row
-            # runs of columns with opacity > 0 in either plane (gaps ≤ 2 merged); a sample
-            # sees a run only while its x lies within the run widened by one column
-            n_runs = 0
-            last_nz = -10
-            for ii in range(lo_col, hi_col + 1):
-                if opac[ka, r, ii] > 0 or (not single and opac[kb, r, ii] > 0):
-                    if n_runs > 0 and ii - last_nz <= 3:
-                        run_hi[n_runs - 1] = (ii + 1) * sx
-                    else:
-                        run_lo[n_runs] = (ii - 1) * sx
-                        run_hi[n_runs] = (ii + 1) * sx
-                        n_runs += 1
-                    last_nz = ii
-            j_start = max(js, k * s_per)
-            j_stop = min(je, (k + 1) * s_per)
-            slot_a = k & 1
-            slot_b = slot_a if single else (k + 1) & 1
-            kg_b = k if single else k + 1
+            n_runs = _nonempty_runs(slab.opacity, pair, r, lo_col, hi_col, slab.sx, runs)
+            j_start = max(march.j_start, k * s_per)
+            j_stop = min(march.j_stop, (k + 1) * s_per)
             if not ready:
                 ready = True
-                for v in range(va, vb):
-                    for c in range(width):
-                        nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
-                    nxt[v - va, width] = width
+                _init_live_rays(nxt, coverage, va, vb, r, march.a_max)
             for v in range(va, vb):
                 vl = v - va
-                c = 0  # the first live ray (union-find with path halving)
-                while nxt[vl, c] != c:
-                    nxt[vl, c] = nxt[vl, nxt[vl, c]]
-                    c = nxt[vl, c]
-                if c >= width:
+                if _next_live(nxt, vl, 0) >= width:
                     continue  # every ray of this view and row has terminated
-                vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
-                ep0, epx, epz = eplane[v, 0], eplane[v, 1], eplane[v, 2]
-                expo = path[v] / s_per
-                step = dxc[v]
-                inv_step = 1.0 / step
+                eye = (rays.to_eye[v, 0], rays.to_eye[v, 1], rays.to_eye[v, 2])
+                expo = rays.path[v] / s_per
+                step = rays.dx[v]
                 for j in range(j_start, j_stop):
                     w = (j - k * s_per) / s_per
                     one = single or w == 0.0  # on a plane: that plane alone
-                    z = (j / s_per) * sz
-                    base = x0[v] + (z - z_c) * dxdz[v]
-                    # 1. opacity of the live rays near the runs
-                    n_hit = 0
-                    c_done = 0
-                    for run in range(n_runs):
-                        c_a = max(c_done, math.floor((run_lo[run] - base) * inv_step) - 1)
-                        c_b = min(width - 1, math.ceil((run_hi[run] - base) * inv_step) + 1)
-                        if c_b < c_a:
-                            continue
-                        c_done = c_b + 1
-                        nc = c_a
-                        while nxt[vl, nc] != nc:
-                            nxt[vl, nc] = nxt[vl, nxt[vl, nc]]
-                            nc = nxt[vl, nc]
-                        while nc <= c_b:
-                            c = nc
-                            nc = c + 1
-                            while nxt[vl, nc] != nc:
-                                nxt[vl, nc] = nxt[vl, nxt[vl, nc]]
-                                nc = nxt[vl, nc]
-                            fx = (base + c * step) / sx
-                            i = math.floor(fx)
-                            f = fx - i
-                            in1 = 0 <= i < nx_vox
-                            in2 = 0 <= i + 1 < nx_vox
-                            a1 = np.float64(opac[ka, r, i]) if in1 else 0.0
-                            a2 = np.float64(opac[ka, r, i + 1]) if in2 else 0.0
-                            if one:
-                                if a1 == 0.0 and a2 == 0.0:
-                                    continue
-                                alpha = (1.0 - f) * a1 + f * a2
-                            else:
-                                b1 = np.float64(opac[kb, r, i]) if in1 else 0.0
-                                b2 = np.float64(opac[kb, r, i + 1]) if in2 else 0.0
-                                if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
-                                    continue
-                                alpha = ((1.0 - w) * ((1.0 - f) * a1 + f * a2)
-                                         + w * ((1.0 - f) * b1 + f * b2))
-                            if alpha <= 0.0:
-                                continue
-                            if not correct:
-                                alpha_s = alpha
-                            elif alpha >= 1.0:
-                                alpha_s = 1.0
-                            else:
-                                alpha_s = 1.0 - math.exp(expo * math.log(1.0 - alpha))
-                            hit_c[n_hit] = c
-                            hit_i[n_hit] = i
-                            hit_f[n_hit] = f
-                            hit_a[n_hit] = alpha_s
-                            n_hit += 1
-                    # 2. this view's colours of the hits' voxels, computed once per plane
-                    for h in range(n_hit):
-                        for q in range(2 if one else 4):
-                            col = hit_i[h] + (q & 1)
-                            sl = slot_a if q < 2 else slot_b
-                            kg = k if q < 2 else kg_b
-                            if col < 0 or col >= nx_vox or c_stamp[vl, sl, col] == key0 + kg:
-                                continue
-                            c_stamp[vl, sl, col] = key0 + kg
-                            kl = ka if q < 2 else kb
-                            if b_stamp[sl, col] != kg:
-                                # view-independent: normal, diffuse sums, reflections
-                                b_stamp[sl, col] = kg
-                                gx = np.float64(grad[kl, r, col, 0])
-                                gy = np.float64(grad[kl, r, col, 1])
-                                gz = np.float64(grad[kl, r, col, 2])
-                                mag = math.sqrt(gx * gx + gy * gy + gz * gz)
-                                b_flag[sl, col] = mag >= GRADIENT_EPSILON
-                                if mag >= GRADIENT_EPSILON:
-                                    nx, ny, nz_ = gx / mag, gy / mag, gz / mag
-                                    b_n[sl, col, 0] = nx
-                                    b_n[sl, col, 1] = ny
-                                    b_n[sl, col, 2] = nz_
-                                    for ch in range(3):
-                                        b_d[0, sl, col, ch] = 0.0
-                                        b_d[1, sl, col, ch] = 0.0
-                                    for li in range(n_lights):
-                                        lx, ly, lz = lvec[li, 0], lvec[li, 1], lvec[li, 2]
-                                        if lkind[li] != 0:  # a point light
-                                            lx -= col * sx
-                                            ly -= y
-                                            lz -= kg * sz
-                                            ll = math.sqrt(lx * lx + ly * ly + lz * lz)
-                                            if ll > 0.0:
-                                                lx, ly, lz = lx / ll, ly / ll, lz / ll
-                                        nl = nx * lx + ny * ly + nz_ * lz
-                                        b_r[sl, col, li, 0] = 2.0 * nl * nx - lx
-                                        b_r[sl, col, li, 1] = 2.0 * nl * ny - ly
-                                        b_r[sl, col, li, 2] = 2.0 * nl * nz_ - lz
-                                        for ch in range(3):
-                                            if nl > 0.0:
-                                                b_d[0, sl, col, ch] += lrgb[li, ch] * kd * nl
-                                            elif nl < 0.0:
-                                                b_d[1, sl, col, ch] -= lrgb[li, ch] * kd * nl
-                            c0, c1, c2 = amb[0], amb[1], amb[2]
-                            if b_flag[sl, col]:
-                                nv = (b_n[sl, col, 0] * vx + b_n[sl, col, 1] * vy
-                                      + b_n[sl, col, 2] * vz)
-                                side = 1 if nv < 0.0 else 0  # two-sided: N faces the eye
-                                d0 = b_d[side, sl, col, 0]
-                                d1 = b_d[side, sl, col, 1]
-                                d2 = b_d[side, sl, col, 2]
-                                for li in range(n_lights):
-                                    rv = (b_r[sl, col, li, 0] * vx + b_r[sl, col, li, 1] * vy
-                                          + b_r[sl, col, li, 2] * vz)
-                                    if rv > 0.0 or spec_at_zero:
-                                        sp = ks * _power(max(rv, 0.0), nspec, n_int)
-                                        d0 += lrgb[li, 0] * sp
-                                        d1 += lrgb[li, 1] * sp
-                                        d2 += lrgb[li, 2] * sp
-                                if has_head:  # L = V
-                                    rv = 2.0 * nv * nv - 1.0
-                                    sp = kd * abs(nv)
-                                    if rv > 0.0 or spec_at_zero:
-                                        sp += ks * _power(max(rv, 0.0), nspec, n_int)
-                                    d0 += head[0] * sp
-                                    d1 += head[1] * sp
-                                    d2 += head[2] * sp
-                                if dc_on:
-                                    d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
-                                    fdc = dc_scale / (d_eye + dc_k)
-                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
-                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
-                            if use_tissue:
-                                tt = t_idx[kl, r, col]
-                                c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
-                            cc[vl, sl, col, 0] = c0
-                            cc[vl, sl, col, 1] = c1
-                            cc[vl, sl, col, 2] = c2
-                    # 3. composite front to back
-                    for h in range(n_hit):
-                        c = hit_c[h]
-                        i = hit_i[h]
-                        f = hit_f[h]
-                        in1 = 0 <= i < nx_vox
-                        in2 = 0 <= i + 1 < nx_vox
-                        acc_a = np.float64(coverage[v, r, c])
-                        t = (1.0 - acc_a) * hit_a[h]
-                        for ch in range(3):
-                            ca1 = cc[vl, slot_a, i, ch] if in1 else 0.0
-                            ca2 = cc[vl, slot_a, i + 1, ch] if in2 else 0.0
-                            if one:
-                                cs = (1.0 - f) * ca1 + f * ca2
-                            else:
-                                cb1 = cc[vl, slot_b, i, ch] if in1 else 0.0
-                                cb2 = cc[vl, slot_b, i + 1, ch] if in2 else 0.0
-                                cs = ((1.0 - w) * ((1.0 - f) * ca1 + f * ca2)
-                                      + w * ((1.0 - f) * cb1 + f * cb2))
-                            color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
-                        new_a = np.float32(acc_a + t)
-                        coverage[v, r, c] = new_a
-                        if new_a >= a_max:
-                            nxt[vl, c] = c + 1  # the ray terminates
+                    z = (j / s_per) * slab.sz
+                    base = rays.x0[v] + (z - rays.z_c) * rays.dxdz[v]
+                    n_hit = _live_samples(nxt, vl, runs, n_runs, base, step, slab.opacity,
+                                          pair, r, w, one, slab.sx, expo, march.correct, hits)
+                    _shade_voxels(n_hit, hits, one, pair, slab, r, y, v, vl, key0, eye, rays,
+                                  sh, terms, colours)
+                    _composite(n_hit, hits, one, w, pair, cc, color, coverage, nxt, v, vl, r,
+                               march.a_max)
                     count += n_hit
     return count
 
 
 @njit(cache=True, parallel=True)
-def _sweep(
-    color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
-    k0, r0, nz, sz, sy, sx,
-    x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
-    amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale, dc_k,
-    s_per, correct, a_max, j_lo, j_hi, vchunk, n_blocks,
-):
+def _sweep(color, coverage, slab, rays, sh, march, vchunk, n_blocks):  # noqa: ANN001
     """Advance ``color``/``coverage`` through the slab; returns the samples composited."""
-    last_plane = k0 + opac.shape[0] - 1
-    js = max(j_lo, k0 * s_per)
-    je = min(j_hi, last_plane * s_per + (1 if last_plane == nz - 1 else 0))
     counts = np.zeros(n_blocks, dtype=np.int64)
-    if je <= js:
-        return 0
     for b in prange(n_blocks):
-        counts[b] = _block(
-            b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
-            k0, r0, nz, sz, sy, sx, x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
-            amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale,
-            dc_k, s_per, correct, a_max, js, je, vchunk,
-        )
+        counts[b] = _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk)
     return counts.sum()
 
 
@@ -390,8 +445,9 @@ def _state(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return array
 
 
-def _shading_arrays(shading: Shading, centre: np.ndarray) -> dict[str, object]:
-    """Pack a :class:`Shading` into the kernel's flat parameters."""
+def _packed_shading(shading: Shading, centre: np.ndarray, viewing_distance: float,
+                    depth_cue_k: float | None) -> PackedShading:
+    """Flatten a :class:`Shading` for the kernel (point lights move to volume mm)."""
     mat = shading.material
     head = np.zeros(3)
     kinds, rgbs, vecs = [], [], []
@@ -408,18 +464,22 @@ def _shading_arrays(shading: Shading, centre: np.ndarray) -> dict[str, object]:
             vecs.append(centre + vec)
         rgbs.append(light.colour)
     n = float(mat.n)
-    return {
-        "amb": np.asarray(shading.ambient, dtype=np.float64) * mat.k_a,
-        "kd": float(mat.k_d),
-        "ks": float(mat.k_s),
-        "nspec": n,
-        "n_int": int(n) if n.is_integer() and n <= 1024 else -1,
-        "head": head,
-        "has_head": any(light.kind == "headlight" for light in shading.lights),
-        "lkind": np.asarray(kinds, dtype=np.int64),
-        "lrgb": np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
-        "lvec": np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
-    }
+    k = 0.0 if depth_cue_k is None else float(depth_cue_k)
+    return PackedShading(
+        ambient=np.asarray(shading.ambient, dtype=np.float64) * mat.k_a,
+        k_d=float(mat.k_d),
+        k_s=float(mat.k_s),
+        n=n,
+        n_int=int(n) if n.is_integer() and n <= 1024 else -1,
+        head=head,
+        has_head=any(light.kind == "headlight" for light in shading.lights),
+        kind=np.asarray(kinds, dtype=np.int64),
+        rgb=np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
+        vector=np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
+        depth_cue=depth_cue_k is not None,
+        cue_scale=float(viewing_distance) + k,
+        cue_k=k,
+    )
 
 
 def sweep_slab(
@@ -477,7 +537,6 @@ def sweep_slab(
         raise ParameterError(f"a_max must lie in (0, 1], not {a_max!r}")
     j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
     centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
-    packed = _shading_arrays(shading, centre)
     if shading.tissue_colours:
         if data is None:
             raise ParameterError("tissue colours need the data values of the slab")
@@ -498,16 +557,19 @@ def sweep_slab(
     vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (64 * nx)))
     n_items = n_rows * -(-n_views // vchunk)
     n_blocks = max(1, min(n_items, 8 * threads))
-    count = _sweep(
-        color, coverage, opacity, gradient, occupancy, t_idx, t_rgb, bool(shading.tissue_colours),
-        int(first_plane), int(first_row), nz, sz, sy, sx,
-        camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane, camera.path,
-        float(camera.z_c), float(camera.x_c),
-        packed["amb"], packed["kd"], packed["ks"], packed["nspec"], packed["n_int"],
-        packed["head"], packed["has_head"], packed["lkind"], packed["lrgb"], packed["lvec"],
-        dc_k >= 0.0, camera.viewing_distance + max(dc_k, 0.0), max(dc_k, 0.0),
-        s_per, bool(opacity_correction), float(a_max), int(j_lo), int(j_hi), vchunk, n_blocks,
-    )
+    # the global samples of this call: those of the slab's plane pairs within j_lo … j_hi
+    last_plane = first_plane + n_planes - 1
+    j_start = max(int(j_lo), int(first_plane) * s_per)
+    j_stop = min(int(j_hi), last_plane * s_per + (1 if last_plane == nz - 1 else 0))
+    if j_stop <= j_start:
+        return 0
+    slab = _Slab(opacity, gradient, occupancy, t_idx, t_rgb, bool(shading.tissue_colours),
+                 int(first_plane), int(first_row), nz, sz, sy, sx)
+    rays = _Rays(camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane,
+                 camera.path, float(camera.z_c), float(camera.x_c))
+    packed = _packed_shading(shading, centre, camera.viewing_distance, shading.depth_cue_k)
+    march = _March(s_per, bool(opacity_correction), float(a_max), j_start, j_stop)
+    count = _sweep(color, coverage, slab, rays, packed, march, vchunk, n_blocks)
     return int(count)
 
 

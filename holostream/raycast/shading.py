@@ -32,9 +32,10 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from holostream.errors import ParameterError
 
@@ -44,6 +45,228 @@ GRADIENT_EPSILON = 1e-6
 LIGHT_KINDS = ("directional", "point", "headlight")
 
 RGB = tuple[float, float, float]
+
+
+# --------------------------------------------------------------------------- voxel shading
+# Plain numba functions, inlined into the sweep kernel (holostream.raycast.kernel), which
+# keeps, per voxel, the view-independent terms in three arrays indexed ``[..., s, col]``
+# (``s`` a plane slot, ``col`` a column) and evaluates the view-dependent rest per view.
+# numba's cache does not notice edits here: after changing these functions, clear the
+# ``__pycache__`` of holostream/raycast (or touch kernel.py) before trusting a render.
+
+
+class PackedShading(NamedTuple):
+    """A :class:`Shading` flattened for the sweep kernel (built by the kernel's wrapper).
+
+    Lights other than headlights are listed in ``kind``, ``rgb``, ``vector``: kind 0 is a
+    directional light whose ``vector`` is the unit vector toward it; kind 1 a point light
+    whose ``vector`` is its position in volume millimetres (origin at voxel (0, 0, 0)).
+    Headlights (``L = V``) are summed into ``head``.
+    """
+
+    ambient: np.ndarray
+    """``I_A·K_A`` per channel, (3,) float64."""
+    k_d: float
+    """Diffuse coefficient ``K_D``."""
+    k_s: float
+    """Specular coefficient ``K_S``."""
+    n: float
+    """Specular exponent ``n``."""
+    n_int: int
+    """``n`` when it is a whole number ≤ 1024 (power by squaring), else −1."""
+    head: np.ndarray
+    """Summed RGB colour of the headlights, (3,) float64."""
+    has_head: bool
+    """Whether there is a headlight at all."""
+    kind: np.ndarray
+    """(L,) int64: 0 directional, 1 point."""
+    rgb: np.ndarray
+    """(L, 3) float64 light colours ``c_l``."""
+    vector: np.ndarray
+    """(L, 3) float64: unit direction toward the light, or the light's position in mm."""
+    depth_cue: bool
+    """Whether depth cueing is on."""
+    cue_scale: float
+    """``D + K`` (viewing distance plus the depth-cue constant), mm."""
+    cue_k: float
+    """The depth-cue constant ``K``, mm (0 when depth cueing is off)."""
+
+
+@njit(cache=True, inline="always")
+def specular_power(x: float, n: float, n_int: int) -> float:
+    """``x**n`` for ``x ≥ 0``, by repeated squaring when ``n`` is a whole number.
+
+    Parameters
+    ----------
+    x : float
+        The base, ``max(0, R·V)`` (dimensionless, in [0, 1]).
+    n : float
+        The specular exponent (Phong 1975's shininess).
+    n_int : int
+        ``n`` as an integer when it is a whole number, else −1 (then ``x**n``).
+
+    Returns
+    -------
+    float
+        ``x**n``; ``0**0`` is 1. For whole ``n`` the product of squarings can differ from
+        ``pow`` in the last bit, so the kernel and its tests use this one function.
+
+    Examples
+    --------
+    >>> specular_power(0.5, 3.0, 3)
+    0.125
+    """
+    if n_int < 0:
+        return x**n
+    result = 1.0
+    base = x
+    e = n_int
+    while e > 0:
+        if e & 1:
+            result *= base
+        base *= base
+        e >>= 1
+    return result
+
+
+@njit(cache=True, inline="always")
+def light_direction(sh: PackedShading, li: int, px: float, py: float,
+                    pz: float) -> tuple[float, float, float]:
+    """The unit vector ``L_l`` from the voxel at ``(px, py, pz)`` mm toward light ``li``.
+
+    A directional light's vector is returned as packed (already unit length); for a point
+    light at ``p_l``, ``L = (p_l − p) / |p_l − p|`` (left as ``p_l − p`` where that is 0).
+    """
+    lx, ly, lz = sh.vector[li, 0], sh.vector[li, 1], sh.vector[li, 2]
+    if sh.kind[li] != 0:  # a point light
+        lx -= px
+        ly -= py
+        lz -= pz
+        ll = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if ll > 0.0:
+            lx, ly, lz = lx / ll, ly / ll, lz / ll
+    return lx, ly, lz
+
+
+@njit(cache=True, inline="always")
+def phong_terms(gx: float, gy: float, gz: float, px: float, py: float, pz: float,
+                sh: PackedShading, normal: np.ndarray, diffuse: np.ndarray,
+                reflect: np.ndarray, s: int, col: int) -> bool:
+    """The view-independent Phong terms of one voxel, shared by every view.
+
+    With the unit normal ``N = ∇d / |∇d|`` (thesis §3.2: the grey-level gradient as the
+    surface normal, after Levoy 1988) and, per light ``l``, ``L_l`` from
+    :func:`light_direction`, this stores
+
+    - ``normal[s, col] = N``;
+    - ``diffuse[0, s, col] = Σ_l c_l·K_D·max(0, N·L_l)`` (the normal as is) and
+      ``diffuse[1, s, col] = Σ_l c_l·K_D·max(0, −N·L_l)`` (the normal flipped, for the
+      two-sided lighting of :func:`phong_colour`);
+    - ``reflect[s, col, l] = R_l = 2(N·L_l)N − L_l``, the mirror direction of ``L_l``.
+
+    Parameters
+    ----------
+    gx, gy, gz : float
+        The voxel's gradient ``(∂d/∂x, ∂d/∂y, ∂d/∂z)``, value per mm.
+    px, py, pz : float
+        The voxel's position in mm (``(col·sx, row·sy, plane·sz)``), for point lights.
+    sh : PackedShading
+        The lights and material.
+    normal, diffuse, reflect : ndarray
+        float64 outputs, shapes ``(S, X, 3)``, ``(2, S, X, 3)``, ``(S, X, L, 3)``.
+    s, col : int
+        The slot and column written.
+
+    Returns
+    -------
+    bool
+        False (nothing written) where ``|∇d| < GRADIENT_EPSILON`` (or is NaN): such a
+        voxel is lit by the ambient term alone.
+    """
+    mag = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if not mag >= GRADIENT_EPSILON:
+        return False
+    nx, ny, nz = gx / mag, gy / mag, gz / mag
+    normal[s, col, 0] = nx
+    normal[s, col, 1] = ny
+    normal[s, col, 2] = nz
+    for ch in range(3):
+        diffuse[0, s, col, ch] = 0.0
+        diffuse[1, s, col, ch] = 0.0
+    for li in range(sh.kind.shape[0]):
+        lx, ly, lz = light_direction(sh, li, px, py, pz)
+        nl = nx * lx + ny * ly + nz * lz
+        reflect[s, col, li, 0] = 2.0 * nl * nx - lx
+        reflect[s, col, li, 1] = 2.0 * nl * ny - ly
+        reflect[s, col, li, 2] = 2.0 * nl * nz - lz
+        for ch in range(3):
+            if nl > 0.0:
+                diffuse[0, s, col, ch] += sh.rgb[li, ch] * sh.k_d * nl
+            elif nl < 0.0:
+                diffuse[1, s, col, ch] -= sh.rgb[li, ch] * sh.k_d * nl
+    return True
+
+
+@njit(cache=True, inline="always")
+def phong_colour(normal: np.ndarray, diffuse: np.ndarray, reflect: np.ndarray, s: int,
+                 col: int, vx: float, vy: float, vz: float,
+                 sh: PackedShading) -> tuple[float, float, float]:
+    """The lit part of a voxel's Phong colour for one view, before depth cueing.
+
+    From the terms of :func:`phong_terms` and the unit vector ``V`` toward the eye,
+
+    ``I_lit = Σ_l c_l·(K_D·max(0, N'·L_l) + K_S·max(0, R_l·V)^n)``
+    ``      + c_head·(K_D·|N·V| + K_S·max(0, 2(N·V)² − 1)^n)``
+
+    with ``N' = N`` where ``N·V ≥ 0`` and ``−N`` otherwise (two-sided lighting, SPEC §4),
+    and a headlight's ``L = V``, whose reflection gives ``R·V = 2(N·V)² − 1``. Phong's
+    model (B. T. Phong, "Illumination for computer generated pictures", CACM 18(6),
+    1975) as the thesis applies it per voxel (§3.5), after Levoy 1988 (who
+    uses Blinn's half-way vector where the thesis uses ``R·V``).
+
+    ``R_l·V`` does not change with the flip, so the specular term is the same on both
+    sides. Returns the RGB triple (float64, light-colour units); the caller adds the
+    ambient term ``I_A·K_A`` after the depth cue (:func:`depth_cue`).
+    """
+    nv = normal[s, col, 0] * vx + normal[s, col, 1] * vy + normal[s, col, 2] * vz
+    side = 1 if nv < 0.0 else 0  # two-sided: N faces the eye
+    d0 = diffuse[side, s, col, 0]
+    d1 = diffuse[side, s, col, 1]
+    d2 = diffuse[side, s, col, 2]
+    spec_at_zero = sh.n == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
+    for li in range(sh.kind.shape[0]):
+        rv = (reflect[s, col, li, 0] * vx + reflect[s, col, li, 1] * vy
+              + reflect[s, col, li, 2] * vz)
+        if rv > 0.0 or spec_at_zero:
+            sp = sh.k_s * specular_power(max(rv, 0.0), sh.n, sh.n_int)
+            d0 += sh.rgb[li, 0] * sp
+            d1 += sh.rgb[li, 1] * sp
+            d2 += sh.rgb[li, 2] * sp
+    if sh.has_head:  # L = V
+        rv = 2.0 * nv * nv - 1.0
+        sp = sh.k_d * abs(nv)
+        if rv > 0.0 or spec_at_zero:
+            sp += sh.k_s * specular_power(max(rv, 0.0), sh.n, sh.n_int)
+        d0 += sh.head[0] * sp
+        d1 += sh.head[1] * sp
+        d2 += sh.head[2] * sp
+    return d0, d1, d2
+
+
+@njit(cache=True, inline="always")
+def depth_cue(d_eye: float, sh: PackedShading) -> float:
+    """The depth-cue factor ``f_dc = (D + K) / (d_eye + K)`` (see the module docstring).
+
+    ``d_eye`` is the voxel's distance from the eye along the view's rays, mm; ``D`` the
+    viewing distance and ``K`` the depth-cue constant (SPEC §4's ``1/(d_eye + K)``,
+    normalised to 1 at ``d_eye = D``). The kernel checks beforehand that
+    ``d_eye + K > 0`` over the whole volume.
+
+    Examples
+    --------
+    With ``D = 500`` and ``K = 0``, a voxel 550 mm from the eye gets 500/550 ≈ 0.909.
+    """
+    return sh.cue_scale / (d_eye + sh.cue_k)
 
 
 def _number(name: str, value: Any, minimum: float | None = 0.0) -> float:
