@@ -21,12 +21,19 @@ time ratio holostream / VTK is printed (goal ≤ 1). VTK's first render, which c
 its gradients, is timed separately and left out, as our gradients are precomputed too.
 ``vtk`` is not a project dependency: ``pip install vtk`` to compare.
 
-    python scripts/bench_kernel.py [--views N] [--slab P] [--png DIR]
+``--against FILE`` compares with another revision of ``kernel.py`` (e.g.
+``git show HEAD~1:holostream/raycast/kernel.py > /tmp/kernel_old.py``), loaded into the
+same process: the two render the same job in alternation, ``--repeat`` times each, and
+the ratio of their best times (wall and CPU) is printed, with whether the frames are
+bit-identical. ``--threads 1`` gives the steadiest CPU figures on a shared machine.
+
+    python scripts/bench_kernel.py [--views N] [--slab P] [--png DIR] [--against FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import os
 import sys
@@ -72,19 +79,50 @@ def classify(vol: np.ndarray, spacing) -> tuple[np.ndarray, np.ndarray, float]:
     return opacity, grad, g_ref
 
 
-def bench_holostream(opacity, grad, spacing, cam, shading, slab, repeat):
+def bench_holostream(opacity, grad, spacing, cam, shading, slab, repeat, render=None):
+    render = render_in_memory if render is None else render
     occ = occupancy_of(opacity)
     tiny = (slice(0, 3), slice(0, 2))
-    render_in_memory(opacity[tiny], grad[tiny], None, spacing,
-                     Camera.turntable(0.0, opacity[tiny].shape, spacing), shading)  # compile
+    render(opacity[tiny], grad[tiny], None, spacing,
+           Camera.turntable(0.0, opacity[tiny].shape, spacing), shading)  # compile
     best, cpu, result, stats = math.inf, math.inf, None, {}
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
-        result = render_in_memory(opacity, grad, occ, spacing, cam, shading,
-                                  samples_per_voxel=2, slab=slab, stats=stats)
+        result = render(opacity, grad, occ, spacing, cam, shading,
+                        samples_per_voxel=2, slab=slab, stats=stats)
         best = min(best, time.perf_counter() - t0)
         cpu = min(cpu, time.process_time() - c0)
     return best, cpu, result, stats["samples"]
+
+
+def load_kernel(path: Path):
+    """Another revision of ``kernel.py``, imported from ``path`` as its own module."""
+    spec = importlib.util.spec_from_file_location("kernel_against", path)
+    if spec is None or spec.loader is None:
+        sys.exit(f"bench_kernel: cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # numba's cache finds the module's globals by name
+    spec.loader.exec_module(module)
+    return module
+
+
+def bench_against(path, opacity, grad, spacing, cam, shading, slab, repeat) -> None:
+    """This kernel and the one in ``path``, alternately, ``repeat`` rounds; best times."""
+    other = load_kernel(path)
+    runs = {"this": [math.inf, math.inf], "against": [math.inf, math.inf]}
+    frames = {}
+    for _ in range(repeat):
+        for name, render in (("this", render_in_memory), ("against", other.render_in_memory)):
+            wall, cpu, frames[name], _ = bench_holostream(opacity, grad, spacing, cam,
+                                                          shading, slab, 1, render)
+            runs[name] = [min(runs[name][0], wall), min(runs[name][1], cpu)]
+    same = all(np.array_equal(a, b) for a, b in zip(frames["this"], frames["against"],
+                                                      strict=True))
+    for name, (wall, cpu) in runs.items():
+        print(f"  {name:8s} best of {repeat}: {wall:.3f} s wall, {cpu:.3f} s CPU")
+    print(f"ratio this/against = {runs['this'][0] / runs['against'][0]:.3f} (wall), "
+          f"{runs['this'][1] / runs['against'][1]:.3f} (CPU); frames "
+          f"{'bit-identical' if same else 'DIFFER'} ({path})")
 
 
 def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
@@ -188,6 +226,9 @@ def main() -> None:
     ap.add_argument("--slab", type=int, default=16)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-vtk", action="store_true")
+    ap.add_argument("--threads", type=int, help="numba threads (default: all)")
+    ap.add_argument("--against", type=Path,
+                    help="another kernel.py to time against this one (skips VTK)")
     ap.add_argument("--png", type=Path, help="write the last view of each renderer here")
     args = ap.parse_args()
 
@@ -202,9 +243,17 @@ def main() -> None:
 
     import numba
 
+    if args.threads:
+        numba.set_num_threads(args.threads)
     shading = Shading.preset("ct-bone")
     cam = Camera.stereogram(PrinterGeometry(views=args.views), vol.shape, spacing,
                             width=args.width)
+    if args.against:
+        print(f"{cam.views} views of {cam.width}×{ny}, S=2, slab {args.slab}, "
+              f"{numba.get_num_threads()} threads, alternating:")
+        bench_against(args.against, opacity, grad, spacing, cam, shading, args.slab,
+                      args.repeat)
+        return
     elapsed, cpu, (color, coverage), composited = bench_holostream(
         opacity, grad, spacing, cam, shading, args.slab, args.repeat)
     positions = cam.views * ny * cam.width * sample_count(nz, 2)

@@ -439,3 +439,77 @@ def test_shading_parameters() -> None:
         with pytest.raises(ParameterError):
             make()
     assert math.isclose(Shading().material.n, 20.0)
+
+
+# --------------------------------------------------------------------------- shading math
+
+
+def _phong_reference(n_vec, p, v_vec, lights, head, k_d, k_s, n):
+    """SPEC §4's lit term in plain numpy (two-sided; a headlight has L = V)."""
+    nv = float(n_vec @ v_vec)
+    nn = n_vec if nv >= 0 else -n_vec  # N faces the eye
+    out = np.zeros(3)
+    for kind, rgb, vec in lights:
+        lv = np.asarray(vec, float) - (p if kind == 1 else 0.0)
+        lv = lv / np.linalg.norm(lv)
+        rl = 2 * (nn @ lv) * nn - lv
+        out += np.asarray(rgb) * (k_d * max(0.0, nn @ lv) + k_s * max(0.0, rl @ v_vec) ** n)
+    rh = 2 * nv * nv - 1
+    out += np.asarray(head) * (k_d * abs(nv) + k_s * max(0.0, rh) ** n)
+    return out
+
+
+@pytest.mark.parametrize("n", [7.0, 2.5, 0.0])
+def test_shading_functions_follow_the_phong_formula(n: float) -> None:
+    from holostream.raycast.shading import (
+        PhongCoefficients,
+        depth_cue,
+        phong_colour,
+        phong_terms,
+        unit_normal,
+    )
+
+    rng = np.random.default_rng(3)
+    dirs = rng.normal(size=(2, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    lights = [(0, (0.9, 0.5, 0.2), dirs[0]), (1, (0.3, 0.8, 0.6), (40.0, -25.0, -60.0)),
+              (0, (0.2, 0.2, 0.9), dirs[1])]
+    kind = np.array([k for k, _, _ in lights], np.int64)
+    rgb = np.array([c for _, c, _ in lights], np.float64)
+    vec = np.array([v for _, _, v in lights], np.float64)
+    head = (1.0, 0.95, 0.7)
+    k_d, k_s = 0.4, 0.7
+    coef = PhongCoefficients(k_d, k_s, n, int(n) if n.is_integer() else -1, True, head)
+    normal = np.zeros((2, 4, 3))
+    diffuse = np.zeros((2, 2, 4, 3))
+    reflect = np.zeros((2, 4, 3, 3))
+    checked_sides = set()
+    for _ in range(40):
+        g = rng.normal(0, 50, 3)
+        p = rng.uniform(0, 30, 3)
+        view = rng.normal(size=3)
+        view /= np.linalg.norm(view)
+        has, nx, ny, nz = unit_normal(*g)
+        assert has
+        np.testing.assert_allclose([nx, ny, nz], g / np.linalg.norm(g), rtol=1e-15)
+        phong_terms(nx, ny, nz, *p, kind, rgb, vec, k_d, normal, diffuse, reflect, 1, 2)
+        got = phong_colour(normal, diffuse, reflect, 1, 2, *view, rgb, coef)
+        want = _phong_reference(np.array([nx, ny, nz]), p, view, lights, head, k_d, k_s, n)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+        checked_sides.add(bool(np.dot([nx, ny, nz], view) < 0))
+    assert checked_sides == {True, False}  # both sides of two-sided lighting were seen
+    assert unit_normal(1e-7, 0.0, 0.0)[0] is False
+    assert unit_normal(np.nan, 0.0, 0.0)[0] is False
+    assert depth_cue(550.0, 500.0, 0.0) == pytest.approx(500.0 / 550.0, rel=1e-15)
+    assert depth_cue(520.0, 530.0, 30.0) == pytest.approx(530.0 / 550.0, rel=1e-15)
+
+
+def test_specular_power() -> None:
+    from holostream.raycast.shading import specular_power
+
+    xs = np.linspace(0.0, 1.0, 101)
+    for n in (1, 2, 7, 20, 64):
+        got = np.array([specular_power(x, float(n), n) for x in xs])
+        np.testing.assert_allclose(got, xs**n, rtol=1e-13, atol=1e-300)
+    assert specular_power(0.0, 0.0, 0) == 1.0  # max(0, R·V)^0 = 1
+    assert specular_power(0.3, 2.5, -1) == 0.3**2.5

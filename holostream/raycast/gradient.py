@@ -1,8 +1,18 @@
-"""Grey-level gradients (SPEC §2): plain kernels over a window of planes.
+"""Grey-level gradients (SPEC §2; thesis §3.2, Figure 4.3): plain kernels over planes.
 
-Gradients are in value per millimetre with components ordered ``(gx, gy, gz)``
-(∂d/∂x, ∂d/∂y, ∂d/∂z). Borders use one-sided differences. Every kernel sees whole
-planes and a fixed window, so results do not depend on how a volume is chunked.
+The gradient ``∇d`` of the data serves as the surface normal for shading and its
+magnitude as the measure of "surfaceness" that scales opacity (Levoy 1988). Gradients
+are in value per millimetre with components ordered ``(gx, gy, gz)`` = (∂d/∂x, ∂d/∂y,
+∂d/∂z), for a volume indexed ``d[k, j, i]`` (plane, row, column) with spacing
+``(sz, sy, sx)`` mm. Borders use one-sided differences. Every kernel sees whole planes and
+a fixed window, so results do not depend on how a volume is chunked.
+
+References
+----------
+W. J. Plesniak, *Volumetric Rendering for Holographic Display of Medical Data*, MIT,
+1988: §3.2 (gradients as surface normals), §6.3 and Figure 6.10 (3-D averaging filter).
+M. Levoy, "Display of Surfaces from Volume Data", IEEE CG&A 8(3), 1988.
+Trousset and Schmitt, 1987, as the thesis cites it in §6.3 for averaging gradients.
 """
 
 from __future__ import annotations
@@ -17,6 +27,8 @@ METHODS = ("central", "forward")
 
 @numba.njit(cache=True, inline="always")
 def _diff(a: float, b: float, steps: int, h: float) -> float:
+    """``(a − b) / (steps·h)``: a difference over ``steps`` samples of spacing ``h`` mm
+    (0 where ``steps`` is 0: an axis of one sample has no gradient)."""
     return (a - b) / (steps * h) if steps > 0 else 0.0
 
 
@@ -56,6 +68,7 @@ def _gradient_kernel(prev, cur, nxt, k, nz, sz, sy, sx, forward, out):  # noqa: 
 
 @numba.njit(cache=True)
 def _magnitude_kernel(grad, out):  # noqa: ANN001
+    """``out[j, i] = sqrt(gx² + gy² + gz²)`` of ``grad`` (P, X, 3), in its dtype."""
     ny, nx = out.shape
     for j in range(ny):
         for i in range(nx):
@@ -65,11 +78,41 @@ def _magnitude_kernel(grad, out):  # noqa: ANN001
 
 def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, nz: int,
                    spacing: Sequence[float], method: str = "central") -> np.ndarray:
-    """The gradient of plane ``k`` of ``nz`` from planes ``k-1, k, k+1`` (pass ``cur``
-    again where a neighbour does not exist): central differences ½(d[i+1] − d[i−1]) (or
-    forward d[i+1] − d[i]), one-sided at the borders, divided by the spacing. Returns
-    ``(Y, X, 3)`` float32 ordered (gx, gy, gz); float32 arithmetic, exact differences for
-    data of up to 24 bits."""
+    """The gradient of one plane by central (or forward) differences.
+
+    Central differences (SPEC §2, thesis §3.2), for the voxel ``(k, j, i)``::
+
+        gx = (d[k, j, i+1] − d[k, j, i−1]) / (2·sx)
+        gy = (d[k, j+1, i] − d[k, j−1, i]) / (2·sy)
+        gz = (d[k+1, j, i] − d[k−1, j, i]) / (2·sz)
+
+    and at a border the one-sided difference over one spacing (``(d[i+1] − d[i]) / sx``
+    at ``i = 0``). Forward differences use ``(d[i+1] − d[i]) / sx`` (backward at the last
+    sample), the thesis's option for data that are already smooth.
+
+    Parameters
+    ----------
+    prev, cur, nxt : ndarray
+        Planes ``k − 1``, ``k``, ``k + 1`` (Y, X); pass ``cur`` again where a neighbour
+        does not exist.
+    k, nz : int
+        The plane's index and the volume's number of planes (for the borders).
+    spacing : (sz, sy, sx)
+        Voxel spacing in mm.
+    method : {"central", "forward"}
+
+    Returns
+    -------
+    ndarray
+        ``(Y, X, 3)`` float32 ``(gx, gy, gz)`` in data value per mm. The arithmetic is
+        float32: differences are exact for data of up to 24 bits.
+
+    Examples
+    --------
+    >>> ramp = np.arange(4, dtype=np.float32).reshape(1, 4) * 10  # 10 per column
+    >>> gradient_plane(ramp, ramp, ramp, 0, 1, (1.0, 1.0, 2.0))[0, :, 0]
+    array([5., 5., 5., 5.], dtype=float32)
+    """
     if method not in METHODS:
         raise ValueError(f"unknown gradient method {method!r}")
     sz, sy, sx = (np.float32(s) for s in spacing)
@@ -79,9 +122,26 @@ def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, n
 
 
 def box_plane(window: Sequence[np.ndarray], size: int) -> np.ndarray:
-    """The 3-D box average (``size`` 3 or 5, border mode 'nearest') of the centre plane of
-    ``window``: ``size`` planes already clamped at the volume's borders. Works on
-    ``(Y, X)`` planes and on ``(Y, X, C)`` planes (each component separately)."""
+    """The 3-D box average of the centre plane of a window (thesis §6.3, Figure 6.10).
+
+    ``out[j, i] = (1/n³)·Σ_{|dk|,|dj|,|di| ≤ n//2} p[k+dk, j+dj, i+di]`` for ``n = size``,
+    the averaging filter the thesis applies to gradients (after Trousset and Schmitt
+    1987) or, better for surface detail, to opacities. Borders repeat the edge sample
+    (scipy.ndimage's mode ``"nearest"``).
+
+    Parameters
+    ----------
+    window : sequence of ndarray
+        ``size`` planes ``k − n//2 … k + n//2``, already clamped at the volume's borders;
+        ``(Y, X)`` planes or ``(Y, X, C)`` (each component averaged separately).
+    size : {3, 5}
+
+    Returns
+    -------
+    ndarray
+        The averaged centre plane, float32 (summed in float64, planes in a fixed order, so
+        the result does not depend on chunking).
+    """
     if len(window) != size:
         raise ValueError("box window must hold `size` planes")
     acc = np.zeros(window[0].shape, np.float64)
@@ -95,7 +155,16 @@ def box_plane(window: Sequence[np.ndarray], size: int) -> np.ndarray:
 
 
 def magnitude(grad: np.ndarray) -> np.ndarray:
-    """``|∇d|`` of ``(..., Y, X, 3)`` gradients, float32."""
+    """The gradient magnitude ``|∇d| = sqrt(gx² + gy² + gz²)``, value per mm.
+
+    ``grad`` is ``(..., 3)`` (any leading shape, e.g. ``(Y, X, 3)``); returns float32 of
+    ``grad.shape[:-1]``, computed in float32.
+
+    Examples
+    --------
+    >>> magnitude(np.array([[3.0, 4.0, 0.0]], np.float32))
+    array([5.], dtype=float32)
+    """
     g = np.ascontiguousarray(grad, dtype=np.float32)
     flat = g.reshape(-1, g.shape[-2], 3) if g.ndim >= 3 else g.reshape(1, -1, 3)
     out = np.empty(flat.shape[:2], np.float32)
@@ -105,8 +174,10 @@ def magnitude(grad: np.ndarray) -> np.ndarray:
 
 def gradient_volume(volume: np.ndarray, spacing: Sequence[float], method: str = "central",
                     smooth: int | None = None) -> np.ndarray:
-    """The whole gradient volume in memory, plane by plane with the same kernels (small
-    volumes and tests)."""
+    """The gradient of a whole volume held in memory: :func:`gradient_plane` for every
+    plane, then, if ``smooth`` (3 or 5) is given, :func:`box_plane` over the gradient
+    planes (clamped at the borders). Returns ``(Z, Y, X, 3)`` float32, value per mm; the
+    same kernels as the out-of-core pass, for small volumes and tests."""
     nz = volume.shape[0]
     grads = [gradient_plane(volume[max(k - 1, 0)], volume[k], volume[min(k + 1, nz - 1)], k,
                             nz, spacing, method) for k in range(nz)]

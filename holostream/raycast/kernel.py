@@ -51,10 +51,12 @@ from holostream.errors import ParameterError
 from holostream.raycast.camera import Camera
 from holostream.raycast.shading import (
     PackedShading,
+    PhongCoefficients,
     Shading,
     depth_cue,
     phong_colour,
     phong_terms,
+    unit_normal,
 )
 
 DEFAULT_SLAB = 16
@@ -154,11 +156,10 @@ def _occupied_columns(occ: np.ndarray, pair: _Pair, r: int) -> tuple[int, int]:
 
 @njit(cache=True, inline="always")
 def _nonempty_runs(opac: np.ndarray, pair: _Pair, r: int, lo_col: int, hi_col: int,
-                   sx: float, runs: tuple[np.ndarray, np.ndarray]) -> int:
+                   sx: float, run_lo: np.ndarray, run_hi: np.ndarray) -> int:
     """The runs of columns with opacity > 0 in either plane of the pair (gaps ≤ 2 columns
     merged), as x ranges in mm widened by one column each side: a sample sees a run only
     while its x lies inside ``[run_lo, run_hi]``. Returns the number of runs."""
-    run_lo, run_hi = runs
     n_runs = 0
     last_nz = -10
     for ii in range(lo_col, hi_col + 1):
@@ -196,21 +197,16 @@ def _next_live(nxt: np.ndarray, vl: int, c: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def _interpolated_opacity(opac: np.ndarray, pair: _Pair, r: int, i: int, f: float,
-                          w: float, one: bool) -> float:
-    """Opacity at fraction ``f`` between columns ``i, i + 1`` and ``w`` between the pair's
-    planes (bilinear, SPEC §5); 0 outside the volume and where all four voxels are 0."""
-    nx_vox = opac.shape[2]
-    in1 = 0 <= i < nx_vox
-    in2 = 0 <= i + 1 < nx_vox
-    a1 = np.float64(opac[pair.ka, r, i]) if in1 else 0.0
-    a2 = np.float64(opac[pair.ka, r, i + 1]) if in2 else 0.0
+def _interpolated_opacity(a1: float, a2: float, b1: float, b2: float, f: float, w: float,
+                          one: bool) -> float:
+    """Opacity bilinear in ``(x, z)`` (SPEC §5; thesis Figure 4.7): ``f`` between the
+    columns ``i, i + 1`` (voxels ``a1, a2`` of the front plane, ``b1, b2`` of the back),
+    ``w`` between the planes; ``one``: on a plane, ``b1, b2`` unused. 0 where all the
+    voxels used are 0, which lets the caller skip the sample."""
     if one:
         if a1 == 0.0 and a2 == 0.0:
             return 0.0
         return (1.0 - f) * a1 + f * a2
-    b1 = np.float64(opac[pair.kb, r, i]) if in1 else 0.0
-    b2 = np.float64(opac[pair.kb, r, i + 1]) if in2 else 0.0
     if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
         return 0.0
     return (1.0 - w) * ((1.0 - f) * a1 + f * a2) + w * ((1.0 - f) * b1 + f * b2)
@@ -227,95 +223,54 @@ def _corrected_opacity(alpha: float, expo: float, correct: bool) -> float:
 
 
 @njit(cache=True, inline="always")
-def _live_samples(nxt, vl, runs, n_runs, base, step, opac, pair, r, w, one, sx, expo,
-                  correct, hits) -> int:  # noqa: ANN001
+def _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac, pair, r, w, one, sx,
+                  expo, correct, hit_c, hit_i, hit_f, hit_a) -> int:  # noqa: ANN001
     """Pass 1 of a sample depth: the live rays of view ``vl`` near a non-empty run whose
-    sample has opacity > 0. Column ``c``'s ray is at ``x = base + c·step``. Writes each
+    sample has opacity > 0. Column ``c``'s ray is at ``x = base + c·step`` mm. Writes each
     hit's column, voxel column ``i``, fraction ``f`` and corrected opacity ``α_s`` to
-    ``hits`` and returns their number."""
-    hit_c, hit_i, hit_f, hit_a = hits
-    run_lo, run_hi = runs
+    ``hit_c, hit_i, hit_f, hit_a`` and returns their number."""
     width = nxt.shape[1] - 1
+    nx_vox = opac.shape[2]
     inv_step = 1.0 / step
     n_hit = 0
     c_done = 0
     for run in range(n_runs):
         c_a = max(c_done, math.floor((run_lo[run] - base) * inv_step) - 1)
         c_b = min(width - 1, math.ceil((run_hi[run] - base) * inv_step) + 1)
-        if c_b < c_a:
-            continue
-        c_done = c_b + 1
-        nc = _next_live(nxt, vl, c_a)
-        while nc <= c_b:
-            c = nc
-            nc = _next_live(nxt, vl, c + 1)
-            fx = (base + c * step) / sx
-            i = math.floor(fx)
-            f = fx - i
-            alpha = _interpolated_opacity(opac, pair, r, i, f, w, one)
-            if alpha <= 0.0:
-                continue
-            hit_c[n_hit] = c
-            hit_i[n_hit] = i
-            hit_f[n_hit] = f
-            hit_a[n_hit] = _corrected_opacity(alpha, expo, correct)
-            n_hit += 1
+        if c_b >= c_a:
+            c_done = c_b + 1
+            nc = _next_live(nxt, vl, c_a)
+            while nc <= c_b:
+                c = nc
+                nc = _next_live(nxt, vl, c + 1)
+                fx = (base + c * step) / sx
+                i = math.floor(fx)
+                f = fx - i
+                in1 = 0 <= i < nx_vox  # columns outside the volume have opacity 0
+                in2 = 0 <= i + 1 < nx_vox
+                a1 = np.float64(opac[pair.ka, r, i]) if in1 else 0.0
+                a2 = np.float64(opac[pair.ka, r, i + 1]) if in2 else 0.0
+                b1 = b2 = 0.0
+                if not one:
+                    b1 = np.float64(opac[pair.kb, r, i]) if in1 else 0.0
+                    b2 = np.float64(opac[pair.kb, r, i + 1]) if in2 else 0.0
+                alpha = _interpolated_opacity(a1, a2, b1, b2, f, w, one)
+                if alpha > 0.0:
+                    hit_c[n_hit] = c
+                    hit_i[n_hit] = i
+                    hit_f[n_hit] = f
+                    hit_a[n_hit] = _corrected_opacity(alpha, expo, correct)
+                    n_hit += 1
     return n_hit
 
 
 @njit(cache=True, inline="always")
-def _shade_voxels(n_hit, hits, one, pair, slab, r, y, v, vl, key0, eye, rays, sh, terms,
-                  colours) -> None:  # noqa: ANN001
-    """Pass 2 of a sample depth: view ``v``'s colours of the hits' voxels, each computed
-    once per plane (``c_stamp``), from view-independent terms computed once per plane for
-    all views of the item (``t_stamp``; :func:`~holostream.raycast.shading.phong_terms`)."""
-    hit_i = hits[1]
-    normal, diffuse, reflect, lit, t_stamp = terms
-    cc, c_stamp = colours
-    vx, vy, vz = eye
-    nx_vox = slab.opacity.shape[2]
-    for h in range(n_hit):
-        for q in range(2 if one else 4):
-            col = hit_i[h] + (q & 1)
-            sl = pair.slot_a if q < 2 else pair.slot_b
-            kg = pair.k if q < 2 else pair.k_b
-            if col < 0 or col >= nx_vox or c_stamp[vl, sl, col] == key0 + kg:
-                continue
-            c_stamp[vl, sl, col] = key0 + kg
-            kl = pair.ka if q < 2 else pair.kb
-            if t_stamp[sl, col] != kg:
-                t_stamp[sl, col] = kg
-                lit[sl, col] = phong_terms(
-                    np.float64(slab.gradient[kl, r, col, 0]),
-                    np.float64(slab.gradient[kl, r, col, 1]),
-                    np.float64(slab.gradient[kl, r, col, 2]),
-                    col * slab.sx, y, kg * slab.sz, sh, normal, diffuse, reflect, sl, col)
-            c0, c1, c2 = sh.ambient[0], sh.ambient[1], sh.ambient[2]
-            if lit[sl, col]:
-                d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx, vy, vz, sh)
-                if sh.depth_cue:
-                    d_eye = (rays.eye_plane[v, 0]
-                             + rays.eye_plane[v, 1] * (col * slab.sx - rays.x_c)
-                             + rays.eye_plane[v, 2] * (kg * slab.sz - rays.z_c))
-                    fdc = depth_cue(d_eye, sh)
-                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
-                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
-            if slab.use_tissue:
-                tt = slab.tissue[kl, r, col]
-                rgb = slab.tissue_rgb
-                c0, c1, c2 = c0 * rgb[tt, 0], c1 * rgb[tt, 1], c2 * rgb[tt, 2]
-            cc[vl, sl, col, 0] = c0
-            cc[vl, sl, col, 1] = c1
-            cc[vl, sl, col, 2] = c2
-
-
-@njit(cache=True, inline="always")
-def _composite(n_hit, hits, one, w, pair, cc, color, coverage, nxt, v, vl, r,
-               a_max) -> None:  # noqa: ANN001
-    """Pass 3 of a sample depth: composite the hits front to back (SPEC §5),
-    ``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 − A)·α_s``, rounding the state to float32;
-    a ray whose coverage reaches ``a_max`` leaves the live-ray union-find."""
-    hit_c, hit_i, hit_f, hit_a = hits
+def _composite(n_hit, hit_c, hit_i, hit_f, hit_a, one, w, pair, cc, color, coverage, nxt,
+               v, vl, r, a_max) -> None:  # noqa: ANN001
+    """Pass 3 of a sample depth: composite the hits front to back (SPEC §5; Levoy 1988),
+    ``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 − A)·α_s``, with ``c`` bilinear in the
+    colours ``cc`` of the pair's voxels, rounding the state to float32; a ray whose
+    coverage reaches ``a_max`` leaves the live-ray union-find."""
     nx_vox = cc.shape[2]
     slot_a, slot_b = pair.slot_a, pair.slot_b
     for h in range(n_hit):
@@ -343,42 +298,65 @@ def _composite(n_hit, hits, one, w, pair, cc, color, coverage, nxt, v, vl, r,
             nxt[vl, c] = c + 1  # the ray terminates
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa: ANN001
-    """The items ``b, b + n_blocks, …`` of a sweep (an item: one row, a group of views)."""
+    """The items ``b, b + n_blocks, …`` of a sweep (an item: one row, a group of views).
+
+    The records are unpacked here once and the helpers take arrays one by one. numba
+    inlines the helpers but gives each array argument an atomic reference-count
+    increment and decrement, which LLVM's reference-count pruning removes only where no
+    exception path lies between them: a record of arrays, or a float division (which may
+    raise ZeroDivisionError under the default ``error_model="python"``) inside a helper,
+    left them in the inner loops, +14 % CPU on the bench (docs/perf-notes.md). Hence
+    ``error_model="numpy"``: no division here can be by zero (spacings, column steps and
+    S are positive), so results are unchanged.
+    """
+    opac, grad, occ = slab.opacity, slab.gradient, slab.occupancy
+    t_idx, t_rgb, use_tissue = slab.tissue, slab.tissue_rgb, slab.use_tissue
+    nz, k0, r0, sz, sy, sx = (slab.planes, slab.first_plane, slab.first_row, slab.sz, slab.sy,
+                              slab.sx)
+    x0, dxc, dxdz, veye, eplane, path = (rays.x0, rays.dx, rays.dxdz, rays.to_eye,
+                                         rays.eye_plane, rays.path)
+    z_c, x_c = rays.z_c, rays.x_c
+    amb, head, lkind, lrgb, lvec = sh.ambient, sh.head, sh.kind, sh.rgb, sh.vector
+    phong = PhongCoefficients(sh.k_d, sh.k_s, sh.n, sh.n_int, sh.has_head,
+                              (head[0], head[1], head[2]))
+    dc_on, dc_scale, dc_k = sh.depth_cue, sh.cue_scale, sh.cue_k
+    s_per, correct, a_max = march.samples_per_voxel, march.correct, march.a_max
     n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
-    nx_vox = slab.opacity.shape[2]
-    n_lights = sh.kind.shape[0]
-    nz, k0, s_per = slab.planes, slab.first_plane, march.samples_per_voxel
+    nx_vox = opac.shape[2]
+    n_lights = lkind.shape[0]
     n_groups = (n_views + vchunk - 1) // vchunk
     n_items = n_rows * n_groups
     k_first = march.j_start // s_per
     k_last = (march.j_stop - 1) // s_per
-    # view-independent shading terms of the two planes' voxels of the row, valid where
-    # t_stamp = the plane (see shading.phong_terms)
+    # view-independent shading terms of the two planes' voxels of the row (normal,
+    # diffuse sums as is [0] and flipped [1], reflection vectors; shading.phong_terms),
+    # valid where t_stamp = the plane; lit = 0 where only the ambient term applies
     normal = np.zeros((2, nx_vox, 3))
-    lit = np.zeros((2, nx_vox), dtype=np.int8)
-    diffuse = np.zeros((2, 2, nx_vox, 3))  # [0] the normal as is, [1] flipped
+    diffuse = np.zeros((2, 2, nx_vox, 3))
     reflect = np.zeros((2, nx_vox, max(n_lights, 1), 3))
+    lit = np.zeros((2, nx_vox), dtype=np.int8)
     t_stamp = np.empty((2, nx_vox), dtype=np.int64)
-    terms = (normal, diffuse, reflect, lit, t_stamp)
     # each view's colours of the two planes' voxels, valid where c_stamp = key of the plane
     cc = np.empty((vchunk, 2, nx_vox, 3))
     c_stamp = np.full((vchunk, 2, nx_vox), -1, dtype=np.int64)
-    colours = (cc, c_stamp)
     # per view, the union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
     nxt = np.empty((vchunk, width + 1), dtype=np.int64)
     # runs of non-empty voxels of the current plane pair, as x ranges (mm)
-    runs = (np.empty(nx_vox + 1), np.empty(nx_vox + 1))
+    run_lo = np.empty(nx_vox + 1)
+    run_hi = np.empty(nx_vox + 1)
     # the samples of one depth that will be composited: column, voxel column, f, α_s
-    hits = (np.empty(width, dtype=np.int64), np.empty(width, dtype=np.int64),
-            np.empty(width), np.empty(width))
+    hit_c = np.empty(width, dtype=np.int64)
+    hit_i = np.empty(width, dtype=np.int64)
+    hit_f = np.empty(width)
+    hit_a = np.empty(width)
     count = 0
     for item in range(b, n_items, n_blocks):
         r = item // n_groups
         va = (item % n_groups) * vchunk
         vb = min(n_views, va + vchunk)
-        y = (slab.first_row + r) * slab.sy
+        y = (r0 + r) * sy
         t_stamp[:, :] = -1
         key0 = item * (nz + 1)  # colour keys are unique per item and plane
         ready = False  # nxt is built from coverage when the row first has work
@@ -387,33 +365,70 @@ def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa
             single = k == nz - 1
             pair = _Pair(k, ka, ka if single else ka + 1, k if single else k + 1, k & 1,
                          (k & 1) if single else (k + 1) & 1, single)
-            lo_col, hi_col = _occupied_columns(slab.occupancy, pair, r)
+            lo_col, hi_col = _occupied_columns(occ, pair, r)
             if lo_col < 0:
                 continue  # both planes empty in this row
-            n_runs = _nonempty_runs(slab.opacity, pair, r, lo_col, hi_col, slab.sx, runs)
+            n_runs = _nonempty_runs(opac, pair, r, lo_col, hi_col, sx, run_lo, run_hi)
             j_start = max(march.j_start, k * s_per)
             j_stop = min(march.j_stop, (k + 1) * s_per)
             if not ready:
                 ready = True
-                _init_live_rays(nxt, coverage, va, vb, r, march.a_max)
+                _init_live_rays(nxt, coverage, va, vb, r, a_max)
             for v in range(va, vb):
                 vl = v - va
                 if _next_live(nxt, vl, 0) >= width:
                     continue  # every ray of this view and row has terminated
-                eye = (rays.to_eye[v, 0], rays.to_eye[v, 1], rays.to_eye[v, 2])
-                expo = rays.path[v] / s_per
-                step = rays.dx[v]
+                vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
+                ep0, epx, epz = eplane[v, 0], eplane[v, 1], eplane[v, 2]
+                expo = path[v] / s_per
+                step = dxc[v]
                 for j in range(j_start, j_stop):
                     w = (j - k * s_per) / s_per
                     one = single or w == 0.0  # on a plane: that plane alone
-                    z = (j / s_per) * slab.sz
-                    base = rays.x0[v] + (z - rays.z_c) * rays.dxdz[v]
-                    n_hit = _live_samples(nxt, vl, runs, n_runs, base, step, slab.opacity,
-                                          pair, r, w, one, slab.sx, expo, march.correct, hits)
-                    _shade_voxels(n_hit, hits, one, pair, slab, r, y, v, vl, key0, eye, rays,
-                                  sh, terms, colours)
-                    _composite(n_hit, hits, one, w, pair, cc, color, coverage, nxt, v, vl, r,
-                               march.a_max)
+                    z = (j / s_per) * sz
+                    base = x0[v] + (z - z_c) * dxdz[v]
+                    # 1. opacity of the live rays near the runs
+                    n_hit = _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac,
+                                          pair, r, w, one, sx, expo, correct, hit_c, hit_i,
+                                          hit_f, hit_a)
+                    # 2. this view's colours of the hits' voxels, computed once per plane
+                    for h in range(n_hit):
+                        for q in range(2 if one else 4):
+                            col = hit_i[h] + (q & 1)
+                            sl = pair.slot_a if q < 2 else pair.slot_b
+                            kg = k if q < 2 else pair.k_b
+                            if col < 0 or col >= nx_vox or c_stamp[vl, sl, col] == key0 + kg:
+                                continue
+                            c_stamp[vl, sl, col] = key0 + kg
+                            kl = ka if q < 2 else pair.kb
+                            if t_stamp[sl, col] != kg:  # the view-independent terms
+                                t_stamp[sl, col] = kg
+                                has, nx, ny, nz_ = unit_normal(np.float64(grad[kl, r, col, 0]),
+                                                               np.float64(grad[kl, r, col, 1]),
+                                                               np.float64(grad[kl, r, col, 2]))
+                                lit[sl, col] = has
+                                if has:
+                                    phong_terms(nx, ny, nz_, col * sx, y, kg * sz, lkind, lrgb,
+                                                lvec, phong.k_d, normal, diffuse, reflect, sl,
+                                                col)
+                            c0, c1, c2 = amb[0], amb[1], amb[2]
+                            if lit[sl, col]:
+                                d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col,
+                                                          vx, vy, vz, lrgb, phong)
+                                if dc_on:
+                                    d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
+                                    fdc = depth_cue(d_eye, dc_scale, dc_k)
+                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                            if use_tissue:
+                                tt = t_idx[kl, r, col]
+                                c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
+                            cc[vl, sl, col, 0] = c0
+                            cc[vl, sl, col, 1] = c1
+                            cc[vl, sl, col, 2] = c2
+                    # 3. composite front to back
+                    _composite(n_hit, hit_c, hit_i, hit_f, hit_a, one, w, pair, cc, color,
+                               coverage, nxt, v, vl, r, a_max)
                     count += n_hit
     return count
 
@@ -467,15 +482,15 @@ def _packed_shading(shading: Shading, centre: np.ndarray, viewing_distance: floa
     k = 0.0 if depth_cue_k is None else float(depth_cue_k)
     return PackedShading(
         ambient=np.asarray(shading.ambient, dtype=np.float64) * mat.k_a,
+        head=head,
+        kind=np.asarray(kinds, dtype=np.int64),
+        rgb=np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
+        vector=np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
         k_d=float(mat.k_d),
         k_s=float(mat.k_s),
         n=n,
         n_int=int(n) if n.is_integer() and n <= 1024 else -1,
-        head=head,
         has_head=any(light.kind == "headlight" for light in shading.lights),
-        kind=np.asarray(kinds, dtype=np.int64),
-        rgb=np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
-        vector=np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
         depth_cue=depth_cue_k is not None,
         cue_scale=float(viewing_distance) + k,
         cue_k=k,

@@ -55,6 +55,25 @@ RGB = tuple[float, float, float]
 # ``__pycache__`` of holostream/raycast (or touch kernel.py) before trusting a render.
 
 
+class PhongCoefficients(NamedTuple):
+    """The scalar coefficients of :class:`PackedShading`, for :func:`phong_colour` (a
+    record without arrays: one of arrays passed to an inlined numba function in a loop
+    costs reference-count updates of each array)."""
+
+    k_d: float
+    """Diffuse coefficient ``K_D``."""
+    k_s: float
+    """Specular coefficient ``K_S``."""
+    n: float
+    """Specular exponent ``n``."""
+    n_int: int
+    """``n`` when it is a whole number ≤ 1024 (power by squaring), else −1."""
+    has_head: bool
+    """Whether there is a headlight."""
+    head: tuple[float, float, float]
+    """Summed RGB colour of the headlights."""
+
+
 class PackedShading(NamedTuple):
     """A :class:`Shading` flattened for the sweep kernel (built by the kernel's wrapper).
 
@@ -66,6 +85,14 @@ class PackedShading(NamedTuple):
 
     ambient: np.ndarray
     """``I_A·K_A`` per channel, (3,) float64."""
+    head: np.ndarray
+    """Summed RGB colour of the headlights, (3,) float64."""
+    kind: np.ndarray
+    """(L,) int64: 0 directional, 1 point."""
+    rgb: np.ndarray
+    """(L, 3) float64 light colours ``c_l``."""
+    vector: np.ndarray
+    """(L, 3) float64: unit direction toward the light, or the light's position in mm."""
     k_d: float
     """Diffuse coefficient ``K_D``."""
     k_s: float
@@ -74,16 +101,8 @@ class PackedShading(NamedTuple):
     """Specular exponent ``n``."""
     n_int: int
     """``n`` when it is a whole number ≤ 1024 (power by squaring), else −1."""
-    head: np.ndarray
-    """Summed RGB colour of the headlights, (3,) float64."""
     has_head: bool
-    """Whether there is a headlight at all."""
-    kind: np.ndarray
-    """(L,) int64: 0 directional, 1 point."""
-    rgb: np.ndarray
-    """(L, 3) float64 light colours ``c_l``."""
-    vector: np.ndarray
-    """(L, 3) float64: unit direction toward the light, or the light's position in mm."""
+    """Whether there is a headlight."""
     depth_cue: bool
     """Whether depth cueing is on."""
     cue_scale: float
@@ -130,15 +149,16 @@ def specular_power(x: float, n: float, n_int: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def light_direction(sh: PackedShading, li: int, px: float, py: float,
+def light_direction(kind: int, lx: float, ly: float, lz: float, px: float, py: float,
                     pz: float) -> tuple[float, float, float]:
-    """The unit vector ``L_l`` from the voxel at ``(px, py, pz)`` mm toward light ``li``.
+    """The unit vector ``L`` from the voxel at ``(px, py, pz)`` mm toward a light.
 
-    A directional light's vector is returned as packed (already unit length); for a point
-    light at ``p_l``, ``L = (p_l − p) / |p_l − p|`` (left as ``p_l − p`` where that is 0).
+    ``kind`` and ``(lx, ly, lz)`` are one row of :class:`PackedShading`'s ``kind`` and
+    ``vector``: a directional light's vector is returned as it is (already unit length);
+    for a point light at ``p_l``, ``L = (p_l − p) / |p_l − p|`` (``p_l − p`` where that is
+    0). Scalars only: see :class:`PhongCoefficients` on arrays in inlined functions.
     """
-    lx, ly, lz = sh.vector[li, 0], sh.vector[li, 1], sh.vector[li, 2]
-    if sh.kind[li] != 0:  # a point light
+    if kind != 0:  # a point light
         lx -= px
         ly -= py
         lz -= pz
@@ -149,13 +169,32 @@ def light_direction(sh: PackedShading, li: int, px: float, py: float,
 
 
 @njit(cache=True, inline="always")
-def phong_terms(gx: float, gy: float, gz: float, px: float, py: float, pz: float,
-                sh: PackedShading, normal: np.ndarray, diffuse: np.ndarray,
-                reflect: np.ndarray, s: int, col: int) -> bool:
+def unit_normal(gx: float, gy: float, gz: float) -> tuple[bool, float, float, float]:
+    """The surface normal ``N = ∇d / |∇d|`` of a voxel (thesis §3.2, after Levoy 1988).
+
+    ``(gx, gy, gz)`` is the gradient in value per mm. Returns ``(True, nx, ny, nz)``, or
+    ``(False, 0, 0, 0)`` where ``|∇d| < GRADIENT_EPSILON`` (or is NaN): such a voxel is
+    not a surface and gets the ambient term alone.
+
+    Examples
+    --------
+    >>> unit_normal(0.0, 3.0, 4.0)
+    (True, 0.0, 0.6, 0.8)
+    """
+    mag = math.sqrt(gx * gx + gy * gy + gz * gz)
+    if mag >= GRADIENT_EPSILON:
+        return True, gx / mag, gy / mag, gz / mag
+    return False, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def phong_terms(nx: float, ny: float, nz: float, px: float, py: float, pz: float,
+                kind: np.ndarray, rgb: np.ndarray, vector: np.ndarray, k_d: float,
+                normal: np.ndarray, diffuse: np.ndarray, reflect: np.ndarray, s: int,
+                col: int) -> None:
     """The view-independent Phong terms of one voxel, shared by every view.
 
-    With the unit normal ``N = ∇d / |∇d|`` (thesis §3.2: the grey-level gradient as the
-    surface normal, after Levoy 1988) and, per light ``l``, ``L_l`` from
+    With the unit normal ``N`` (:func:`unit_normal`) and, per light ``l``, ``L_l`` from
     :func:`light_direction`, this stores
 
     - ``normal[s, col] = N``;
@@ -166,54 +205,48 @@ def phong_terms(gx: float, gy: float, gz: float, px: float, py: float, pz: float
 
     Parameters
     ----------
-    gx, gy, gz : float
-        The voxel's gradient ``(∂d/∂x, ∂d/∂y, ∂d/∂z)``, value per mm.
+    nx, ny, nz : float
+        The unit normal ``N``.
     px, py, pz : float
         The voxel's position in mm (``(col·sx, row·sy, plane·sz)``), for point lights.
-    sh : PackedShading
-        The lights and material.
+    kind, rgb, vector : ndarray
+        The lights, as in :class:`PackedShading`.
+    k_d : float
+        The diffuse coefficient ``K_D``.
     normal, diffuse, reflect : ndarray
         float64 outputs, shapes ``(S, X, 3)``, ``(2, S, X, 3)``, ``(S, X, L, 3)``.
     s, col : int
         The slot and column written.
-
-    Returns
-    -------
-    bool
-        False (nothing written) where ``|∇d| < GRADIENT_EPSILON`` (or is NaN): such a
-        voxel is lit by the ambient term alone.
     """
-    mag = math.sqrt(gx * gx + gy * gy + gz * gz)
-    if not mag >= GRADIENT_EPSILON:
-        return False
-    nx, ny, nz = gx / mag, gy / mag, gz / mag
     normal[s, col, 0] = nx
     normal[s, col, 1] = ny
     normal[s, col, 2] = nz
     for ch in range(3):
         diffuse[0, s, col, ch] = 0.0
         diffuse[1, s, col, ch] = 0.0
-    for li in range(sh.kind.shape[0]):
-        lx, ly, lz = light_direction(sh, li, px, py, pz)
+    for li in range(kind.shape[0]):
+        lx, ly, lz = light_direction(kind[li], vector[li, 0], vector[li, 1], vector[li, 2],
+                                     px, py, pz)
         nl = nx * lx + ny * ly + nz * lz
         reflect[s, col, li, 0] = 2.0 * nl * nx - lx
         reflect[s, col, li, 1] = 2.0 * nl * ny - ly
         reflect[s, col, li, 2] = 2.0 * nl * nz - lz
         for ch in range(3):
             if nl > 0.0:
-                diffuse[0, s, col, ch] += sh.rgb[li, ch] * sh.k_d * nl
+                diffuse[0, s, col, ch] += rgb[li, ch] * k_d * nl
             elif nl < 0.0:
-                diffuse[1, s, col, ch] -= sh.rgb[li, ch] * sh.k_d * nl
-    return True
+                diffuse[1, s, col, ch] -= rgb[li, ch] * k_d * nl
 
 
 @njit(cache=True, inline="always")
 def phong_colour(normal: np.ndarray, diffuse: np.ndarray, reflect: np.ndarray, s: int,
-                 col: int, vx: float, vy: float, vz: float,
-                 sh: PackedShading) -> tuple[float, float, float]:
+                 col: int, vx: float, vy: float, vz: float, rgb: np.ndarray,
+                 phong: PhongCoefficients) -> tuple[float, float, float]:
     """The lit part of a voxel's Phong colour for one view, before depth cueing.
 
-    From the terms of :func:`phong_terms` and the unit vector ``V`` toward the eye,
+    From the terms of :func:`phong_terms`, the unit vector ``V = (vx, vy, vz)`` toward the
+    eye, the light colours ``rgb`` (L, 3) and the coefficients ``phong`` (with the summed
+    headlight colour ``c_head``),
 
     ``I_lit = Σ_l c_l·(K_D·max(0, N'·L_l) + K_S·max(0, R_l·V)^n)``
     ``      + c_head·(K_D·|N·V| + K_S·max(0, 2(N·V)² − 1)^n)``
@@ -233,32 +266,33 @@ def phong_colour(normal: np.ndarray, diffuse: np.ndarray, reflect: np.ndarray, s
     d0 = diffuse[side, s, col, 0]
     d1 = diffuse[side, s, col, 1]
     d2 = diffuse[side, s, col, 2]
-    spec_at_zero = sh.n == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
-    for li in range(sh.kind.shape[0]):
+    spec_at_zero = phong.n == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
+    for li in range(rgb.shape[0]):
         rv = (reflect[s, col, li, 0] * vx + reflect[s, col, li, 1] * vy
               + reflect[s, col, li, 2] * vz)
         if rv > 0.0 or spec_at_zero:
-            sp = sh.k_s * specular_power(max(rv, 0.0), sh.n, sh.n_int)
-            d0 += sh.rgb[li, 0] * sp
-            d1 += sh.rgb[li, 1] * sp
-            d2 += sh.rgb[li, 2] * sp
-    if sh.has_head:  # L = V
+            sp = phong.k_s * specular_power(max(rv, 0.0), phong.n, phong.n_int)
+            d0 += rgb[li, 0] * sp
+            d1 += rgb[li, 1] * sp
+            d2 += rgb[li, 2] * sp
+    if phong.has_head:  # L = V
         rv = 2.0 * nv * nv - 1.0
-        sp = sh.k_d * abs(nv)
+        sp = phong.k_d * abs(nv)
         if rv > 0.0 or spec_at_zero:
-            sp += sh.k_s * specular_power(max(rv, 0.0), sh.n, sh.n_int)
-        d0 += sh.head[0] * sp
-        d1 += sh.head[1] * sp
-        d2 += sh.head[2] * sp
+            sp += phong.k_s * specular_power(max(rv, 0.0), phong.n, phong.n_int)
+        d0 += phong.head[0] * sp
+        d1 += phong.head[1] * sp
+        d2 += phong.head[2] * sp
     return d0, d1, d2
 
 
 @njit(cache=True, inline="always")
-def depth_cue(d_eye: float, sh: PackedShading) -> float:
+def depth_cue(d_eye: float, cue_scale: float, cue_k: float) -> float:
     """The depth-cue factor ``f_dc = (D + K) / (d_eye + K)`` (see the module docstring).
 
     ``d_eye`` is the voxel's distance from the eye along the view's rays, mm; ``D`` the
-    viewing distance and ``K`` the depth-cue constant (SPEC §4's ``1/(d_eye + K)``,
+    viewing distance and ``K = cue_k`` the depth-cue constant, ``cue_scale = D + K``
+    (SPEC §4's ``1/(d_eye + K)``,
     normalised to 1 at ``d_eye = D``). The kernel checks beforehand that
     ``d_eye + K > 0`` over the whole volume.
 
@@ -266,7 +300,7 @@ def depth_cue(d_eye: float, sh: PackedShading) -> float:
     --------
     With ``D = 500`` and ``K = 0``, a voxel 550 mm from the eye gets 500/550 ≈ 0.909.
     """
-    return sh.cue_scale / (d_eye + sh.cue_k)
+    return cue_scale / (d_eye + cue_k)
 
 
 def _number(name: str, value: Any, minimum: float | None = 0.0) -> float:

@@ -1,4 +1,17 @@
-"""Transfer functions (SPEC §3): grey level → opacity, scaled by gradient magnitude."""
+"""Transfer functions (SPEC §3; thesis §3.3, §3.4, Figure 4.4): grey level → opacity,
+scaled by gradient magnitude.
+
+The opacity of a voxel with data value ``d`` and gradient magnitude ``|∇d|`` is
+
+    α = clamp(min(1, |∇d| / g_ref) · α_tf(d), 0, 1)
+
+where ``α_tf`` is a piecewise-linear mapping through user breakpoints (the thesis's
+grey-level → opacity table) and the gradient factor, after Levoy 1988 ("Display of
+Surfaces from Volume Data", IEEE CG&A 8(3)), shows tissue boundaries and hides the
+interiors of homogeneous tissue. ``g_ref`` defaults to a high percentile of ``|∇d|`` over
+the voxels with ``α_tf > 0``, from a histogram accumulated while the gradients are
+computed (:func:`gmag_histogram`, :func:`percentile_from_histogram`).
+"""
 
 from __future__ import annotations
 
@@ -74,8 +87,20 @@ class TransferFunction:
         return tf
 
     def __call__(self, values: np.ndarray) -> np.ndarray:
-        """``α_tf`` of an array of values, float32 (8/16-bit integers via a lookup table
-        of the same values)."""
+        """``α_tf(d)`` of an array of data values, float32.
+
+        Between breakpoints ``(d_n, α_n)`` and ``(d_{n+1}, α_{n+1})`` (SPEC §3)::
+
+            α_tf(d) = α_n·(d_{n+1} − d)/(d_{n+1} − d_n) + α_{n+1}·(d − d_n)/(d_{n+1} − d_n)
+
+        and 0 outside ``[d_0, d_last]``. 8- and 16-bit integer data go through a lookup
+        table of the same values (one evaluation per possible value).
+
+        Examples
+        --------
+        >>> TransferFunction.parse("0:0,100:1")(np.array([50.0, 100.0, 150.0]))
+        array([0.5, 1. , 0. ], dtype=float32)
+        """
         v = np.asarray(values)
         if v.dtype.kind in "ui" and v.dtype.itemsize <= 2:
             lut = self._lut(v.dtype)
@@ -118,7 +143,11 @@ def _pairs(value: Any) -> Sequence[Sequence[float]]:
 
 
 def gradient_scale(gmag: np.ndarray, g_ref: float | None) -> np.ndarray:
-    """``min(1, |∇d| / g_ref)``, or ones when gradient scaling is off (``None``)."""
+    """Levoy's gradient factor ``g = min(1, |∇d| / g_ref)``, float32.
+
+    ``gmag`` is ``|∇d|`` in value per mm and ``g_ref`` the magnitude (same unit) from
+    which a voxel counts as fully a surface; ``None`` turns gradient scaling off (ones).
+    """
     if g_ref is None:
         return np.ones(gmag.shape, np.float32)
     return np.minimum(np.float32(1.0), gmag / np.float32(g_ref))
@@ -126,13 +155,45 @@ def gradient_scale(gmag: np.ndarray, g_ref: float | None) -> np.ndarray:
 
 def opacity_plane(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction,
                   g_ref: float | None) -> np.ndarray:
-    """``α = clamp(min(1, |∇d|/g_ref) · α_tf(d), 0, 1)`` for one plane, float32."""
+    """The opacity of one plane, ``α = clamp(min(1, |∇d|/g_ref) · α_tf(d), 0, 1)``.
+
+    Parameters
+    ----------
+    values : ndarray
+        Data values ``d`` (Y, X).
+    gmag : ndarray
+        Gradient magnitudes ``|∇d|`` (Y, X), value per mm.
+    tf : TransferFunction
+        The mapping ``α_tf``.
+    g_ref : float or None
+        See :func:`gradient_scale`.
+
+    Returns
+    -------
+    ndarray
+        float32 (Y, X) opacities in [0, 1] (per unit sample step: the renderer corrects
+        them for its sampling rate).
+
+    Examples
+    --------
+    >>> tf = TransferFunction.parse("0:0,100:1")
+    >>> opacity_plane(np.array([[100.0, 100.0]]), np.array([[5.0, 20.0]]), tf, 10.0)
+    array([[0.5, 1. ]], dtype=float32)
+    """
     return np.clip(gradient_scale(gmag, g_ref) * tf(values), 0.0, 1.0).astype(np.float32)
 
 
 def occupancy_rows(opacity: np.ndarray) -> np.ndarray:
-    """Per row of an opacity plane, the first and last column with opacity > 0, or
-    ``(-1, -1)``: int32 ``(Y, 2)``."""
+    """Per row of an opacity plane (Y, X), the first and last column with opacity > 0,
+    or ``(-1, -1)`` for an empty row: int32 ``(Y, 2)``. The sweep kernel skips the rows
+    and columns outside these ranges.
+
+    Examples
+    --------
+    >>> occupancy_rows(np.array([[0, 0.5, 0, 0.2], [0, 0, 0, 0]]))
+    array([[ 1,  3],
+           [-1, -1]], dtype=int32)
+    """
     nz = opacity > 0
     any_ = nz.any(axis=1)
     first = np.where(any_, nz.argmax(axis=1), -1)
@@ -147,7 +208,13 @@ GMAG_EDGES = np.concatenate([[0.0], np.logspace(_LOG_LO, _LOG_HI, _NBINS + 1)])
 
 
 def gmag_histogram(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction) -> np.ndarray:
-    """Counts of ``|∇d|`` in :data:`GMAG_EDGES` over voxels where ``α_tf > 0``."""
+    """Counts of ``|∇d|`` in the bins :data:`GMAG_EDGES` over the voxels with ``α_tf > 0``.
+
+    The bins are ``[0, 1e-6)`` and then 16 000 logarithmic bins from 1e-6 to 1e9 (each
+    about 0.2 % wide); a magnitude ``m`` falls into bin
+    ``1 + floor((log10 m + 6) · 16000/15)``, clipped to the last bin. Histograms of slabs
+    add up to the histogram of the volume. Returns int64 ``(16001,)``.
+    """
     sel = gmag[tf(values) > 0].astype(np.float64)
     with np.errstate(divide="ignore"):
         pos = (np.log10(sel) - _LOG_LO) * (_NBINS / (_LOG_HI - _LOG_LO))
@@ -156,8 +223,14 @@ def gmag_histogram(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction) -
 
 
 def percentile_from_histogram(counts: np.ndarray, q: float) -> float | None:
-    """The ``q``-th percentile (0..100) of the histogrammed magnitudes, interpolated
-    log-linearly inside its bin; ``None`` when the histogram is empty."""
+    """The ``q``-th percentile (0 … 100) of magnitudes histogrammed by
+    :func:`gmag_histogram`; ``None`` when the histogram is empty.
+
+    The bin ``[lo, hi)`` holding the ``q/100·N``-th of ``N`` counts is found from the
+    cumulative counts, and the position ``φ ∈ [0, 1]`` of that count within the bin gives
+    ``lo·(hi/lo)^φ`` (log-linear, as the bins are), or ``hi·φ`` in the first bin
+    ``[0, 1e-6)``. The result is within one bin (0.2 %) of the exact percentile.
+    """
     total = int(counts.sum())
     if total == 0:
         return None
