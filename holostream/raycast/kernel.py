@@ -35,6 +35,23 @@ by all views of a group. See ``docs/perf-notes.md`` ("Sweep kernel") for measure
 Parallelism: items are (row, group of views), dealt cyclically to blocks run by numba's
 ``prange``. A worker's scratch is about ``COLOUR_CACHE_BYTES`` plus ``O(X + W)`` per
 view; run one call at a time per process (the call itself uses every numba thread).
+
+Structure: :func:`sweep_slab` checks and packs its arguments into small records
+(``_Slab``, ``_Rays``, ``_March`` and :class:`~holostream.raycast.shading.PackedShading`)
+for ``_sweep`` (the ``prange`` over blocks), whose ``_block`` loops over items, plane
+pairs, views and sample depths. Each depth has three passes: the live rays near the
+pair's non-empty runs and their corrected opacities (``_live_samples``), the view's
+colours of the voxels they sample (``unit_normal``, ``phong_terms``, ``phong_colour``,
+``depth_cue`` from the shading module), and compositing (``_composite``). Helpers are
+inlined by numba (``inline="always"``).
+
+References
+----------
+W. J. Plesniak, *Volumetric Rendering for Holographic Display of Medical Data*, MIT,
+1988: §4.2 (ray tracing, the sweep, Figures 4.6 and 4.7: bilinear interpolation),
+§4.3 (views for the stereogram). M. Levoy, "Display of Surfaces from Volume Data", IEEE
+CG&A 8(3), 1988 (front-to-back compositing, ray termination). The opacity correction is
+not in the thesis (SPEC §5).
 """
 
 from __future__ import annotations
@@ -67,12 +84,27 @@ COLOUR_CACHE_BYTES = 4 << 20
 
 
 def sample_count(planes: int, samples_per_voxel: int) -> int:
-    """Number of global sample depths of a volume: ``(planes − 1)·S + 1``."""
+    """The number of global sample depths of a volume, ``(Z − 1)·S + 1``.
+
+    Samples ``j = 0 … (Z − 1)·S`` lie at depths ``j / S`` plane units: ``S`` per plane
+    interval plus the last plane.
+
+    Examples
+    --------
+    >>> sample_count(174, 2)
+    347
+    """
     return (planes - 1) * samples_per_voxel + 1
 
 
 def occupancy_of(opacity: np.ndarray) -> np.ndarray:
-    """Per plane and row, the first and last column with opacity > 0, or (−1, −1): int32."""
+    """Per plane and row of an opacity volume ``(Z, Y, X)``, the first and last column with
+    opacity > 0, or ``(−1, −1)`` for an empty row: int32 ``(Z, Y, 2)``.
+
+    The kernel skips the rows of a plane pair that are empty in both planes and the
+    columns outside these ranges; :func:`holostream.raycast.transfer.occupancy_rows` is
+    the same per plane.
+    """
     nonzero = np.asarray(opacity) > 0
     found = nonzero.any(axis=2)
     first = np.where(found, nonzero.argmax(axis=2), -1)
@@ -518,13 +550,58 @@ def sweep_slab(
 ) -> int:
     """Advance the state of ``camera``'s views for a band of rows through a slab of planes.
 
-    ``color`` (V, H, W, 3) and ``coverage`` (V, H, W) are float32 C-contiguous and updated
-    in place; ``opacity`` (P, H, X), ``gradient`` (P, H, X, 3), ``occupancy`` (P, H, 2) and
-    ``data`` (P, H, X, only for tissue colours) hold the planes
-    ``first_plane … first_plane + P − 1`` and rows ``first_row … first_row + H − 1`` of a
-    volume of ``volume_shape`` (Z, Y, X). Processes the samples of ``sample_range``
-    (global indices, default all) whose plane pairs lie in the slab, and returns how
-    many samples it composited. The hot loop is the numba kernel ``_sweep``.
+    For every ray of every view (one per image column and row), composite front to back
+    the samples ``j`` of ``sample_range`` whose plane pair lies in the slab (see the
+    module docstring for the sampling, interpolation and compositing formulas):
+    ``C ← C + (1 − A)·α_s·c(s)``, ``A ← A + (1 − A)·α_s``, stopping once ``A ≥ a_max``
+    (SPEC §5, thesis §4.2, Levoy 1988).
+
+    Parameters
+    ----------
+    color, coverage : ndarray
+        The state, float32 C-contiguous ``(V, H, W, 3)`` (premultiplied colour) and
+        ``(V, H, W)``; updated in place.
+    opacity, gradient, occupancy : ndarray
+        The planes ``first_plane … first_plane + P − 1`` and rows ``first_row …
+        first_row + H − 1``: opacity ``(P, H, X)`` per unit sample step, gradient
+        ``(P, H, X, 3)`` ``(gx, gy, gz)`` in value per mm, occupancy ``(P, H, 2)``
+        (:func:`occupancy_of`; wider ranges are safe, narrower ones lose samples).
+    first_plane, first_row : int
+        Where the slab lies in the volume.
+    volume_shape : (Z, Y, X)
+        The whole volume's shape.
+    spacing : (sz, sy, sx)
+        Voxel spacing, mm.
+    camera : Camera
+        The views (rays per column and view); ``camera.height`` is the volume's rows.
+    shading : Shading
+        Material, lights, depth cue and tissue colours (:mod:`~holostream.raycast.shading`).
+    samples_per_voxel : int
+        ``S``, samples per plane interval (the thesis used 2).
+    opacity_correction : bool
+        Use ``α_s = 1 − (1 − α)^(path/S)`` (SPEC §5) rather than ``α``.
+    a_max : float
+        Coverage at which a ray stops, in (0, 1] (the thesis's MAX OPACITY).
+    sample_range : (int, int), optional
+        Global samples ``[j0, j1)`` to process; default all (:func:`sample_count`).
+    data : ndarray, optional
+        Data values ``(P, H, X)`` of the slab; needed only for tissue colours.
+
+    Returns
+    -------
+    int
+        The number of samples composited (those with opacity > 0 on live rays).
+
+    Raises
+    ------
+    ParameterError
+        On shapes, dtypes or values that do not fit together (one-line messages).
+
+    Notes
+    -----
+    Results are bit-identical however a render is split into calls (slabs overlapping by
+    one plane, row bands, view groups, sample ranges) and however many threads run. The
+    hot loop is the numba kernel ``_sweep``.
     """
     nz, ny, nx = (int(v) for v in volume_shape)
     sz, sy, sx = (float(v) for v in spacing)
@@ -616,13 +693,50 @@ def render_in_memory(
     sample_range: tuple[int, int] | None = None,
     stats: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Render volumes held in memory by sweeping slabs of ``slab`` planes front to back.
+    """Render a volume held in memory by sweeping slabs of ``slab`` planes front to back.
 
-    Returns ``(color (V, H, W, 3), coverage (V, H, W))`` float32 for the chosen ``views``
-    (indices into ``camera``, default all) and the row band ``rows = (start, stop)``
-    (default all rows), starting from ``init`` (copied) or zeros. ``slab=None`` sweeps
-    the whole volume in one call; ``occupancy=None`` computes it. If ``stats`` is given,
-    its ``"samples"`` entry receives the number of samples composited.
+    Calls :func:`sweep_slab` for the slabs ``[0, slab)``, ``[slab − 1, 2·slab − 1)``, …
+    (overlapping by one plane). ``opacity`` is ``(Z, Y, X)``, ``gradient``
+    ``(Z, Y, X, 3)`` in value per mm, ``spacing`` ``(sz, sy, sx)`` mm; the other
+    parameters are those of :func:`sweep_slab`.
+
+    Parameters
+    ----------
+    occupancy : ndarray or None
+        ``(Z, Y, 2)`` from :func:`occupancy_of`; ``None`` computes it.
+    init : (color, coverage), optional
+        A starting state (copied), e.g. the front part of a depth-split render; default
+        zeros.
+    rows : (start, stop), optional
+        The row band to render; default all rows.
+    views : sequence of int, optional
+        Indices into ``camera``; default all.
+    slab : int or None
+        Planes per call (≥ 2); ``None`` sweeps the whole volume in one call.
+    stats : dict, optional
+        Receives ``"samples"``, the number of samples composited.
+
+    Returns
+    -------
+    color : ndarray
+        float32 ``(V, H, W, 3)``, colour premultiplied by coverage; the displayed pixel is
+        ``color + (1 − coverage)·background``.
+    coverage : ndarray
+        float32 ``(V, H, W)``, the accumulated opacity ``A``.
+
+    Examples
+    --------
+    One plane of opacity 0.5 seen head-on, without opacity correction:
+
+    >>> from holostream.raycast.camera import Camera
+    >>> from holostream.raycast.shading import Shading
+    >>> op = np.full((1, 2, 3), 0.5, np.float32)
+    >>> cam = Camera.turntable(0.0, op.shape, (1.0, 1.0, 1.0), width=3)
+    >>> _, a = render_in_memory(op, np.zeros((1, 2, 3, 3), np.float32), None,
+    ...                         (1.0, 1.0, 1.0), cam, Shading(), opacity_correction=False)
+    >>> a[0]
+    array([[0.5, 0.5, 0.5],
+           [0.5, 0.5, 0.5]], dtype=float32)
     """
     opacity = np.asarray(opacity)
     if opacity.ndim != 3:
