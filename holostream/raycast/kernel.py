@@ -39,11 +39,15 @@ view; run one call at a time per process (the call itself uses every numba threa
 Structure: :func:`sweep_slab` checks and packs its arguments into small records
 (``_Slab``, ``_Rays``, ``_March`` and :class:`~holostream.raycast.shading.PackedShading`)
 for ``_sweep`` (the ``prange`` over blocks), whose ``_block`` loops over items, plane
-pairs, views and sample depths. Each depth has three passes: the live rays near the
-pair's non-empty runs and their corrected opacities (``_live_samples``), the view's
-colours of the voxels they sample (``unit_normal``, ``phong_terms``, ``phong_colour``,
-``depth_cue`` from the shading module), and compositing (``_composite``). Helpers are
-inlined by numba (``inline="always"``).
+pairs, views and sample depths. Per plane pair: the occupied columns
+(``_occupied_columns``), the runs of non-empty voxels (``_nonempty_runs``) and, once per
+row, the live-ray union-find (``_init_live_rays``, ``_next_live``). Each depth then has
+three passes: the live rays near the runs and their corrected opacities
+(``_live_samples``, ``_interpolated_opacity``, ``_corrected_opacity``), the view's
+colours of the voxels they sample, cached per plane (``unit_normal`` and
+``phong_terms`` once for all views, ``_lit_colour`` with ``phong_colour`` and
+``depth_cue`` per view), and compositing (``_composite``). Helpers are inlined by numba
+(``inline="always"``); see ``_block`` on why they take arrays one by one.
 
 References
 ----------
@@ -297,6 +301,27 @@ def _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac, pair, r, w,
 
 
 @njit(cache=True, inline="always")
+def _lit_colour(normal, diffuse, reflect, lrgb, sl, col, view, phong, ambient, cue, x_rel,
+                z_rel) -> tuple[float, float, float]:  # noqa: ANN001
+    """One view's colour of a voxel with a normal, ``I = I_A·K_A + f_dc·I_lit`` (SPEC §4,
+    thesis §3.5); a voxel without one gets ``I_A·K_A`` alone.
+
+    ``I_lit`` is :func:`~holostream.raycast.shading.phong_colour` of the voxel's terms in
+    slot ``sl``, column ``col``; ``f_dc`` is :func:`~holostream.raycast.shading.depth_cue`
+    of the eye distance ``d_eye = e0 + e1·x_rel + e2·z_rel`` when ``cue = (on, D + K, K)``
+    is on, else 1. ``view`` is ``(vx, vy, vz, e0, e1, e2)``: the unit vector toward the
+    eye and the view's eye-distance plane; ``x_rel, z_rel`` are the voxel's ``x − x_c``,
+    ``z − z_c`` in mm; ``ambient`` is ``I_A·K_A``. Tissue colours are the caller's.
+    """
+    d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, view[0], view[1], view[2],
+                              lrgb, phong)
+    if cue[0]:
+        fdc = depth_cue(view[3] + view[4] * x_rel + view[5] * z_rel, cue[1], cue[2])
+        d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+    return ambient[0] + d0, ambient[1] + d1, ambient[2] + d2
+
+
+@njit(cache=True, inline="always")
 def _composite(n_hit, hit_c, hit_i, hit_f, hit_a, one, w, pair, cc, color, coverage, nxt,
                v, vl, r, a_max) -> None:  # noqa: ANN001
     """Pass 3 of a sample depth: composite the hits front to back (SPEC §5; Levoy 1988),
@@ -351,9 +376,11 @@ def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa
                                          rays.eye_plane, rays.path)
     z_c, x_c = rays.z_c, rays.x_c
     amb, head, lkind, lrgb, lvec = sh.ambient, sh.head, sh.kind, sh.rgb, sh.vector
+    # scalars in tuples (arrays in records passed to helpers cost reference counts)
     phong = PhongCoefficients(sh.k_d, sh.k_s, sh.n, sh.n_int, sh.has_head,
                               (head[0], head[1], head[2]))
-    dc_on, dc_scale, dc_k = sh.depth_cue, sh.cue_scale, sh.cue_k
+    ambient = (amb[0], amb[1], amb[2])
+    cue = (sh.depth_cue, sh.cue_scale, sh.cue_k)
     s_per, correct, a_max = march.samples_per_voxel, march.correct, march.a_max
     n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
     nx_vox = opac.shape[2]
@@ -410,8 +437,9 @@ def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa
                 vl = v - va
                 if _next_live(nxt, vl, 0) >= width:
                     continue  # every ray of this view and row has terminated
-                vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
-                ep0, epx, epz = eplane[v, 0], eplane[v, 1], eplane[v, 2]
+                # toward the eye, and the eye-distance plane (SPEC §6) of this view
+                view = (veye[v, 0], veye[v, 1], veye[v, 2], eplane[v, 0], eplane[v, 1],
+                        eplane[v, 2])
                 expo = path[v] / s_per
                 step = dxc[v]
                 for j in range(j_start, j_stop):
@@ -443,15 +471,11 @@ def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa
                                     phong_terms(nx, ny, nz_, col * sx, y, kg * sz, lkind, lrgb,
                                                 lvec, phong.k_d, normal, diffuse, reflect, sl,
                                                 col)
-                            c0, c1, c2 = amb[0], amb[1], amb[2]
+                            c0, c1, c2 = ambient  # where the voxel is no surface
                             if lit[sl, col]:
-                                d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col,
-                                                          vx, vy, vz, lrgb, phong)
-                                if dc_on:
-                                    d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
-                                    fdc = depth_cue(d_eye, dc_scale, dc_k)
-                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
-                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                                c0, c1, c2 = _lit_colour(normal, diffuse, reflect, lrgb, sl,
+                                                         col, view, phong, ambient, cue,
+                                                         col * sx - x_c, kg * sz - z_c)
                             if use_tissue:
                                 tt = t_idx[kl, r, col]
                                 c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
