@@ -51,8 +51,9 @@ RGB = tuple[float, float, float]
 # Plain numba functions, inlined into the sweep kernel (holostream.raycast.kernel), which
 # keeps, per voxel, the view-independent terms in three arrays indexed ``[..., s, col]``
 # (``s`` a plane slot, ``col`` a column) and evaluates the view-dependent rest per view.
-# numba's cache does not notice edits here: after changing these functions, clear the
-# ``__pycache__`` of holostream/raycast (or touch kernel.py) before trusting a render.
+# numba's cache does not notice edits here (its documented limit: changes to symbols
+# defined in another file do not invalidate a cached function): after changing these
+# functions, clear holostream/raycast/__pycache__ (or touch kernel.py).
 
 
 class PhongCoefficients(NamedTuple):
@@ -254,8 +255,9 @@ def phong_colour(normal: np.ndarray, diffuse: np.ndarray, reflect: np.ndarray, s
     with ``N' = N`` where ``N·V ≥ 0`` and ``−N`` otherwise (two-sided lighting, SPEC §4),
     and a headlight's ``L = V``, whose reflection gives ``R·V = 2(N·V)² − 1``. Phong's
     model (B. T. Phong, "Illumination for computer generated pictures", CACM 18(6),
-    1975) as the thesis applies it per voxel (§3.5), after Levoy 1988 (who
-    uses Blinn's half-way vector where the thesis uses ``R·V``).
+    1975) as the thesis applies it per voxel (§3.5), after Levoy 1988 (whose shading
+    formula writes the specular term with a half-way vector ``H``; the thesis, and
+    this code, use ``R·V``).
 
     ``R_l·V`` does not change with the flip, so the specular term is the same on both
     sides. Returns the RGB triple (float64, light-colour units); the caller adds the
