@@ -35,12 +35,34 @@ by all views of a group. See ``docs/perf-notes.md`` ("Sweep kernel") for measure
 Parallelism: items are (row, group of views), dealt cyclically to blocks run by numba's
 ``prange``. A worker's scratch is about ``COLOUR_CACHE_BYTES`` plus ``O(X + W)`` per
 view; run one call at a time per process (the call itself uses every numba thread).
+
+Structure: :func:`sweep_slab` checks and packs its arguments into small records
+(``_Slab``, ``_Rays``, ``_March`` and :class:`~holostream.raycast.shading.PackedShading`)
+for ``_sweep`` (the ``prange`` over blocks), whose ``_block`` loops over items, plane
+pairs, views and sample depths. Per plane pair: the occupied columns
+(``_occupied_columns``), the runs of non-empty voxels (``_nonempty_runs``) and, once per
+row, the live-ray union-find (``_init_live_rays``, ``_next_live``). Each depth then has
+three passes: the live rays near the runs and their corrected opacities
+(``_live_samples``, ``_interpolated_opacity``, ``_corrected_opacity``), the view's
+colours of the voxels they sample, cached per plane (``unit_normal`` and
+``phong_terms`` once for all views, ``_lit_colour`` with ``phong_colour`` and
+``depth_cue`` per view), and compositing (``_composite``). Helpers are inlined by numba
+(``inline="always"``); see ``_block`` on why they take arrays one by one.
+
+References
+----------
+W. J. Plesniak, *Volumetric Rendering for Holographic Display of Medical Data*, MIT,
+1988: §4.2 (ray tracing, the sweep, Figures 4.6 and 4.7: bilinear interpolation),
+§4.3 (views for the stereogram). M. Levoy, "Display of Surfaces from Volume Data", IEEE
+CG&A 8(3), 1988 (front-to-back compositing, ray termination). The opacity correction is
+not in the thesis (SPEC §5).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -48,7 +70,15 @@ from numba import njit, prange
 
 from holostream.errors import ParameterError
 from holostream.raycast.camera import Camera
-from holostream.raycast.shading import GRADIENT_EPSILON, Shading
+from holostream.raycast.shading import (
+    PackedShading,
+    PhongCoefficients,
+    Shading,
+    depth_cue,
+    phong_colour,
+    phong_terms,
+    unit_normal,
+)
 
 DEFAULT_SLAB = 16
 """Planes per :func:`sweep_slab` call in :func:`render_in_memory` (slabs overlap by one)."""
@@ -58,12 +88,27 @@ COLOUR_CACHE_BYTES = 4 << 20
 
 
 def sample_count(planes: int, samples_per_voxel: int) -> int:
-    """Number of global sample depths of a volume: ``(planes − 1)·S + 1``."""
+    """The number of global sample depths of a volume, ``(Z − 1)·S + 1``.
+
+    Samples ``j = 0 … (Z − 1)·S`` lie at depths ``j / S`` plane units: ``S`` per plane
+    interval plus the last plane.
+
+    Examples
+    --------
+    >>> sample_count(174, 2)
+    347
+    """
     return (planes - 1) * samples_per_voxel + 1
 
 
 def occupancy_of(opacity: np.ndarray) -> np.ndarray:
-    """Per plane and row, the first and last column with opacity > 0, or (−1, −1): int32."""
+    """Per plane and row of an opacity volume ``(Z, Y, X)``, the first and last column with
+    opacity > 0, or ``(−1, −1)`` for an empty row: int32 ``(Z, Y, 2)``.
+
+    The kernel skips the rows of a plane pair that are empty in both planes and the
+    columns outside these ranges; :func:`holostream.raycast.transfer.occupancy_rows` is
+    the same per plane.
+    """
     nonzero = np.asarray(opacity) > 0
     found = nonzero.any(axis=2)
     first = np.where(found, nonzero.argmax(axis=2), -1)
@@ -72,56 +117,295 @@ def occupancy_of(opacity: np.ndarray) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- kernel
+# The sweep is ``_sweep`` (a prange over blocks) → ``_block`` (the items of one block),
+# whose loops over rows, plane pairs, views and sample depths call the helpers below. The
+# helpers are inlined into ``_block`` by numba (``inline="always"``): an array passed to
+# a function numba does not inline costs two atomic reference-count updates per call,
+# which once took 70 % of the sweep's time (docs/perf-notes.md, "Sweep kernel").
+
+
+class _Slab(NamedTuple):
+    """The planes of one :func:`sweep_slab` call and where they lie in the volume."""
+
+    opacity: np.ndarray  # (P, H, X) float32
+    gradient: np.ndarray  # (P, H, X, 3) float32, value per mm
+    occupancy: np.ndarray  # (P, H, 2) int32: first and last column with opacity > 0
+    tissue: np.ndarray  # (P, H, X) int32 index into tissue_rgb, or (1, 1, 1) unused
+    tissue_rgb: np.ndarray  # (m, 3) float64
+    use_tissue: bool
+    first_plane: int  # k0: global index of plane 0 of the slab
+    first_row: int  # r0: global index of row 0
+    planes: int  # Z, the volume's planes
+    sz: float  # spacing, mm
+    sy: float
+    sx: float
+
+
+class _Rays(NamedTuple):
+    """Per view ``v``, the straight rays of :class:`~holostream.raycast.camera.Camera`."""
+
+    x0: np.ndarray  # (V,) x of column 0's ray at z = z_c, mm
+    dx: np.ndarray  # (V,) x step between columns, mm
+    dxdz: np.ndarray  # (V,) the rays' slope dx/dz
+    to_eye: np.ndarray  # (V, 3) unit vector toward the eye
+    eye_plane: np.ndarray  # (V, 3) d_eye = e0 + e1·(x − x_c) + e2·(z − z_c)
+    path: np.ndarray  # (V,) ray length per unit depth
+    z_c: float
+    x_c: float
+
+
+class _March(NamedTuple):
+    """What to sample and how to composite."""
+
+    samples_per_voxel: int  # S
+    correct: bool  # opacity correction
+    a_max: float  # a ray stops once its coverage reaches a_max
+    j_start: int  # the global samples [j_start, j_stop) of this call
+    j_stop: int
+
+
+class _Pair(NamedTuple):
+    """The plane pair ``k, k + 1`` a sample depth lies in (``single``: plane ``k`` alone)."""
+
+    k: int  # global index of the front plane
+    ka: int  # slab index of the front plane
+    kb: int  # slab index of the back plane (= ka when single)
+    k_b: int  # global index of the back plane (= k when single)
+    slot_a: int  # cache slot of the front plane: k & 1
+    slot_b: int  # cache slot of the back plane
+    single: bool  # the last plane of the volume: no back plane
 
 
 @njit(cache=True, inline="always")
-def _power(x: float, n: float, n_int: int) -> float:
-    """``x ** n`` for ``x ≥ 0``; by repeated squaring when ``n`` is a whole number."""
-    if n_int < 0:
-        return x**n
-    result = 1.0
-    base = x
-    e = n_int
-    while e > 0:
-        if e & 1:
-            result *= base
-        base *= base
-        e >>= 1
-    return result
+def _occupied_columns(occ: np.ndarray, pair: _Pair, r: int) -> tuple[int, int]:
+    """The first and last column with opacity > 0 in either plane of the pair (row ``r``),
+    from the occupancy; ``(−1, −1)`` if both planes are empty in that row."""
+    lo_col, hi_col = occ[pair.ka, r, 0], occ[pair.ka, r, 1]
+    if not pair.single and occ[pair.kb, r, 0] >= 0:
+        if lo_col < 0:
+            lo_col, hi_col = occ[pair.kb, r, 0], occ[pair.kb, r, 1]
+        else:
+            lo_col = min(lo_col, occ[pair.kb, r, 0])
+            hi_col = max(hi_col, occ[pair.kb, r, 1])
+    return lo_col, hi_col
 
 
-@njit(cache=True)
-def _block(
-    b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
-    k0, r0, nz, sz, sy, sx,
-    x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
-    amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale, dc_k,
-    s_per, correct, a_max, js, je, vchunk,
-):
-    """The items ``b, b + n_blocks, …`` of a sweep (an item: one row, a group of views)."""
+@njit(cache=True, inline="always")
+def _nonempty_runs(opac: np.ndarray, pair: _Pair, r: int, lo_col: int, hi_col: int,
+                   sx: float, run_lo: np.ndarray, run_hi: np.ndarray) -> int:
+    """The runs of columns with opacity > 0 in either plane of the pair (gaps ≤ 2 columns
+    merged), as x ranges in mm widened by one column each side: a sample sees a run only
+    while its x lies inside ``[run_lo, run_hi]``. Returns the number of runs."""
+    n_runs = 0
+    last_nz = -10
+    for ii in range(lo_col, hi_col + 1):
+        if opac[pair.ka, r, ii] > 0 or (not pair.single and opac[pair.kb, r, ii] > 0):
+            if n_runs > 0 and ii - last_nz <= 3:
+                run_hi[n_runs - 1] = (ii + 1) * sx
+            else:
+                run_lo[n_runs] = (ii - 1) * sx
+                run_hi[n_runs] = (ii + 1) * sx
+                n_runs += 1
+            last_nz = ii
+    return n_runs
+
+
+@njit(cache=True, inline="always")
+def _init_live_rays(nxt: np.ndarray, coverage: np.ndarray, va: int, vb: int, r: int,
+                    a_max: float) -> None:
+    """The "next live ray" union-find of row ``r`` for views ``va … vb − 1``: column ``c``
+    points to itself while its ray is live (coverage < a_max), else to ``c + 1``; the
+    sentinel ``nxt[·, W] = W`` ends every chain."""
+    width = nxt.shape[1] - 1
+    for v in range(va, vb):
+        for c in range(width):
+            nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
+        nxt[v - va, width] = width
+
+
+@njit(cache=True, inline="always")
+def _next_live(nxt: np.ndarray, vl: int, c: int) -> int:
+    """The first live ray at or right of column ``c`` (``W`` if none), halving the path."""
+    while nxt[vl, c] != c:
+        nxt[vl, c] = nxt[vl, nxt[vl, c]]
+        c = nxt[vl, c]
+    return c
+
+
+@njit(cache=True, inline="always")
+def _interpolated_opacity(a1: float, a2: float, b1: float, b2: float, f: float, w: float,
+                          one: bool) -> float:
+    """Opacity bilinear in ``(x, z)`` (SPEC §5; thesis Figure 4.7): ``f`` between the
+    columns ``i, i + 1`` (voxels ``a1, a2`` of the front plane, ``b1, b2`` of the back),
+    ``w`` between the planes; ``one``: on a plane, ``b1, b2`` unused. 0 where all the
+    voxels used are 0, which lets the caller skip the sample."""
+    if one:
+        if a1 == 0.0 and a2 == 0.0:
+            return 0.0
+        return (1.0 - f) * a1 + f * a2
+    if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
+        return 0.0
+    return (1.0 - w) * ((1.0 - f) * a1 + f * a2) + w * ((1.0 - f) * b1 + f * b2)
+
+
+@njit(cache=True, inline="always")
+def _corrected_opacity(alpha: float, expo: float, correct: bool) -> float:
+    """``α_s = 1 − (1 − α)^expo`` (``expo`` = path / S), or ``α`` without correction."""
+    if not correct:
+        return alpha
+    if alpha >= 1.0:
+        return 1.0
+    return 1.0 - math.exp(expo * math.log(1.0 - alpha))
+
+
+@njit(cache=True, inline="always")
+def _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac, pair, r, w, one, sx,
+                  expo, correct, hit_c, hit_i, hit_f, hit_a) -> int:  # noqa: ANN001
+    """Pass 1 of a sample depth: the live rays of view ``vl`` near a non-empty run whose
+    sample has opacity > 0. Column ``c``'s ray is at ``x = base + c·step`` mm. Writes each
+    hit's column, voxel column ``i``, fraction ``f`` and corrected opacity ``α_s`` to
+    ``hit_c, hit_i, hit_f, hit_a`` and returns their number."""
+    width = nxt.shape[1] - 1
+    nx_vox = opac.shape[2]
+    inv_step = 1.0 / step
+    n_hit = 0
+    c_done = 0
+    for run in range(n_runs):
+        c_a = max(c_done, math.floor((run_lo[run] - base) * inv_step) - 1)
+        c_b = min(width - 1, math.ceil((run_hi[run] - base) * inv_step) + 1)
+        if c_b >= c_a:
+            c_done = c_b + 1
+            nc = _next_live(nxt, vl, c_a)
+            while nc <= c_b:
+                c = nc
+                nc = _next_live(nxt, vl, c + 1)
+                fx = (base + c * step) / sx
+                i = math.floor(fx)
+                f = fx - i
+                in1 = 0 <= i < nx_vox  # columns outside the volume have opacity 0
+                in2 = 0 <= i + 1 < nx_vox
+                a1 = np.float64(opac[pair.ka, r, i]) if in1 else 0.0
+                a2 = np.float64(opac[pair.ka, r, i + 1]) if in2 else 0.0
+                b1 = b2 = 0.0
+                if not one:
+                    b1 = np.float64(opac[pair.kb, r, i]) if in1 else 0.0
+                    b2 = np.float64(opac[pair.kb, r, i + 1]) if in2 else 0.0
+                alpha = _interpolated_opacity(a1, a2, b1, b2, f, w, one)
+                if alpha > 0.0:
+                    hit_c[n_hit] = c
+                    hit_i[n_hit] = i
+                    hit_f[n_hit] = f
+                    hit_a[n_hit] = _corrected_opacity(alpha, expo, correct)
+                    n_hit += 1
+    return n_hit
+
+
+@njit(cache=True, inline="always")
+def _lit_colour(normal, diffuse, reflect, lrgb, sl, col, view, phong, ambient, cue, x_rel,
+                z_rel) -> tuple[float, float, float]:  # noqa: ANN001
+    """One view's colour of a voxel with a normal, ``I = I_A·K_A + f_dc·I_lit`` (SPEC §4,
+    thesis §3.5); a voxel without one gets ``I_A·K_A`` alone.
+
+    ``I_lit`` is :func:`~holostream.raycast.shading.phong_colour` of the voxel's terms in
+    slot ``sl``, column ``col``; ``f_dc`` is :func:`~holostream.raycast.shading.depth_cue`
+    of the eye distance ``d_eye = e0 + e1·x_rel + e2·z_rel`` when ``cue = (on, D + K, K)``
+    is on, else 1. ``view`` is ``(vx, vy, vz, e0, e1, e2)``: the unit vector toward the
+    eye and the view's eye-distance plane; ``x_rel, z_rel`` are the voxel's ``x − x_c``,
+    ``z − z_c`` in mm; ``ambient`` is ``I_A·K_A``. Tissue colours are the caller's.
+    """
+    d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, view[0], view[1], view[2],
+                              lrgb, phong)
+    if cue[0]:
+        fdc = depth_cue(view[3] + view[4] * x_rel + view[5] * z_rel, cue[1], cue[2])
+        d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+    return ambient[0] + d0, ambient[1] + d1, ambient[2] + d2
+
+
+@njit(cache=True, inline="always")
+def _composite(n_hit, hit_c, hit_i, hit_f, hit_a, one, w, pair, cc, color, coverage, nxt,
+               v, vl, r, a_max) -> None:  # noqa: ANN001
+    """Pass 3 of a sample depth: composite the hits front to back (SPEC §5; Levoy 1988),
+    ``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 − A)·α_s``, with ``c`` bilinear in the
+    colours ``cc`` of the pair's voxels, rounding the state to float32; a ray whose
+    coverage reaches ``a_max`` leaves the live-ray union-find."""
+    nx_vox = cc.shape[2]
+    slot_a, slot_b = pair.slot_a, pair.slot_b
+    for h in range(n_hit):
+        c = hit_c[h]
+        i = hit_i[h]
+        f = hit_f[h]
+        in1 = 0 <= i < nx_vox
+        in2 = 0 <= i + 1 < nx_vox
+        acc_a = np.float64(coverage[v, r, c])
+        t = (1.0 - acc_a) * hit_a[h]
+        for ch in range(3):
+            ca1 = cc[vl, slot_a, i, ch] if in1 else 0.0
+            ca2 = cc[vl, slot_a, i + 1, ch] if in2 else 0.0
+            if one:
+                cs = (1.0 - f) * ca1 + f * ca2
+            else:
+                cb1 = cc[vl, slot_b, i, ch] if in1 else 0.0
+                cb2 = cc[vl, slot_b, i + 1, ch] if in2 else 0.0
+                cs = ((1.0 - w) * ((1.0 - f) * ca1 + f * ca2)
+                      + w * ((1.0 - f) * cb1 + f * cb2))
+            color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
+        new_a = np.float32(acc_a + t)
+        coverage[v, r, c] = new_a
+        if new_a >= a_max:
+            nxt[vl, c] = c + 1  # the ray terminates
+
+
+@njit(cache=True, error_model="numpy")
+def _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk):  # noqa: ANN001
+    """The items ``b, b + n_blocks, …`` of a sweep (an item: one row, a group of views).
+
+    The records are unpacked here once and the helpers take arrays one by one. numba
+    inlines the helpers but gives each array argument an atomic reference-count
+    increment and decrement, which LLVM's reference-count pruning removes only where no
+    exception path lies between them: a record of arrays, or a float division (which may
+    raise ZeroDivisionError under the default ``error_model="python"``) inside a helper,
+    left them in the inner loops, +14 % CPU on the bench (docs/perf-notes.md). Hence
+    ``error_model="numpy"``: no division here can be by zero (spacings, column steps and
+    S are positive), so results are unchanged.
+    """
+    opac, grad, occ = slab.opacity, slab.gradient, slab.occupancy
+    t_idx, t_rgb, use_tissue = slab.tissue, slab.tissue_rgb, slab.use_tissue
+    nz, k0, r0, sz, sy, sx = (slab.planes, slab.first_plane, slab.first_row, slab.sz, slab.sy,
+                              slab.sx)
+    x0, dxc, dxdz, veye, eplane, path = (rays.x0, rays.dx, rays.dxdz, rays.to_eye,
+                                         rays.eye_plane, rays.path)
+    z_c, x_c = rays.z_c, rays.x_c
+    amb, head, lkind, lrgb, lvec = sh.ambient, sh.head, sh.kind, sh.rgb, sh.vector
+    # scalars in tuples (arrays in records passed to helpers cost reference counts)
+    phong = PhongCoefficients(sh.k_d, sh.k_s, sh.n, sh.n_int, sh.has_head,
+                              (head[0], head[1], head[2]))
+    ambient = (amb[0], amb[1], amb[2])
+    cue = (sh.depth_cue, sh.cue_scale, sh.cue_k)
+    s_per, correct, a_max = march.samples_per_voxel, march.correct, march.a_max
     n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
     nx_vox = opac.shape[2]
     n_lights = lkind.shape[0]
     n_groups = (n_views + vchunk - 1) // vchunk
     n_items = n_rows * n_groups
-    k_first = js // s_per
-    k_last = (je - 1) // s_per
-    spec_at_zero = nspec == 0.0  # max(0, R·V)^0 = 1 even where R·V ≤ 0
-    # view-independent shading of the two planes' voxels of the row, valid where b_stamp = plane
-    b_n = np.zeros((2, nx_vox, 3))
-    b_flag = np.zeros((2, nx_vox), dtype=np.int8)
-    b_d = np.zeros((2, 2, nx_vox, 3))  # diffuse sums: [0] normal as is, [1] flipped
-    b_r = np.zeros((2, nx_vox, max(n_lights, 1), 3))  # reflection vectors R_l
-    b_stamp = np.empty((2, nx_vox), dtype=np.int64)
+    k_first = march.j_start // s_per
+    k_last = (march.j_stop - 1) // s_per
+    # view-independent shading terms of the two planes' voxels of the row (normal,
+    # diffuse sums as is [0] and flipped [1], reflection vectors; shading.phong_terms),
+    # valid where t_stamp = the plane; lit = 0 where only the ambient term applies
+    normal = np.zeros((2, nx_vox, 3))
+    diffuse = np.zeros((2, 2, nx_vox, 3))
+    reflect = np.zeros((2, nx_vox, max(n_lights, 1), 3))
+    lit = np.zeros((2, nx_vox), dtype=np.int8)
+    t_stamp = np.empty((2, nx_vox), dtype=np.int64)
     # each view's colours of the two planes' voxels, valid where c_stamp = key of the plane
     cc = np.empty((vchunk, 2, nx_vox, 3))
     c_stamp = np.full((vchunk, 2, nx_vox), -1, dtype=np.int64)
-    # per view, a union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
+    # per view, the union-find "next live ray" over columns (nxt[·, W] = W is a sentinel)
     nxt = np.empty((vchunk, width + 1), dtype=np.int64)
     # runs of non-empty voxels of the current plane pair, as x ranges (mm)
     run_lo = np.empty(nx_vox + 1)
     run_hi = np.empty(nx_vox + 1)
-    # the samples of one depth that will be composited
+    # the samples of one depth that will be composited: column, voxel column, f, α_s
     hit_c = np.empty(width, dtype=np.int64)
     hit_i = np.empty(width, dtype=np.int64)
     hit_f = np.empty(width)
@@ -132,187 +416,66 @@ def _block(
         va = (item % n_groups) * vchunk
         vb = min(n_views, va + vchunk)
         y = (r0 + r) * sy
-        b_stamp[:, :] = -1
+        t_stamp[:, :] = -1
         key0 = item * (nz + 1)  # colour keys are unique per item and plane
         ready = False  # nxt is built from coverage when the row first has work
         for k in range(k_first, k_last + 1):
             ka = k - k0
             single = k == nz - 1
-            kb = ka if single else ka + 1
-            lo_col, hi_col = occ[ka, r, 0], occ[ka, r, 1]
-            if not single and occ[kb, r, 0] >= 0:
-                if lo_col < 0:
-                    lo_col, hi_col = occ[kb, r, 0], occ[kb, r, 1]
-                else:
-                    lo_col = min(lo_col, occ[kb, r, 0])
-                    hi_col = max(hi_col, occ[kb, r, 1])
+            pair = _Pair(k, ka, ka if single else ka + 1, k if single else k + 1, k & 1,
+                         (k & 1) if single else (k + 1) & 1, single)
+            lo_col, hi_col = _occupied_columns(occ, pair, r)
             if lo_col < 0:
                 continue  # both planes empty in this row
-            # runs of columns with opacity > 0 in either plane (gaps ≤ 2 merged); a sample
-            # sees a run only while its x lies within the run widened by one column
-            n_runs = 0
-            last_nz = -10
-            for ii in range(lo_col, hi_col + 1):
-                if opac[ka, r, ii] > 0 or (not single and opac[kb, r, ii] > 0):
-                    if n_runs > 0 and ii - last_nz <= 3:
-                        run_hi[n_runs - 1] = (ii + 1) * sx
-                    else:
-                        run_lo[n_runs] = (ii - 1) * sx
-                        run_hi[n_runs] = (ii + 1) * sx
-                        n_runs += 1
-                    last_nz = ii
-            j_start = max(js, k * s_per)
-            j_stop = min(je, (k + 1) * s_per)
-            slot_a = k & 1
-            slot_b = slot_a if single else (k + 1) & 1
-            kg_b = k if single else k + 1
+            n_runs = _nonempty_runs(opac, pair, r, lo_col, hi_col, sx, run_lo, run_hi)
+            j_start = max(march.j_start, k * s_per)
+            j_stop = min(march.j_stop, (k + 1) * s_per)
             if not ready:
                 ready = True
-                for v in range(va, vb):
-                    for c in range(width):
-                        nxt[v - va, c] = c if coverage[v, r, c] < a_max else c + 1
-                    nxt[v - va, width] = width
+                _init_live_rays(nxt, coverage, va, vb, r, a_max)
             for v in range(va, vb):
                 vl = v - va
-                c = 0  # the first live ray (union-find with path halving)
-                while nxt[vl, c] != c:
-                    nxt[vl, c] = nxt[vl, nxt[vl, c]]
-                    c = nxt[vl, c]
-                if c >= width:
+                if _next_live(nxt, vl, 0) >= width:
                     continue  # every ray of this view and row has terminated
-                vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
-                ep0, epx, epz = eplane[v, 0], eplane[v, 1], eplane[v, 2]
+                # toward the eye, and the eye-distance plane (SPEC §6) of this view
+                view = (veye[v, 0], veye[v, 1], veye[v, 2], eplane[v, 0], eplane[v, 1],
+                        eplane[v, 2])
                 expo = path[v] / s_per
                 step = dxc[v]
-                inv_step = 1.0 / step
                 for j in range(j_start, j_stop):
                     w = (j - k * s_per) / s_per
                     one = single or w == 0.0  # on a plane: that plane alone
                     z = (j / s_per) * sz
                     base = x0[v] + (z - z_c) * dxdz[v]
                     # 1. opacity of the live rays near the runs
-                    n_hit = 0
-                    c_done = 0
-                    for run in range(n_runs):
-                        c_a = max(c_done, math.floor((run_lo[run] - base) * inv_step) - 1)
-                        c_b = min(width - 1, math.ceil((run_hi[run] - base) * inv_step) + 1)
-                        if c_b < c_a:
-                            continue
-                        c_done = c_b + 1
-                        nc = c_a
-                        while nxt[vl, nc] != nc:
-                            nxt[vl, nc] = nxt[vl, nxt[vl, nc]]
-                            nc = nxt[vl, nc]
-                        while nc <= c_b:
-                            c = nc
-                            nc = c + 1
-                            while nxt[vl, nc] != nc:
-                                nxt[vl, nc] = nxt[vl, nxt[vl, nc]]
-                                nc = nxt[vl, nc]
-                            fx = (base + c * step) / sx
-                            i = math.floor(fx)
-                            f = fx - i
-                            in1 = 0 <= i < nx_vox
-                            in2 = 0 <= i + 1 < nx_vox
-                            a1 = np.float64(opac[ka, r, i]) if in1 else 0.0
-                            a2 = np.float64(opac[ka, r, i + 1]) if in2 else 0.0
-                            if one:
-                                if a1 == 0.0 and a2 == 0.0:
-                                    continue
-                                alpha = (1.0 - f) * a1 + f * a2
-                            else:
-                                b1 = np.float64(opac[kb, r, i]) if in1 else 0.0
-                                b2 = np.float64(opac[kb, r, i + 1]) if in2 else 0.0
-                                if a1 == 0.0 and a2 == 0.0 and b1 == 0.0 and b2 == 0.0:
-                                    continue
-                                alpha = ((1.0 - w) * ((1.0 - f) * a1 + f * a2)
-                                         + w * ((1.0 - f) * b1 + f * b2))
-                            if alpha <= 0.0:
-                                continue
-                            if not correct:
-                                alpha_s = alpha
-                            elif alpha >= 1.0:
-                                alpha_s = 1.0
-                            else:
-                                alpha_s = 1.0 - math.exp(expo * math.log(1.0 - alpha))
-                            hit_c[n_hit] = c
-                            hit_i[n_hit] = i
-                            hit_f[n_hit] = f
-                            hit_a[n_hit] = alpha_s
-                            n_hit += 1
+                    n_hit = _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac,
+                                          pair, r, w, one, sx, expo, correct, hit_c, hit_i,
+                                          hit_f, hit_a)
                     # 2. this view's colours of the hits' voxels, computed once per plane
                     for h in range(n_hit):
                         for q in range(2 if one else 4):
                             col = hit_i[h] + (q & 1)
-                            sl = slot_a if q < 2 else slot_b
-                            kg = k if q < 2 else kg_b
+                            sl = pair.slot_a if q < 2 else pair.slot_b
+                            kg = k if q < 2 else pair.k_b
                             if col < 0 or col >= nx_vox or c_stamp[vl, sl, col] == key0 + kg:
                                 continue
                             c_stamp[vl, sl, col] = key0 + kg
-                            kl = ka if q < 2 else kb
-                            if b_stamp[sl, col] != kg:
-                                # view-independent: normal, diffuse sums, reflections
-                                b_stamp[sl, col] = kg
-                                gx = np.float64(grad[kl, r, col, 0])
-                                gy = np.float64(grad[kl, r, col, 1])
-                                gz = np.float64(grad[kl, r, col, 2])
-                                mag = math.sqrt(gx * gx + gy * gy + gz * gz)
-                                b_flag[sl, col] = mag >= GRADIENT_EPSILON
-                                if mag >= GRADIENT_EPSILON:
-                                    nx, ny, nz_ = gx / mag, gy / mag, gz / mag
-                                    b_n[sl, col, 0] = nx
-                                    b_n[sl, col, 1] = ny
-                                    b_n[sl, col, 2] = nz_
-                                    for ch in range(3):
-                                        b_d[0, sl, col, ch] = 0.0
-                                        b_d[1, sl, col, ch] = 0.0
-                                    for li in range(n_lights):
-                                        lx, ly, lz = lvec[li, 0], lvec[li, 1], lvec[li, 2]
-                                        if lkind[li] != 0:  # a point light
-                                            lx -= col * sx
-                                            ly -= y
-                                            lz -= kg * sz
-                                            ll = math.sqrt(lx * lx + ly * ly + lz * lz)
-                                            if ll > 0.0:
-                                                lx, ly, lz = lx / ll, ly / ll, lz / ll
-                                        nl = nx * lx + ny * ly + nz_ * lz
-                                        b_r[sl, col, li, 0] = 2.0 * nl * nx - lx
-                                        b_r[sl, col, li, 1] = 2.0 * nl * ny - ly
-                                        b_r[sl, col, li, 2] = 2.0 * nl * nz_ - lz
-                                        for ch in range(3):
-                                            if nl > 0.0:
-                                                b_d[0, sl, col, ch] += lrgb[li, ch] * kd * nl
-                                            elif nl < 0.0:
-                                                b_d[1, sl, col, ch] -= lrgb[li, ch] * kd * nl
-                            c0, c1, c2 = amb[0], amb[1], amb[2]
-                            if b_flag[sl, col]:
-                                nv = (b_n[sl, col, 0] * vx + b_n[sl, col, 1] * vy
-                                      + b_n[sl, col, 2] * vz)
-                                side = 1 if nv < 0.0 else 0  # two-sided: N faces the eye
-                                d0 = b_d[side, sl, col, 0]
-                                d1 = b_d[side, sl, col, 1]
-                                d2 = b_d[side, sl, col, 2]
-                                for li in range(n_lights):
-                                    rv = (b_r[sl, col, li, 0] * vx + b_r[sl, col, li, 1] * vy
-                                          + b_r[sl, col, li, 2] * vz)
-                                    if rv > 0.0 or spec_at_zero:
-                                        sp = ks * _power(max(rv, 0.0), nspec, n_int)
-                                        d0 += lrgb[li, 0] * sp
-                                        d1 += lrgb[li, 1] * sp
-                                        d2 += lrgb[li, 2] * sp
-                                if has_head:  # L = V
-                                    rv = 2.0 * nv * nv - 1.0
-                                    sp = kd * abs(nv)
-                                    if rv > 0.0 or spec_at_zero:
-                                        sp += ks * _power(max(rv, 0.0), nspec, n_int)
-                                    d0 += head[0] * sp
-                                    d1 += head[1] * sp
-                                    d2 += head[2] * sp
-                                if dc_on:
-                                    d_eye = ep0 + epx * (col * sx - x_c) + epz * (kg * sz - z_c)
-                                    fdc = dc_scale / (d_eye + dc_k)
-                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
-                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                            kl = ka if q < 2 else pair.kb
+                            if t_stamp[sl, col] != kg:  # the view-independent terms
+                                t_stamp[sl, col] = kg
+                                has, nx, ny, nz_ = unit_normal(np.float64(grad[kl, r, col, 0]),
+                                                               np.float64(grad[kl, r, col, 1]),
+                                                               np.float64(grad[kl, r, col, 2]))
+                                lit[sl, col] = has
+                                if has:
+                                    phong_terms(nx, ny, nz_, col * sx, y, kg * sz, lkind, lrgb,
+                                                lvec, phong.k_d, normal, diffuse, reflect, sl,
+                                                col)
+                            c0, c1, c2 = ambient  # where the voxel is no surface
+                            if lit[sl, col]:
+                                c0, c1, c2 = _lit_colour(normal, diffuse, reflect, lrgb, sl,
+                                                         col, view, phong, ambient, cue,
+                                                         col * sx - x_c, kg * sz - z_c)
                             if use_tissue:
                                 tt = t_idx[kl, r, col]
                                 c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
@@ -320,55 +483,18 @@ def _block(
                             cc[vl, sl, col, 1] = c1
                             cc[vl, sl, col, 2] = c2
                     # 3. composite front to back
-                    for h in range(n_hit):
-                        c = hit_c[h]
-                        i = hit_i[h]
-                        f = hit_f[h]
-                        in1 = 0 <= i < nx_vox
-                        in2 = 0 <= i + 1 < nx_vox
-                        acc_a = np.float64(coverage[v, r, c])
-                        t = (1.0 - acc_a) * hit_a[h]
-                        for ch in range(3):
-                            ca1 = cc[vl, slot_a, i, ch] if in1 else 0.0
-                            ca2 = cc[vl, slot_a, i + 1, ch] if in2 else 0.0
-                            if one:
-                                cs = (1.0 - f) * ca1 + f * ca2
-                            else:
-                                cb1 = cc[vl, slot_b, i, ch] if in1 else 0.0
-                                cb2 = cc[vl, slot_b, i + 1, ch] if in2 else 0.0
-                                cs = ((1.0 - w) * ((1.0 - f) * ca1 + f * ca2)
-                                      + w * ((1.0 - f) * cb1 + f * cb2))
-                            color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
-                        new_a = np.float32(acc_a + t)
-                        coverage[v, r, c] = new_a
-                        if new_a >= a_max:
-                            nxt[vl, c] = c + 1  # the ray terminates
+                    _composite(n_hit, hit_c, hit_i, hit_f, hit_a, one, w, pair, cc, color,
+                               coverage, nxt, v, vl, r, a_max)
                     count += n_hit
     return count
 
 
 @njit(cache=True, parallel=True)
-def _sweep(
-    color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
-    k0, r0, nz, sz, sy, sx,
-    x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
-    amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale, dc_k,
-    s_per, correct, a_max, j_lo, j_hi, vchunk, n_blocks,
-):
+def _sweep(color, coverage, slab, rays, sh, march, vchunk, n_blocks):  # noqa: ANN001
     """Advance ``color``/``coverage`` through the slab; returns the samples composited."""
-    last_plane = k0 + opac.shape[0] - 1
-    js = max(j_lo, k0 * s_per)
-    je = min(j_hi, last_plane * s_per + (1 if last_plane == nz - 1 else 0))
     counts = np.zeros(n_blocks, dtype=np.int64)
-    if je <= js:
-        return 0
     for b in prange(n_blocks):
-        counts[b] = _block(
-            b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue,
-            k0, r0, nz, sz, sy, sx, x0, dxc, dxdz, veye, eplane, path, z_c, x_c,
-            amb, kd, ks, nspec, n_int, head, has_head, lkind, lrgb, lvec, dc_on, dc_scale,
-            dc_k, s_per, correct, a_max, js, je, vchunk,
-        )
+        counts[b] = _block(b, n_blocks, color, coverage, slab, rays, sh, march, vchunk)
     return counts.sum()
 
 
@@ -390,8 +516,9 @@ def _state(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return array
 
 
-def _shading_arrays(shading: Shading, centre: np.ndarray) -> dict[str, object]:
-    """Pack a :class:`Shading` into the kernel's flat parameters."""
+def _packed_shading(shading: Shading, centre: np.ndarray, viewing_distance: float,
+                    depth_cue_k: float | None) -> PackedShading:
+    """Flatten a :class:`Shading` for the kernel (point lights move to volume mm)."""
     mat = shading.material
     head = np.zeros(3)
     kinds, rgbs, vecs = [], [], []
@@ -408,18 +535,22 @@ def _shading_arrays(shading: Shading, centre: np.ndarray) -> dict[str, object]:
             vecs.append(centre + vec)
         rgbs.append(light.colour)
     n = float(mat.n)
-    return {
-        "amb": np.asarray(shading.ambient, dtype=np.float64) * mat.k_a,
-        "kd": float(mat.k_d),
-        "ks": float(mat.k_s),
-        "nspec": n,
-        "n_int": int(n) if n.is_integer() and n <= 1024 else -1,
-        "head": head,
-        "has_head": any(light.kind == "headlight" for light in shading.lights),
-        "lkind": np.asarray(kinds, dtype=np.int64),
-        "lrgb": np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
-        "lvec": np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
-    }
+    k = 0.0 if depth_cue_k is None else float(depth_cue_k)
+    return PackedShading(
+        ambient=np.asarray(shading.ambient, dtype=np.float64) * mat.k_a,
+        head=head,
+        kind=np.asarray(kinds, dtype=np.int64),
+        rgb=np.asarray(rgbs, dtype=np.float64).reshape(-1, 3),
+        vector=np.asarray(vecs, dtype=np.float64).reshape(-1, 3),
+        k_d=float(mat.k_d),
+        k_s=float(mat.k_s),
+        n=n,
+        n_int=int(n) if n.is_integer() and n <= 1024 else -1,
+        has_head=any(light.kind == "headlight" for light in shading.lights),
+        depth_cue=depth_cue_k is not None,
+        cue_scale=float(viewing_distance) + k,
+        cue_k=k,
+    )
 
 
 def sweep_slab(
@@ -443,13 +574,58 @@ def sweep_slab(
 ) -> int:
     """Advance the state of ``camera``'s views for a band of rows through a slab of planes.
 
-    ``color`` (V, H, W, 3) and ``coverage`` (V, H, W) are float32 C-contiguous and updated
-    in place; ``opacity`` (P, H, X), ``gradient`` (P, H, X, 3), ``occupancy`` (P, H, 2) and
-    ``data`` (P, H, X, only for tissue colours) hold the planes
-    ``first_plane … first_plane + P − 1`` and rows ``first_row … first_row + H − 1`` of a
-    volume of ``volume_shape`` (Z, Y, X). Processes the samples of ``sample_range``
-    (global indices, default all) whose plane pairs lie in the slab, and returns how
-    many samples it composited. The hot loop is the numba kernel ``_sweep``.
+    For every ray of every view (one per image column and row), composite front to back
+    the samples ``j`` of ``sample_range`` whose plane pair lies in the slab (see the
+    module docstring for the sampling, interpolation and compositing formulas):
+    ``C ← C + (1 − A)·α_s·c(s)``, ``A ← A + (1 − A)·α_s``, stopping once ``A ≥ a_max``
+    (SPEC §5, thesis §4.2, Levoy 1988).
+
+    Parameters
+    ----------
+    color, coverage : ndarray
+        The state, float32 C-contiguous ``(V, H, W, 3)`` (premultiplied colour) and
+        ``(V, H, W)``; updated in place.
+    opacity, gradient, occupancy : ndarray
+        The planes ``first_plane … first_plane + P − 1`` and rows ``first_row …
+        first_row + H − 1``: opacity ``(P, H, X)`` per unit sample step, gradient
+        ``(P, H, X, 3)`` ``(gx, gy, gz)`` in value per mm, occupancy ``(P, H, 2)``
+        (:func:`occupancy_of`; wider ranges are safe, narrower ones lose samples).
+    first_plane, first_row : int
+        Where the slab lies in the volume.
+    volume_shape : (Z, Y, X)
+        The whole volume's shape.
+    spacing : (sz, sy, sx)
+        Voxel spacing, mm.
+    camera : Camera
+        The views (rays per column and view); ``camera.height`` is the volume's rows.
+    shading : Shading
+        Material, lights, depth cue and tissue colours (:mod:`~holostream.raycast.shading`).
+    samples_per_voxel : int
+        ``S``, samples per plane interval (the thesis used 2).
+    opacity_correction : bool
+        Use ``α_s = 1 − (1 − α)^(path/S)`` (SPEC §5) rather than ``α``.
+    a_max : float
+        Coverage at which a ray stops, in (0, 1] (the thesis's MAX OPACITY).
+    sample_range : (int, int), optional
+        Global samples ``[j0, j1)`` to process; default all (:func:`sample_count`).
+    data : ndarray, optional
+        Data values ``(P, H, X)`` of the slab; needed only for tissue colours.
+
+    Returns
+    -------
+    int
+        The number of samples composited (those with opacity > 0 on live rays).
+
+    Raises
+    ------
+    ParameterError
+        On shapes, dtypes or values that do not fit together (one-line messages).
+
+    Notes
+    -----
+    Results are bit-identical however a render is split into calls (slabs overlapping by
+    one plane, row bands, view groups, sample ranges) and however many threads run. The
+    hot loop is the numba kernel ``_sweep``.
     """
     nz, ny, nx = (int(v) for v in volume_shape)
     sz, sy, sx = (float(v) for v in spacing)
@@ -477,7 +653,6 @@ def sweep_slab(
         raise ParameterError(f"a_max must lie in (0, 1], not {a_max!r}")
     j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
     centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
-    packed = _shading_arrays(shading, centre)
     if shading.tissue_colours:
         if data is None:
             raise ParameterError("tissue colours need the data values of the slab")
@@ -498,16 +673,19 @@ def sweep_slab(
     vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (64 * nx)))
     n_items = n_rows * -(-n_views // vchunk)
     n_blocks = max(1, min(n_items, 8 * threads))
-    count = _sweep(
-        color, coverage, opacity, gradient, occupancy, t_idx, t_rgb, bool(shading.tissue_colours),
-        int(first_plane), int(first_row), nz, sz, sy, sx,
-        camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane, camera.path,
-        float(camera.z_c), float(camera.x_c),
-        packed["amb"], packed["kd"], packed["ks"], packed["nspec"], packed["n_int"],
-        packed["head"], packed["has_head"], packed["lkind"], packed["lrgb"], packed["lvec"],
-        dc_k >= 0.0, camera.viewing_distance + max(dc_k, 0.0), max(dc_k, 0.0),
-        s_per, bool(opacity_correction), float(a_max), int(j_lo), int(j_hi), vchunk, n_blocks,
-    )
+    # the global samples of this call: those of the slab's plane pairs within j_lo … j_hi
+    last_plane = first_plane + n_planes - 1
+    j_start = max(int(j_lo), int(first_plane) * s_per)
+    j_stop = min(int(j_hi), last_plane * s_per + (1 if last_plane == nz - 1 else 0))
+    if j_stop <= j_start:
+        return 0
+    slab = _Slab(opacity, gradient, occupancy, t_idx, t_rgb, bool(shading.tissue_colours),
+                 int(first_plane), int(first_row), nz, sz, sy, sx)
+    rays = _Rays(camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane,
+                 camera.path, float(camera.z_c), float(camera.x_c))
+    packed = _packed_shading(shading, centre, camera.viewing_distance, shading.depth_cue_k)
+    march = _March(s_per, bool(opacity_correction), float(a_max), j_start, j_stop)
+    count = _sweep(color, coverage, slab, rays, packed, march, vchunk, n_blocks)
     return int(count)
 
 
@@ -539,13 +717,50 @@ def render_in_memory(
     sample_range: tuple[int, int] | None = None,
     stats: dict[str, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Render volumes held in memory by sweeping slabs of ``slab`` planes front to back.
+    """Render a volume held in memory by sweeping slabs of ``slab`` planes front to back.
 
-    Returns ``(color (V, H, W, 3), coverage (V, H, W))`` float32 for the chosen ``views``
-    (indices into ``camera``, default all) and the row band ``rows = (start, stop)``
-    (default all rows), starting from ``init`` (copied) or zeros. ``slab=None`` sweeps
-    the whole volume in one call; ``occupancy=None`` computes it. If ``stats`` is given,
-    its ``"samples"`` entry receives the number of samples composited.
+    Calls :func:`sweep_slab` for the slabs ``[0, slab)``, ``[slab − 1, 2·slab − 1)``, …
+    (overlapping by one plane). ``opacity`` is ``(Z, Y, X)``, ``gradient``
+    ``(Z, Y, X, 3)`` in value per mm, ``spacing`` ``(sz, sy, sx)`` mm; the other
+    parameters are those of :func:`sweep_slab`.
+
+    Parameters
+    ----------
+    occupancy : ndarray or None
+        ``(Z, Y, 2)`` from :func:`occupancy_of`; ``None`` computes it.
+    init : (color, coverage), optional
+        A starting state (copied), e.g. the front part of a depth-split render; default
+        zeros.
+    rows : (start, stop), optional
+        The row band to render; default all rows.
+    views : sequence of int, optional
+        Indices into ``camera``; default all.
+    slab : int or None
+        Planes per call (≥ 2); ``None`` sweeps the whole volume in one call.
+    stats : dict, optional
+        Receives ``"samples"``, the number of samples composited.
+
+    Returns
+    -------
+    color : ndarray
+        float32 ``(V, H, W, 3)``, colour premultiplied by coverage; the displayed pixel is
+        ``color + (1 − coverage)·background``.
+    coverage : ndarray
+        float32 ``(V, H, W)``, the accumulated opacity ``A``.
+
+    Examples
+    --------
+    One plane of opacity 0.5 seen head-on, without opacity correction:
+
+    >>> from holostream.raycast.camera import Camera
+    >>> from holostream.raycast.shading import Shading
+    >>> op = np.full((1, 2, 3), 0.5, np.float32)
+    >>> cam = Camera.turntable(0.0, op.shape, (1.0, 1.0, 1.0), width=3)
+    >>> _, a = render_in_memory(op, np.zeros((1, 2, 3, 3), np.float32), None,
+    ...                         (1.0, 1.0, 1.0), cam, Shading(), opacity_correction=False)
+    >>> a[0]
+    array([[0.5, 0.5, 0.5],
+           [0.5, 0.5, 0.5]], dtype=float32)
     """
     opacity = np.asarray(opacity)
     if opacity.ndim != 3:
