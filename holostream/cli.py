@@ -19,39 +19,24 @@ from typing import Any
 
 from holostream import __version__
 from holostream.errors import HolostreamError, ParameterError
+from holostream.params import A_MAX, SLAB_PLANES
 
 log = logging.getLogger("holostream")
 
 
 def _floats(text: str, n: tuple[int, ...], what: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(v) for v in text.replace("x", ",").split(","))
-    except ValueError:
-        raise ParameterError(f"{what}: cannot read {text!r} as numbers") from None
-    if len(vals) not in n:
-        raise ParameterError(f"{what}: expected {' or '.join(map(str, n))} numbers, got {text!r}")
-    return vals
+    from holostream.params import numbers
+
+    return numbers(text, n, what)
 
 
 def _ints(text: str, n: tuple[int, ...], what: str) -> tuple[int, ...]:
-    vals = _floats(text, n, what)
-    if any(v != int(v) or v <= 0 for v in vals):
-        raise ParameterError(f"{what}: expected positive integers, got {text!r}")
-    return tuple(int(v) for v in vals)
+    from holostream.params import whole_numbers
 
-
-def load_config(path: str | None, section_name: str) -> dict[str, Any]:
-    """The ``[section]`` table of a TOML parameter file (empty without a file)."""
-    from holostream.config import load_toml, section
-
-    return section(load_toml(path), section_name, path) if path else {}
+    return whole_numbers(text, n, what)
 
 
 # ---------------------------------------------------------------- ingest
-
-_READER_KEYS = ("format", "shape", "dtype", "byte_order", "input_spacing", "header_bytes",
-                "series", "allow_gaps", "dataset")
-
 
 def _add_ingest(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ingest", help="read a scan into a volume store",
@@ -99,54 +84,31 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_ingest(args: argparse.Namespace) -> int:
+    from holostream.params import ingest_params
     from holostream.store.ingest import ingest
     from holostream.store.limits import parse_size
-    from holostream.store.preprocess import PreprocessParams
-    from holostream.store.readers import ReaderOptions
 
-    # [ingest] keys are the flags' names, with "-" or "_"
-    cfg = {str(k).replace("-", "_"): v for k, v in load_config(args.config, "ingest").items()}
-    if "lowpass" in cfg:
-        cfg["lowpass_sigma"] = cfg.pop("lowpass")
-    if isinstance(cfg.get("window"), str):  # "LO:HI" as on the command line
-        cfg["window"] = _floats(cfg["window"].replace(":", ","), (2,), "[ingest] window")
-    cli: dict[str, Any] = {}
+    flags: dict[str, Any] = {key: getattr(args, key) for key in (
+        "format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps", "dataset",
+        "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin", "box", "out_dtype",
+        "compressor", "lowpass")}
     if args.shape:
-        cli["shape"] = _ints(args.shape, (2, 3), "--shape")
+        flags["shape"] = _ints(args.shape, (2, 3), "--shape")
     if args.input_spacing:
-        cli["input_spacing"] = _floats(args.input_spacing, (3,), "--input-spacing")
-    for key in ("format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps",
-                "dataset", "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin",
-                "box", "out_dtype", "compressor"):
-        if getattr(args, key) is not None:
-            cli[key] = getattr(args, key)
-    if args.lowpass is not None:
-        cli["lowpass_sigma"] = args.lowpass
+        flags["input_spacing"] = _floats(args.input_spacing, (3,), "--input-spacing")
     if args.spacing:
         spacing = _floats(args.spacing, (1, 3), "--spacing")
-        cli["spacing"] = spacing[0] if len(spacing) == 1 else spacing
+        flags["spacing"] = spacing[0] if len(spacing) == 1 else spacing
     if args.isotropic is not None:
-        cli["isotropic"] = True if args.isotropic == "auto" else _floats(
+        flags["isotropic"] = True if args.isotropic == "auto" else _floats(
             args.isotropic, (1,), "--isotropic")[0]
     if args.size:
-        cli["size"] = _ints(args.size, (2,), "--size")
+        flags["size"] = _ints(args.size, (2,), "--size")
     if args.window:
-        cli["window"] = _floats(args.window.replace(":", ","), (2,), "--window")
-    params = {**cfg, **cli}
-    compressor = params.pop("compressor", None) or "lz4"
-    reader_kw = {k: params.pop(k) for k in _READER_KEYS if k in params}
-    if "input_spacing" in reader_kw:
-        reader_kw["spacing"] = tuple(reader_kw.pop("input_spacing"))
-    if "shape" in reader_kw:
-        reader_kw["shape"] = tuple(reader_kw["shape"])
-    if "dtype" in params:  # [ingest] dtype in TOML means the raw sample type
-        reader_kw["dtype"] = params.pop("dtype")
-    if "out_dtype" in params:
-        params["dtype"] = params.pop("out_dtype")
-    reader = ReaderOptions(**reader_kw)
-    pre = PreprocessParams.from_dict(params)
-    store = ingest(args.src, args.output, reader=reader, preprocess=pre,
-                   overwrite=args.overwrite, compressor=compressor,
+        flags["window"] = _floats(args.window.replace(":", ","), (2,), "--window")
+    params = ingest_params(args.config, **flags)
+    store = ingest(args.src, args.output, reader=params.reader, preprocess=params.preprocess,
+                   overwrite=args.overwrite, compressor=params.compressor,
                    progress=not args.quiet, restart=args.restart, workers=args.workers,
                    scheduler=args.scheduler,
                    memory_limit=parse_size(args.memory_limit) if args.memory_limit else None)
@@ -216,23 +178,18 @@ def _add_execution(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None
 
 
 def _execution(args: argparse.Namespace) -> Any:
-    from holostream.raycast.derive import Execution
+    from holostream.params import Execution
     from holostream.store.limits import parse_size
 
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError(f"--workers must be at least 1, not {args.workers}")
     return Execution(workers=args.workers, scheduler=args.scheduler,
                      memory_limit=parse_size(args.memory_limit) if args.memory_limit else None)
 
 
 def _gradient_params(args: argparse.Namespace) -> Any:
-    from holostream.raycast.derive import GradientParams
+    from holostream.params import gradient_params
 
-    cfg = load_config(args.config, "gradient")
-    for key in ("method", "smooth", "dtype", "shard_rows"):
-        if getattr(args, key, None) is not None:
-            cfg[key] = getattr(args, key)
-    return GradientParams.from_dict(cfg)
+    return gradient_params(args.config, **{key: getattr(args, key, None) for key in (
+        "method", "smooth", "dtype", "shard_rows")})
 
 
 def _cmd_gradient(args: argparse.Namespace) -> int:
@@ -246,7 +203,7 @@ def _cmd_gradient(args: argparse.Namespace) -> int:
 
 
 def _add_classify(sub: argparse._SubParsersAction) -> None:
-    from holostream.raycast.transfer import PRESETS
+    from holostream.config import PRESET_NAMES
 
     p = sub.add_parser("classify", help="compute the opacity volume of a store",
                        description="Map values to opacities (piecewise-linear breakpoints) "
@@ -255,7 +212,7 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("store")
     p.add_argument("--config", help="TOML parameter file; its [classify] table")
     p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
-    p.add_argument("--preset", choices=sorted(PRESETS), help="a mapping from the thesis")
+    p.add_argument("--preset", choices=PRESET_NAMES, help="a mapping from the thesis")
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
     p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
     p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
@@ -266,22 +223,12 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_classify(args: argparse.Namespace) -> int:
-    from holostream.raycast.derive import ClassifyParams, classify, stored_gradient_params
+    from holostream.params import classify_params
+    from holostream.raycast.derive import classify, stored_gradient_params
 
-    cfg = load_config(args.config, "classify")
-    if args.preset and args.tf is not None:
-        raise ParameterError("give --tf or --preset, not both")
-    if args.tf is not None:
-        cfg["tf"] = args.tf  # an empty mapping is refused by the transfer function
-    elif args.preset:
-        cfg["tf"] = args.preset
-    if "tf" not in cfg and "transfer_function" not in cfg:
-        raise ParameterError("give a mapping: --tf \"value:opacity,...\", --preset NAME, or "
-                             "tf in the [classify] table of --config")
-    for key in ("gradient_scale", "percentile", "smooth_opacity", "shard_rows"):
-        if getattr(args, key) is not None:
-            cfg[key] = getattr(args, key)
-    params = ClassifyParams.from_dict(cfg)
+    params = classify_params(args.preset, args.config, tf=args.tf, **{
+        key: getattr(args, key) for key in ("gradient_scale", "percentile", "smooth_opacity",
+                                             "shard_rows")})
     gradient = None
     if params.shard_rows is not None:  # the gradient is read by the same bands
         gradient = dataclasses.replace(stored_gradient_params(args.store),
@@ -319,7 +266,8 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples-per-voxel", type=int)
     p.add_argument("--no-opacity-correction", action="store_true",
                    help="the thesis's behaviour: one opacity per sample whatever its length")
-    p.add_argument("--a-max", type=float, help="early ray termination coverage (0.98)")
+    p.add_argument("--a-max", type=float,
+                   help=f"early ray termination coverage ({A_MAX})")
     p.add_argument("--shear-plane", type=float, metavar="MM",
                    help="depth of the image plane from plane 0 (default: volume centre)")
     p.add_argument("--turntable", metavar="DEG,...", help="orthographic views at these "
@@ -343,35 +291,24 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
 
 def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
     """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ flags."""
-    from holostream.config import load_toml, merge, preset, section
-    from holostream.raycast.derive import ClassifyParams
-    from holostream.raycast.render import RenderParams
+    from holostream.params import render_params
 
-    doc: dict[str, Any] = preset(args.preset) if args.preset else {}
-    if args.config:
-        doc = merge(doc, load_toml(args.config))
-    rd = section(doc, "render", args.config)
-    cd = section(doc, "classify", args.config)
+    printer = None
     if getattr(args, "printer", None):
         from holostream.hw.printer import load_printer
 
-        rd["printer"] = load_printer(args.printer).geometry.to_dict()
-    if args.views is not None:
-        if args.views < 1:
-            raise ParameterError(f"--views must be at least 1, not {args.views}")
-        rd["printer"] = {**rd.get("printer", {}), "views": args.views}
-    for flag, key in (("width", "width"), ("samples_per_voxel", "samples_per_voxel"),
-                      ("a_max", "a_max"), ("shear_plane", "shear_plane")):
-        if getattr(args, flag) is not None:
-            rd[key] = getattr(args, flag)
-    if args.no_opacity_correction:
-        rd["opacity_correction"] = False
-    if args.turntable:
-        rd["turntable"] = _floats(args.turntable, tuple(range(1, 10000)), "--turntable")
+        printer = load_printer(args.printer).geometry
+    planes = None
     if args.planes:
-        rd["planes"] = _ints(args.planes.replace(":", ","), (2,), "--planes") if \
+        planes = _ints(args.planes.replace(":", ","), (2,), "--planes") if \
             not args.planes.startswith("0:") else (0, int(args.planes.split(":")[1]))
-    return RenderParams.from_dict(rd), (ClassifyParams.from_dict(cd) if cd else None)
+    return render_params(
+        args.preset, args.config, printer=printer, views=args.views, width=args.width,
+        samples_per_voxel=args.samples_per_voxel, a_max=args.a_max,
+        shear_plane=args.shear_plane,
+        opacity_correction=False if args.no_opacity_correction else None,
+        turntable=_floats(args.turntable, tuple(range(1, 10000)), "--turntable")
+        if args.turntable else None, planes=planes)
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
@@ -411,7 +348,8 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, help="plan for N worker processes (the limit is "
                    "per worker)")
     p.add_argument("--cores", type=int, help="cores of a machine (default: this one's)")
-    p.add_argument("--slab", type=int, default=16, help="planes per slab (default 16)")
+    p.add_argument("--slab", type=int, default=SLAB_PLANES,
+                   help=f"planes per slab (default {SLAB_PLANES})")
     p.add_argument("--band-rows", type=int, help="rows a whole chunk decodes to, if the "
                    "arrays are sharded (default: whole planes)")
     p.set_defaults(func=_cmd_plan)

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from holostream.info import format_info
+from holostream.params import ClassifyParams, RenderParams
 from holostream.phantom import PhantomSource
-from holostream.raycast.derive import ClassifyParams, classify
-from holostream.raycast.render import RenderParams, render
+from holostream.raycast.derive import classify
+from holostream.raycast.render import render
 from holostream.store.frames import FrameStore
 from holostream.store.ingest import write_volume
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 
+from holostream.params import PREFETCH, SLAB_PLANES
 from holostream.raycast.planner import (
     BASE_OVERHEAD,
     CHECKPOINT_EVERY,
@@ -37,7 +38,7 @@ OPACITY_BYTES, GRADIENT_BYTES = 4, 12
 
 def paper_plan(shape: tuple[int, int, int], views: int, width: int, *,
                height: int | None = None, memory_limit: int | None = None,
-               workers: int | None = None, slab: int = 16, prefetch: int = 1,
+               workers: int | None = None, slab: int = SLAB_PLANES, prefetch: int = PREFETCH,
                threads: int = 2, cores: int = 2, chunk_rows: int | None = None) -> Plan:
     """The plan of a render of a ``shape`` (Z, Y, X) volume into ``views`` frames of
     ``height`` (default Y) x ``width``; with ``workers``, per worker process (one Dask

@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from holostream.raycast.camera import Camera, PrinterGeometry
+from holostream.params import PrinterGeometry
+from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import occupancy_of, render_in_memory, sample_count
 from holostream.raycast.shading import Shading
 

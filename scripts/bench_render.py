@@ -57,7 +57,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_kernel import DATA, TF_OPACITY, TF_VALUES, bench_holostream, bench_vtk  # noqa: E402
 
-from holostream.raycast.camera import PrinterGeometry  # noqa: E402
+from holostream.params import PrinterGeometry  # noqa: E402
 from holostream.raycast.kernel import sample_count  # noqa: E402
 
 HEAD_INPUT_SPACING = (1.5, 3.2, 3.2)
@@ -115,7 +115,8 @@ def child_main(spec: dict[str, Any]) -> None:
     import numba
     from dask.callbacks import Callback
 
-    from holostream.raycast.render import RenderParams, render
+    from holostream.params import RenderParams
+    from holostream.raycast.render import render
 
     out = Path(spec["out"])
     width = spec["width"]
@@ -227,7 +228,8 @@ def phantom_store(workdir: Path, n: int) -> tuple[Path, float]:
 
 
 def classify_store(path: Path) -> tuple[float, Any]:
-    from holostream.raycast.derive import ClassifyParams, classify
+    from holostream.params import ClassifyParams
+    from holostream.raycast.derive import classify
     from holostream.raycast.transfer import TransferFunction
 
     tf = TransferFunction.parse("ct-bone")
@@ -307,7 +309,8 @@ def main() -> None:
     import numba
 
     from holostream import __version__
-    from holostream.raycast.render import RenderParams, make_camera
+    from holostream.params import RenderParams
+    from holostream.raycast.render import make_camera
     from holostream.store.volume import open_volume
 
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="bench_render-"))

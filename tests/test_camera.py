@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from holostream.errors import ParameterError
-from holostream.raycast.camera import MAX_TURNTABLE_ANGLE, Camera, PrinterGeometry
+from holostream.params import PrinterGeometry
+from holostream.raycast.camera import MAX_TURNTABLE_ANGLE, Camera
 
 
 def test_thesis_geometry() -> None:

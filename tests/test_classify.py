@@ -15,14 +15,8 @@ import pytest
 from scipy import ndimage
 
 from holostream.errors import ParameterError, StoreError
-from holostream.raycast.derive import (
-    ClassifyParams,
-    GradientParams,
-    classify,
-    compute_gradient,
-    gradient_graph,
-    require_classified,
-)
+from holostream.params import ClassifyParams, GradientParams
+from holostream.raycast.derive import classify, compute_gradient, gradient_graph, require_classified
 from holostream.raycast.gradient import gradient_volume
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.ingest import write_volume

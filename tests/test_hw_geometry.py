@@ -11,7 +11,8 @@ from holostream.errors import ParameterError
 from holostream.hw.bands import band_geometry, h1_distance, object_angle, spatial_frequency
 from holostream.hw.cli import printer_show
 from holostream.hw.printer import Printer, default_printer, load_printer, to_toml
-from holostream.raycast.camera import Camera, PrinterGeometry
+from holostream.params import PrinterGeometry
+from holostream.raycast.camera import Camera
 
 # Hand computation of SPEC §8 (sin θ_ill = λ f; sin θ_obj = sin θ_ref + λ_laser f;
 # d = S tan θ / (sin α + tan θ cos α)), done with a calculator for two sets of optics:

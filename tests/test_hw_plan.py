@@ -13,7 +13,7 @@ from holostream.hw.demo import synthetic_frames
 from holostream.hw.plan import make_plan
 from holostream.hw.printer import Calibration, Printer, default_printer, to_toml
 from holostream.hw.separation import image_digest, separation_image
-from holostream.raycast.camera import PrinterGeometry
+from holostream.params import PrinterGeometry
 from holostream.store.frames import FrameStore, FrameWriter
 
 

@@ -10,7 +10,8 @@ import pytest
 from reference_renderer import reference_render
 
 from holostream.errors import ParameterError
-from holostream.raycast.camera import Camera, PrinterGeometry
+from holostream.params import PrinterGeometry
+from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import (
     occupancy_of,
     render_in_memory,

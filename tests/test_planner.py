@@ -11,10 +11,11 @@ import pytest
 from scipy import ndimage
 
 from holostream.cli import main
+from holostream.params import ClassifyParams, RenderParams
 from holostream.raycast import planner
 from holostream.raycast import render as render_mod
-from holostream.raycast.derive import ClassifyParams, classify
-from holostream.raycast.render import RenderParams, render
+from holostream.raycast.derive import classify
+from holostream.raycast.render import render
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.ingest import write_volume
 from holostream.store.source import ArraySource, Geometry

@@ -15,10 +15,10 @@ from scipy import ndimage
 from test_kernel import ref_shading, ref_views
 
 from holostream.errors import ParameterError
-from holostream.raycast.derive import ClassifyParams, classify
+from holostream.params import ClassifyParams, RenderParams
+from holostream.raycast.derive import classify
 from holostream.raycast.kernel import render_in_memory
-from holostream.raycast.render import RenderParams, make_camera, render
-from holostream.raycast.shading import Shading
+from holostream.raycast.render import make_camera, render
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.frames import open_frames
 from holostream.store.ingest import write_volume
@@ -130,13 +130,6 @@ def test_turntable_views(store: Path, tmp_path: Path) -> None:
     assert frames.views == 3 and np.array_equal(frames.color[:], color)
 
 
-@pytest.mark.parametrize("name", ["ct-bone", "mri-opaque-heart", "mri-transparent-heart"])
-def test_preset_files_match_the_thesis_parameters(name: str) -> None:
-    from holostream.config import preset
-
-    doc = preset(name)
-    assert Shading.from_dict(doc["render"]["shading"]) == Shading.preset(name)
-    TransferFunction.parse(doc["classify"]["tf"])
 
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -242,7 +235,7 @@ def test_render_takes_its_cameras_from_the_printer_description(store: Path,
 def test_sharded_arrays_render_the_same_frames(store: Path, tmp_path: Path) -> None:
     """``shard_rows``: planes stored as one shard of row chunks (the last one clipped);
     same values, same frames for bands that do or do not line up with the chunks."""
-    from holostream.raycast.derive import GradientParams
+    from holostream.params import GradientParams
 
     sharded = tmp_path / "sharded.zarr"
     write_volume(ArraySource(_volume(), Geometry(spacing=(1.2, 1.0, 0.9))), sharded,

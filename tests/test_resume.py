@@ -15,7 +15,8 @@ import psutil
 import pytest
 from scipy import ndimage
 
-from holostream.raycast.derive import ClassifyParams, classify
+from holostream.params import ClassifyParams
+from holostream.raycast.derive import classify
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.frames import open_frames, partial_frames_path
 from holostream.store.ingest import write_volume

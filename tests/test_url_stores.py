@@ -27,8 +27,12 @@ pytest.importorskip("moto.server", reason="moto[server] is in the test extras")
 from holostream.cli import main  # noqa: E402
 from holostream.errors import StoreError  # noqa: E402
 from holostream.hw.demo import synthetic_frames  # noqa: E402
-from holostream.raycast.derive import ClassifyParams, classify, require_classified  # noqa: E402
-from holostream.raycast.render import RenderParams, render  # noqa: E402
+from holostream.params import (
+    ClassifyParams,  # noqa: E402
+    RenderParams,  # noqa: E402
+)
+from holostream.raycast.derive import classify, require_classified  # noqa: E402
+from holostream.raycast.render import render  # noqa: E402
 from holostream.raycast.transfer import TransferFunction  # noqa: E402
 from holostream.store.frames import FrameWriter, open_frames  # noqa: E402
 from holostream.store.ingest import ingest  # noqa: E402

@@ -34,7 +34,7 @@ import numpy as np
 from holostream.config import load_toml
 from holostream.errors import ParameterError
 from holostream.hw.bands import CHANNELS, Band, BandGeometry, band_geometry
-from holostream.raycast.camera import PrinterGeometry
+from holostream.params import PrinterGeometry
 
 
 def _number(where: str, value: Any, *, positive: bool = False) -> float:

@@ -31,9 +31,9 @@ def _terminable(command: Callable[[argparse.Namespace], int]
 
 
 def _load_post_table(path: str | None) -> dict[str, Any]:
-    from holostream.cli import load_config
+    from holostream.params import resolve
 
-    return load_config(path, "post")
+    return resolve("post", config=path)
 
 
 def _add_common(p: argparse.ArgumentParser, background: bool = True) -> None:

@@ -80,7 +80,7 @@ def viewing_rows(attrs: dict[str, Any]) -> list[list[str]]:
     """View zone, viewing distance and the like, from the printer geometry if readable,
     else from whatever the camera attributes hold."""
     from holostream.errors import HolostreamError
-    from holostream.raycast.camera import PrinterGeometry
+    from holostream.params import PrinterGeometry
 
     rows: list[list[str]] = []
     printer, camera = attrs.get("printer"), attrs.get("camera")

@@ -43,33 +43,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from holostream.errors import ParameterError
+from holostream.params import PrinterGeometry, positive
 
 MAX_TURNTABLE_ANGLE = 60.0
 """Largest ``|θ|`` (degrees) a turntable view may have; see the module docstring."""
-
-
-def _positive(name: str, value: float) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number, not {value!r}") from None
-    if not (math.isfinite(number) and number > 0):
-        raise ParameterError(f"{name} must be a positive finite number, not {value!r}")
-    return number
 
 
 def _spacing(spacing: Sequence[float]) -> tuple[float, float, float]:
     values = tuple(spacing)
     if len(values) != 3:
         raise ParameterError(f"spacing must be (sz, sy, sx) in mm, not {spacing!r}")
-    sz, sy, sx = (_positive(f"spacing[{n}]", v) for n, v in enumerate(values))
+    sz, sy, sx = (positive(f"spacing[{n}]", v) for n, v in enumerate(values))
     return sz, sy, sx
 
 
@@ -82,74 +73,6 @@ def _shape(shape: Sequence[int]) -> tuple[int, int, int]:
 
 def _round_half_up(value: float) -> int:
     return int(math.floor(value + 0.5))
-
-
-@dataclass(frozen=True)
-class PrinterGeometry:
-    """The stereogram printer's geometry (SPEC §6); lengths in mm.
-
-    One description feeds the cameras and (later) the exposure plan, so they cannot
-    disagree. Load from TOML with :meth:`from_dict`.
-    """
-
-    views: int = 100
-    slit_width: float = 3.0
-    magnification: float = 1.3
-    viewing_distance: float = 500.0
-    h2_width: float = 254.0
-
-    def __post_init__(self) -> None:
-        if isinstance(self.views, bool) or not isinstance(self.views, int | np.integer):
-            raise ParameterError(f"views must be a whole number, not {self.views!r}")
-        if self.views < 1:
-            raise ParameterError(f"views must be at least 1, not {self.views}")
-        object.__setattr__(self, "views", int(self.views))
-        for name in ("slit_width", "magnification", "viewing_distance", "h2_width"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> PrinterGeometry:
-        """Build from a mapping (a TOML table); unknown keys are refused."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ParameterError(
-                f"unknown printer geometry key(s) {', '.join(unknown)}; known: {sorted(known)}"
-            )
-        return cls(**dict(values))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fields as a plain mapping (TOML-ready)."""
-        return dataclasses.asdict(self)
-
-    @property
-    def eyepoint_spacing(self) -> float:
-        """``p`` = slit width × horizontal magnification (mm)."""
-        return self.slit_width * self.magnification
-
-    @property
-    def view_zone_width(self) -> float:
-        """Width of the viewing zone, ``N·p`` (mm)."""
-        return self.views * self.eyepoint_spacing
-
-    @property
-    def h1_width(self) -> float:
-        """Width of the master plate covered by the abutting slits (mm)."""
-        return self.views * self.slit_width
-
-    @property
-    def field_of_view(self) -> float:
-        """``2·atan(W2 / 2D)`` in degrees."""
-        return math.degrees(2.0 * math.atan(self.h2_width / (2.0 * self.viewing_distance)))
-
-    def eyepoints(self) -> np.ndarray:
-        """Eyepoint offsets ``e_i`` (mm), view 0 leftmost (most negative)."""
-        index = np.arange(self.views, dtype=np.float64)
-        return (index - (self.views - 1) / 2.0) * self.eyepoint_spacing
-
-    def shears(self) -> np.ndarray:
-        """Per-view shears ``s_i = e_i / D``."""
-        return self.eyepoints() / self.viewing_distance
 
 
 @dataclass(frozen=True, eq=False)
@@ -277,7 +200,7 @@ class Camera:
                 f"turntable angle {worst:g}° exceeds ±{MAX_TURNTABLE_ANGLE:g}°: steeper views "
                 "under-sample a plane-by-plane sweep (reorient the volume instead)"
             )
-        d = _positive("viewing_distance", viewing_distance)
+        d = positive("viewing_distance", viewing_distance)
         theta = np.radians(theta_deg)
         cos, sin = np.cos(theta), np.sin(theta)
         if width is None:

@@ -16,7 +16,7 @@ import logging
 import os
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +26,9 @@ from dask.callbacks import Callback
 from dask.delayed import Delayed
 
 from holostream.errors import Interrupted, ParameterError, StoreError
+from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
-from holostream.raycast.gradient import METHODS, box_plane, gradient_plane, magnitude
+from holostream.raycast.gradient import box_plane, gradient_plane, magnitude
 from holostream.raycast.transfer import (
     TransferFunction,
     gmag_histogram,
@@ -51,92 +52,6 @@ log = logging.getLogger("holostream")
 OCC_CHUNK = 64
 
 
-@dataclass(frozen=True)
-class GradientParams:
-    """How the gradient volume is made (SPEC §2)."""
-
-    method: str = "central"
-    smooth: int | None = None
-    dtype: str = "float32"
-    #: storage layout: planes stored as one shard each, in chunks of this many rows, so a
-    #: render's row band decodes only its rows (None: one plane per chunk)
-    shard_rows: int | None = None
-
-    def __post_init__(self) -> None:
-        _check_shard_rows(self.shard_rows)
-        if self.method not in METHODS:
-            raise ParameterError(f"gradient method {self.method!r} is not one of {METHODS}")
-        if self.smooth not in (None, 3, 5):
-            raise ParameterError(f"gradient smoothing must be 3 or 5 voxels, not {self.smooth}")
-        if self.dtype not in ("float32", "float16"):
-            raise ParameterError(f"gradient dtype must be float32 or float16, not {self.dtype}")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> GradientParams:
-        return cls(**_known(cls, d, "gradient"))
-
-    def key_params(self) -> dict[str, Any]:
-        """What the gradient's key covers (the layout only when it is not the default)."""
-        d = asdict(self)
-        if d["shard_rows"] is None:
-            del d["shard_rows"]
-        return d
-
-
-@dataclass(frozen=True)
-class ClassifyParams:
-    """How opacities are made from values and gradient magnitudes (SPEC §3)."""
-
-    tf: TransferFunction = field(default_factory=lambda: TransferFunction.parse("ct-bone"))
-    #: "auto" (a percentile of |∇d| where α_tf > 0), "off", or g_ref itself
-    gradient_scale: str | float = "auto"
-    percentile: float = 99.5
-    smooth_opacity: int | None = None
-    #: storage layout of the opacity, as :attr:`GradientParams.shard_rows`
-    shard_rows: int | None = None
-
-    def __post_init__(self) -> None:
-        _check_shard_rows(self.shard_rows)
-        gs = self.gradient_scale
-        if isinstance(gs, bool):
-            raise ParameterError(f"gradient scale must be auto, off or a number, not {gs!r}")
-        if not (isinstance(gs, int | float) or gs in ("auto", "off")):
-            try:
-                gs = float(gs)  # a number given as text
-            except (TypeError, ValueError):
-                raise ParameterError(f"gradient scale must be auto, off or a number, not "
-                                     f"{gs!r}") from None
-        if not isinstance(gs, str):
-            gs = float(gs)
-            if not (np.isfinite(gs) and gs > 0):
-                raise ParameterError(f"gradient scale must be a positive finite number "
-                                     f"(value per mm), not {gs!r}")
-        object.__setattr__(self, "gradient_scale", gs)
-        if not 0 < self.percentile <= 100:
-            raise ParameterError("gradient percentile must be in (0, 100]")
-        if self.smooth_opacity not in (None, 3, 5):
-            raise ParameterError("opacity smoothing must be 3 or 5 voxels")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ClassifyParams:
-        d = dict(d)
-        tf = d.pop("tf", d.pop("transfer_function", "ct-bone"))
-        colors = d.pop("colors", None)
-        return cls(tf=TransferFunction.from_value(tf, colors), **_known(cls, d, "classify"))
-
-    def key_params(self) -> dict[str, Any]:
-        d = {"tf": self.tf.to_attrs(), "gradient_scale": self.gradient_scale,
-             "percentile": self.percentile, "smooth_opacity": self.smooth_opacity}
-        if self.shard_rows is not None:
-            d["shard_rows"] = self.shard_rows
-        return d
-
-
-def _check_shard_rows(rows: int | None) -> None:
-    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or rows < 1):
-        raise ParameterError(f"shard rows must be a positive whole number, not {rows!r}")
-
-
 def layout(shape: tuple[int, ...], shard_rows: int | None) -> dict[str, Any]:
     """Chunking of a derived (Z, Y, ...) array: one plane per chunk, or with
     ``shard_rows`` one plane per shard in chunks of that many rows (the shard rounded up
@@ -146,15 +61,6 @@ def layout(shape: tuple[int, ...], shard_rows: int | None) -> dict[str, Any]:
         return {"chunks": plane}
     rows = -(-shape[1] // shard_rows) * shard_rows
     return {"chunks": (1, shard_rows, *shape[2:]), "shards": (1, rows, *shape[2:])}
-
-
-def _known(cls: type, d: dict[str, Any], section: str) -> dict[str, Any]:
-    names = set(cls.__dataclass_fields__)
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ParameterError(f"[{section}] has unknown key(s): {', '.join(unknown)} "
-                             f"(known: {', '.join(sorted(names))})")
-    return d
 
 
 # ---------------------------------------------------------------- kernels on windows
@@ -338,17 +244,6 @@ def local_pool(threads: int = 2) -> Iterator[ThreadPoolExecutor]:
         yield pool
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-
-
-@dataclass(frozen=True)
-class Execution:
-    """Where and within what a stage runs: the local threads (default), a local cluster
-    of ``workers`` processes, or the scheduler at ``scheduler``; ``memory_limit`` bytes
-    for the whole process (slab sizes are planned to fit)."""
-
-    workers: int | None = None
-    scheduler: str | None = None
-    memory_limit: int | None = None
 
 
 def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, parts: list[Any],

@@ -44,6 +44,7 @@ import psutil
 
 from holostream.errors import ParameterError
 from holostream.memstat import current_rss, set_malloc
+from holostream.params import SLAB_PLANES
 from holostream.raycast.kernel import COLOUR_CACHE_BYTES
 from holostream.store.limits import human_size
 
@@ -284,7 +285,7 @@ def default_limit() -> int:
     return int(psutil.virtual_memory().available * DEFAULT_FRACTION)
 
 
-def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
+def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLAB_PLANES,
                 prefetch: int = 1, threads: int = 2, memory_limit: int | None = None,
                 with_data: bool = False, group: int | None = None,
                 band: int | None = None, nz: int | None = None,

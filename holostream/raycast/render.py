@@ -21,7 +21,6 @@ import os
 import threading
 import time
 import zipfile
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +29,10 @@ import numpy as np
 
 from holostream import __version__
 from holostream.errors import Interrupted, ParameterError, StoreError
+from holostream.params import ClassifyParams, RenderParams, jsonable
 from holostream.progress import Progress
-from holostream.raycast.camera import Camera, PrinterGeometry
-from holostream.raycast.derive import ClassifyParams, classify, open_array, require_classified
+from holostream.raycast.camera import Camera
+from holostream.raycast.derive import classify, open_array, require_classified
 from holostream.raycast.kernel import sample_count, sweep_slab
 from holostream.raycast.planner import (
     CHECKPOINT_BUFFER,
@@ -45,7 +45,6 @@ from holostream.raycast.planner import (
     planes_per_read,
     settle_allocator,
 )
-from holostream.raycast.shading import Shading
 from holostream.store.frames import FrameStore, FrameWriter, mark_task_done, open_frames
 from holostream.store.location import Location, atomic_writer, locate, open_group
 from holostream.store.volume import VolumeStore, open_volume
@@ -55,78 +54,6 @@ log = logging.getLogger("holostream")
 #: cores (numba), and loads overlap it on the other Dask thread
 _KERNEL_LOCK = threading.Lock()
 CKPT_DIR = "_checkpoints"
-
-
-@dataclass(frozen=True)
-class RenderParams:
-    """Everything that determines the frames (besides the volume store's arrays)."""
-
-    printer: PrinterGeometry = field(default_factory=PrinterGeometry)
-    width: int | None = None
-    #: depth of the shear (image) plane in mm from plane 0; default the volume centre
-    shear_plane: float | None = None
-    #: turntable angles in degrees instead of the stereogram's sheared views
-    turntable: tuple[float, ...] | None = None
-    samples_per_voxel: int = 2
-    opacity_correction: bool = True
-    a_max: float = 0.98
-    shading: Shading = field(default_factory=lambda: Shading.preset("ct-bone"))
-    #: render only planes [k0, k1] (multi-pass rendering split in depth)
-    planes: tuple[int, int] | None = None
-    slab: int = 16
-    prefetch: int = 1
-
-    def __post_init__(self) -> None:
-        if isinstance(self.samples_per_voxel, bool) or int(self.samples_per_voxel) != \
-                self.samples_per_voxel or self.samples_per_voxel < 1:
-            raise ParameterError(f"[render] samples_per_voxel must be a whole number ≥ 1, "
-                                 f"not {self.samples_per_voxel!r}")
-        if not 0.0 < float(self.a_max) <= 1.0:
-            raise ParameterError(f"[render] a_max must lie in (0, 1], not {self.a_max!r}")
-        if self.width is not None and (int(self.width) != self.width or self.width < 1
-                                       or self.width > 1 << 15):
-            raise ParameterError(f"[render] width must be 1..32768 columns, not {self.width!r}")
-        if self.slab < 2 or self.prefetch < 0:
-            raise ParameterError("[render] slab must be ≥ 2 planes and prefetch ≥ 0")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RenderParams:
-        """From a ``[render]`` table (``printer`` and ``shading`` sub-tables)."""
-        d = dict(d)
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ParameterError(f"[render] has unknown key(s): {', '.join(unknown)} "
-                                 f"(known: {', '.join(sorted(known))})")
-        if "printer" in d:
-            d["printer"] = PrinterGeometry.from_dict(_table(d["printer"], "render.printer"))
-        if "shading" in d:
-            d["shading"] = Shading.from_dict(_table(d["shading"], "render.shading"))
-        for key in ("turntable", "planes"):
-            if d.get(key) is not None:
-                d[key] = tuple(d[key])
-        for key, kind in (("samples_per_voxel", int), ("a_max", float), ("slab", int),
-                          ("prefetch", int), ("opacity_correction", bool)):
-            if key in d and not isinstance(d[key], kind | (int if kind is float else kind)):
-                raise ParameterError(f"[render] {key} must be a {kind.__name__}, not "
-                                     f"{d[key]!r}")
-        return cls(**d)
-
-    def to_attrs(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["shading"] = _jsonable(d["shading"])
-        return _jsonable(d)
-
-
-def _table(value: Any, name: str) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ParameterError(f"[{name}] must be a table")
-    return value
-
-
-def _jsonable(obj: Any) -> Any:
-    return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist")
-                                 else str(o)))
 
 
 def make_camera(store: VolumeStore, params: RenderParams) -> Camera:
@@ -140,7 +67,7 @@ def make_camera(store: VolumeStore, params: RenderParams) -> Camera:
 
 
 def camera_attrs(camera: Camera) -> dict[str, Any]:
-    return _jsonable({f.name: getattr(camera, f.name) for f in dataclasses.fields(camera)})
+    return jsonable({f.name: getattr(camera, f.name) for f in dataclasses.fields(camera)})
 
 
 # ---------------------------------------------------------------- tasks

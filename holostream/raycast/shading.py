@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from holostream.config import check_keys, preset_table
 from holostream.errors import ParameterError
 
 GRADIENT_EPSILON = 1e-6
@@ -65,17 +66,6 @@ def _triple(name: str, value: Any, minimum: float | None = 0.0) -> RGB:
     return tuple(_number(f"{name}[{i}]", v, minimum) for i, v in enumerate(value))  # type: ignore[return-value]
 
 
-def _pick(values: Mapping[str, Any], allowed: set[str], what: str) -> dict[str, Any]:
-    if not isinstance(values, Mapping):
-        raise ParameterError(f"{what} must be a table, not {values!r}")
-    lowered = {str(k).lower(): v for k, v in values.items()}
-    unknown = sorted(set(lowered) - allowed)
-    if unknown:
-        names = ", ".join(unknown)
-        raise ParameterError(f"unknown {what} key(s) {names}; known: {sorted(allowed)}")
-    return lowered
-
-
 @dataclass(frozen=True)
 class Material:
     """Phong coefficients: ambient ``k_a``, diffuse ``k_d``, specular ``k_s``, exponent ``n``."""
@@ -92,7 +82,7 @@ class Material:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> Material:
         """From a TOML table with keys ``k_a, k_d, k_s, n`` (any case)."""
-        return cls(**_pick(values, {"k_a", "k_d", "k_s", "n"}, "material"))
+        return cls(**check_keys(values, {"k_a", "k_d", "k_s", "n"}, "material", fold_case=True))
 
 
 @dataclass(frozen=True)
@@ -122,7 +112,8 @@ class Light:
     def from_dict(cls, values: Mapping[str, Any]) -> Light:
         """From a TOML table: ``kind``, ``colour`` (or ``color``), and ``vector`` (or
         ``position`` for a point light, ``direction`` for a directional one)."""
-        d = _pick(values, {"kind", "colour", "color", "vector", "position", "direction"}, "light")
+        d = check_keys(values, {"kind", "colour", "color", "vector", "position", "direction"},
+                       "light", fold_case=True)
         colour = d.pop("colour", d.pop("color", (1.0, 1.0, 1.0)))
         vectors = [d.pop(k) for k in ("vector", "position", "direction") if k in d]
         if len(vectors) > 1:
@@ -162,13 +153,8 @@ class Shading:
 
     @classmethod
     def preset(cls, name: str) -> Shading:
-        """One of the thesis's cases: see :data:`PRESETS`."""
-        try:
-            return PRESETS[name]
-        except KeyError:
-            raise ParameterError(
-                f"unknown shading preset {name!r}; known: {', '.join(sorted(PRESETS))}"
-            ) from None
+        """The ``[render.shading]`` table of a shipped preset (``holostream/presets``)."""
+        return cls.from_dict(preset_table(name, "render.shading"))
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> Shading:
@@ -177,7 +163,7 @@ class Shading:
         ``tissue_colours`` as ``[{value, colour}]`` or ``[[value, [r, g, b]]]``) override."""
         allowed = {"preset", "material", "lights", "ambient", "depth_cue_k", "background",
                    "tissue_colours", "tissue_colors"}
-        d = _pick(values, allowed, "shading")
+        d = check_keys(values, allowed, "shading", fold_case=True)
         base = cls.preset(d.pop("preset")) if "preset" in d else cls()
         changes: dict[str, Any] = {}
         if "material" in d:
@@ -217,7 +203,7 @@ def _tissues(entries: Any) -> tuple[tuple[float, RGB], ...]:
     out: list[tuple[float, RGB]] = []
     for entry in entries:
         if isinstance(entry, Mapping):
-            d = _pick(entry, {"value", "colour", "color"}, "tissue colour")
+            d = check_keys(entry, {"value", "colour", "color"}, "tissue colour", fold_case=True)
             if "value" not in d or not ({"colour", "color"} & set(d)):
                 raise ParameterError("a tissue colour needs a value and a colour")
             value, colour = d["value"], d.get("colour", d.get("color"))
@@ -230,31 +216,3 @@ def _tissues(entries: Any) -> tuple[tuple[float, RGB], ...]:
     if any(b <= a for a, b in zip(values, values[1:], strict=False)):
         raise ParameterError(f"tissue colour values must increase strictly, not {values}")
     return tuple(out)
-
-
-PRESETS: dict[str, Shading] = {
-    "ct-bone": Shading(
-        material=Material(0.0025, 0.15, 0.9, 20.0),
-        lights=(Light("headlight", (1.0, 0.95, 0.7)),),
-        background=(0.78, 0.3, 0.68),
-    ),
-    "mri-opaque-heart": Shading(
-        material=Material(0.0025, 0.2, 0.95, 20.0),
-        lights=(
-            Light("point", (0.75, 0.08, 0.08), (-50.0, 0.0, -100.0)),
-            Light("point", (0.6, 0.09, 0.09), (50.0, 0.0, -100.0)),
-            Light("point", (0.6, 0.09, 0.09), (0.0, 0.0, -100.0)),
-        ),
-        background=(0.66, 0.66, 0.66),
-    ),
-    "mri-transparent-heart": Shading(
-        material=Material(0.0025, 0.2, 0.9, 20.0),
-        lights=(
-            Light("point", (1.0, 1.0, 1.0), (-50.0, 0.0, -100.0)),
-            Light("point", (1.0, 1.0, 1.0), (50.0, 0.0, -100.0)),
-            Light("point", (1.0, 1.0, 1.0), (0.0, 0.0, -50.0)),
-        ),
-    ),
-}
-"""The thesis's three cases (SPEC §4): ``ct-bone``, ``mri-opaque-heart``,
-``mri-transparent-heart`` (``n`` = 20, which the thesis does not give)."""

@@ -8,15 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from holostream.config import PRESET_NAMES, preset_table
 from holostream.errors import ParameterError
-
-#: the thesis's mappings (SPEC §3 table)
-PRESETS: dict[str, str] = {
-    "ct-bone": "0:0,1200:0,1300:1,3000:1,4000:0",
-    "mri-opaque-heart": "0:0,80:0,90:0.5,100:1,255:1",
-    "mri-transparent-heart": "0:0,80:0,90:0.0015,255:0.0015",
-    "binary-cube": "254:0,255:0.08",
-}
 
 
 @dataclass(frozen=True)
@@ -47,8 +40,10 @@ class TransferFunction:
 
     @classmethod
     def parse(cls, text: str) -> TransferFunction:
-        """``"0:0,1200:0,1300:1,3000:1,4000:0"``, or a preset name."""
-        text = PRESETS.get(text.strip(), text)
+        """``"0:0,1200:0,1300:1,3000:1,4000:0"``, or the name of a shipped preset (its
+        ``[classify] tf``)."""
+        if text.strip() in PRESET_NAMES:
+            return cls.from_value(preset_table(text.strip(), "classify.tf"))
         pts = []
         for part in filter(None, (p.strip() for p in text.split(","))):
             try:

@@ -1,0 +1,431 @@
+"""The parameter layer: the parameter classes every stage shares, their defaults, and
+the one path that merges preset → config file → flags.
+
+- :class:`PrinterGeometry`: the stereogram printer (SPEC §6), read by the cameras
+  (``raycast/camera.py``), the exposure plan (``hw/``) and the viewer (``outputs/``);
+- :class:`Execution`: where and within what a stage runs (threads, a local cluster, a
+  scheduler, a memory limit), read by :mod:`holostream.execute` and the planners;
+- :class:`GradientParams`, :class:`ClassifyParams` (SPEC §2-3), :class:`RenderParams`
+  (with :class:`~holostream.raycast.shading.Shading`, SPEC §4-6) and
+  :class:`IngestParams` (reader options, preprocessing, compressor);
+- :func:`resolve`: a stage's table of preset ⊕ ``--config`` file ⊕ flags, and
+  :func:`render_params`, :func:`classify_params`, :func:`gradient_params`,
+  :func:`ingest_params` built on it.
+
+Unknown keys are refused by :func:`holostream.config.check_keys` (one check for every
+table). Each default is written once, here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from holostream.config import check_keys, document, section
+from holostream.errors import ParameterError
+from holostream.raycast.gradient import METHODS
+from holostream.raycast.shading import Shading
+from holostream.raycast.transfer import TransferFunction
+
+#: early ray termination: a ray stops once its coverage reaches this (SPEC §5)
+A_MAX = 0.98
+#: planes per render slab (slabs overlap by one plane)
+SLAB_PLANES = 16
+#: samples per voxel along the depth axis
+SAMPLES_PER_VOXEL = 2
+#: slabs a render's load may run ahead of its chain
+PREFETCH = 1
+#: Dask threads of a stage run on the local (threaded) scheduler
+LOCAL_THREADS = 2
+#: percentile of |∇d| (over voxels with α_tf > 0) that is the automatic g_ref
+GREF_PERCENTILE = 99.5
+#: the preset whose mapping and shading are the defaults (the thesis's CT bone case)
+DEFAULT_PRESET = "ct-bone"
+
+
+def _names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def positive(name: str, value: float) -> float:
+    """``value`` as a positive finite float, or a :class:`ParameterError` naming it."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number, not {value!r}") from None
+    if not (math.isfinite(number) and number > 0):
+        raise ParameterError(f"{name} must be a positive finite number, not {value!r}")
+    return number
+
+
+
+@dataclass(frozen=True)
+class PrinterGeometry:
+    """The stereogram printer's geometry (SPEC §6); lengths in mm.
+
+    One description feeds the cameras and (later) the exposure plan, so they cannot
+    disagree. Load from TOML with :meth:`from_dict`.
+    """
+
+    views: int = 100
+    slit_width: float = 3.0
+    magnification: float = 1.3
+    viewing_distance: float = 500.0
+    h2_width: float = 254.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.views, bool) or not isinstance(self.views, int | np.integer):
+            raise ParameterError(f"views must be a whole number, not {self.views!r}")
+        if self.views < 1:
+            raise ParameterError(f"views must be at least 1, not {self.views}")
+        object.__setattr__(self, "views", int(self.views))
+        for name in ("slit_width", "magnification", "viewing_distance", "h2_width"):
+            object.__setattr__(self, name, positive(name, getattr(self, name)))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> PrinterGeometry:
+        """Build from a mapping (a TOML table); unknown keys are refused."""
+        return cls(**check_keys(values, _names(cls), "render.printer"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a plain mapping (TOML-ready)."""
+        return dataclasses.asdict(self)
+
+    @property
+    def eyepoint_spacing(self) -> float:
+        """``p`` = slit width × horizontal magnification (mm)."""
+        return self.slit_width * self.magnification
+
+    @property
+    def view_zone_width(self) -> float:
+        """Width of the viewing zone, ``N·p`` (mm)."""
+        return self.views * self.eyepoint_spacing
+
+    @property
+    def h1_width(self) -> float:
+        """Width of the master plate covered by the abutting slits (mm)."""
+        return self.views * self.slit_width
+
+    @property
+    def field_of_view(self) -> float:
+        """``2·atan(W2 / 2D)`` in degrees."""
+        return math.degrees(2.0 * math.atan(self.h2_width / (2.0 * self.viewing_distance)))
+
+    def eyepoints(self) -> np.ndarray:
+        """Eyepoint offsets ``e_i`` (mm), view 0 leftmost (most negative)."""
+        index = np.arange(self.views, dtype=np.float64)
+        return (index - (self.views - 1) / 2.0) * self.eyepoint_spacing
+
+    def shears(self) -> np.ndarray:
+        """Per-view shears ``s_i = e_i / D``."""
+        return self.eyepoints() / self.viewing_distance
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where and within what a stage runs: ``threads`` Dask threads of the local
+    scheduler (default), a local cluster of ``workers`` processes (one Dask thread each),
+    or the running scheduler at ``scheduler``; ``memory_limit`` bytes for the whole
+    process (per worker process on a cluster, also given to ``LocalCluster``)."""
+
+    threads: int = LOCAL_THREADS
+    workers: int | None = None
+    scheduler: str | None = None
+    memory_limit: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.workers is not None and self.workers < 1:
+            raise ParameterError(f"--workers must be at least 1, not {self.workers}")
+        if self.threads < 1:
+            raise ParameterError(f"threads must be at least 1, not {self.threads}")
+
+    @property
+    def cluster(self) -> bool:
+        """Whether the stage runs on a Dask cluster (local or remote)."""
+        return self.workers is not None or self.scheduler is not None
+
+    @property
+    def tasks_per_process(self) -> int:
+        """Tasks one process runs at once: its Dask threads (one on a cluster worker)."""
+        return 1 if self.cluster else self.threads
+
+
+@dataclass(frozen=True)
+class GradientParams:
+    """How the gradient volume is made (SPEC §2)."""
+
+    method: str = "central"
+    smooth: int | None = None
+    dtype: str = "float32"
+    #: storage layout: planes stored as one shard each, in chunks of this many rows, so a
+    #: render's row band decodes only its rows (None: one plane per chunk)
+    shard_rows: int | None = None
+
+    def __post_init__(self) -> None:
+        check_shard_rows(self.shard_rows)
+        if self.method not in METHODS:
+            raise ParameterError(f"gradient method {self.method!r} is not one of {METHODS}")
+        if self.smooth not in (None, 3, 5):
+            raise ParameterError(f"gradient smoothing must be 3 or 5 voxels, not {self.smooth}")
+        if self.dtype not in ("float32", "float16"):
+            raise ParameterError(f"gradient dtype must be float32 or float16, not {self.dtype}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GradientParams:
+        return cls(**check_keys(d, _names(cls), "gradient"))
+
+    def key_params(self) -> dict[str, Any]:
+        """What the gradient's key covers (the layout only when it is not the default)."""
+        d = asdict(self)
+        if d["shard_rows"] is None:
+            del d["shard_rows"]
+        return d
+
+
+@dataclass(frozen=True)
+class ClassifyParams:
+    """How opacities are made from values and gradient magnitudes (SPEC §3)."""
+
+    tf: TransferFunction = field(
+        default_factory=lambda: TransferFunction.parse(DEFAULT_PRESET))
+    #: "auto" (a percentile of |∇d| where α_tf > 0), "off", or g_ref itself
+    gradient_scale: str | float = "auto"
+    percentile: float = GREF_PERCENTILE
+    smooth_opacity: int | None = None
+    #: storage layout of the opacity, as :attr:`GradientParams.shard_rows`
+    shard_rows: int | None = None
+
+    def __post_init__(self) -> None:
+        check_shard_rows(self.shard_rows)
+        gs = self.gradient_scale
+        if isinstance(gs, bool):
+            raise ParameterError(f"gradient scale must be auto, off or a number, not {gs!r}")
+        if not (isinstance(gs, int | float) or gs in ("auto", "off")):
+            try:
+                gs = float(gs)  # a number given as text
+            except (TypeError, ValueError):
+                raise ParameterError(f"gradient scale must be auto, off or a number, not "
+                                     f"{gs!r}") from None
+        if not isinstance(gs, str):
+            gs = float(gs)
+            if not (np.isfinite(gs) and gs > 0):
+                raise ParameterError(f"gradient scale must be a positive finite number "
+                                     f"(value per mm), not {gs!r}")
+        object.__setattr__(self, "gradient_scale", gs)
+        if not 0 < self.percentile <= 100:
+            raise ParameterError("gradient percentile must be in (0, 100]")
+        if self.smooth_opacity not in (None, 3, 5):
+            raise ParameterError("opacity smoothing must be 3 or 5 voxels")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ClassifyParams:
+        d = dict(d)
+        tf = d.pop("tf", d.pop("transfer_function", DEFAULT_PRESET))
+        colors = d.pop("colors", None)
+        return cls(tf=TransferFunction.from_value(tf, colors),
+                   **check_keys(d, _names(cls), "classify"))
+
+    def key_params(self) -> dict[str, Any]:
+        d = {"tf": self.tf.to_attrs(), "gradient_scale": self.gradient_scale,
+             "percentile": self.percentile, "smooth_opacity": self.smooth_opacity}
+        if self.shard_rows is not None:
+            d["shard_rows"] = self.shard_rows
+        return d
+
+
+def check_shard_rows(rows: int | None) -> None:
+    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or rows < 1):
+        raise ParameterError(f"shard rows must be a positive whole number, not {rows!r}")
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """Everything that determines the frames (besides the volume store's arrays)."""
+
+    printer: PrinterGeometry = field(default_factory=PrinterGeometry)
+    width: int | None = None
+    #: depth of the shear (image) plane in mm from plane 0; default the volume centre
+    shear_plane: float | None = None
+    #: turntable angles in degrees instead of the stereogram's sheared views
+    turntable: tuple[float, ...] | None = None
+    samples_per_voxel: int = SAMPLES_PER_VOXEL
+    opacity_correction: bool = True
+    a_max: float = A_MAX
+    shading: Shading = field(default_factory=lambda: Shading.preset(DEFAULT_PRESET))
+    #: render only planes [k0, k1] (multi-pass rendering split in depth)
+    planes: tuple[int, int] | None = None
+    slab: int = SLAB_PLANES
+    prefetch: int = PREFETCH
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples_per_voxel, bool) or int(self.samples_per_voxel) != \
+                self.samples_per_voxel or self.samples_per_voxel < 1:
+            raise ParameterError(f"[render] samples_per_voxel must be a whole number ≥ 1, "
+                                 f"not {self.samples_per_voxel!r}")
+        if not 0.0 < float(self.a_max) <= 1.0:
+            raise ParameterError(f"[render] a_max must lie in (0, 1], not {self.a_max!r}")
+        if self.width is not None and (int(self.width) != self.width or self.width < 1
+                                       or self.width > 1 << 15):
+            raise ParameterError(f"[render] width must be 1..32768 columns, not {self.width!r}")
+        if self.slab < 2 or self.prefetch < 0:
+            raise ParameterError("[render] slab must be ≥ 2 planes and prefetch ≥ 0")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RenderParams:
+        """From a ``[render]`` table (``printer`` and ``shading`` sub-tables)."""
+        d = dict(d)
+        d = check_keys(d, _names(cls), "render")
+        if "printer" in d:
+            d["printer"] = PrinterGeometry.from_dict(d["printer"])
+        if "shading" in d:
+            d["shading"] = Shading.from_dict(d["shading"])
+        for key in ("turntable", "planes"):
+            if d.get(key) is not None:
+                d[key] = tuple(d[key])
+        for key, kind in (("samples_per_voxel", int), ("a_max", float), ("slab", int),
+                          ("prefetch", int), ("opacity_correction", bool)):
+            if key in d and not isinstance(d[key], kind | (int if kind is float else kind)):
+                raise ParameterError(f"[render] {key} must be a {kind.__name__}, not "
+                                     f"{d[key]!r}")
+        return cls(**d)
+
+    def to_attrs(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["shading"] = jsonable(d["shading"])
+        return jsonable(d)
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` as plain JSON values (arrays as lists, anything else as text)."""
+    return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist")
+                                 else str(o)))
+
+
+# ---------------------------------------------------------------- ingest
+
+#: [ingest] keys that are the reader's options (the rest are preprocessing)
+READER_KEYS = ("format", "shape", "dtype", "byte_order", "input_spacing", "header_bytes",
+               "series", "allow_gaps", "dataset")
+COMPRESSOR = "lz4"
+
+
+@dataclass(frozen=True)
+class IngestParams:
+    """How a scan is read (``reader``: a :class:`~holostream.store.readers.ReaderOptions`),
+    preprocessed (``preprocess``: a :class:`~holostream.store.preprocess.PreprocessParams`)
+    and compressed (``compressor``: lz4, zstd or none)."""
+
+    reader: Any
+    preprocess: Any
+    compressor: str = COMPRESSOR
+
+
+def numbers(text: str, counts: tuple[int, ...], what: str) -> tuple[float, ...]:
+    """``"1,2,3"`` (or ``1x2x3``) as floats, refusing another count than ``counts``."""
+    try:
+        vals = tuple(float(v) for v in text.replace("x", ",").split(","))
+    except ValueError:
+        raise ParameterError(f"{what}: cannot read {text!r} as numbers") from None
+    if len(vals) not in counts:
+        raise ParameterError(f"{what}: expected {' or '.join(map(str, counts))} numbers, "
+                             f"got {text!r}")
+    return vals
+
+
+def whole_numbers(text: str, counts: tuple[int, ...], what: str) -> tuple[int, ...]:
+    """As :func:`numbers`, positive whole numbers only."""
+    vals = numbers(text, counts, what)
+    if any(v != int(v) or v <= 0 for v in vals):
+        raise ParameterError(f"{what}: expected positive integers, got {text!r}")
+    return tuple(int(v) for v in vals)
+
+
+def ingest_params(config: str | Path | None = None, **flags: Any) -> IngestParams:
+    """The ingest's parameters from the ``[ingest]`` table of ``config`` (keys are the
+    flags' names, with ``-`` or ``_``) with ``flags`` (None: not given) laid over it.
+    ``window`` may be ``"LO:HI"``; ``lowpass`` is the Gaussian's sigma; ``dtype`` is the
+    raw sample type and ``out_dtype`` the store's."""
+    from holostream.store.preprocess import PreprocessParams
+    from holostream.store.readers import ReaderOptions
+
+    table = {str(k).replace("-", "_"): v for k, v in resolve("ingest", config=config).items()}
+    if "lowpass" in table:
+        table["lowpass_sigma"] = table.pop("lowpass")
+    if isinstance(table.get("window"), str):  # "LO:HI" as on the command line
+        table["window"] = numbers(table["window"].replace(":", ","), (2,), "[ingest] window")
+    if flags.get("lowpass") is not None:
+        flags["lowpass_sigma"] = flags.pop("lowpass")
+    flags.pop("lowpass", None)
+    params = {**table, **{k: v for k, v in flags.items() if v is not None}}
+    compressor = params.pop("compressor", None) or COMPRESSOR
+    reader_kw = {k: params.pop(k) for k in READER_KEYS if k in params}
+    if "input_spacing" in reader_kw:
+        reader_kw["spacing"] = tuple(reader_kw.pop("input_spacing"))
+    if "shape" in reader_kw:
+        reader_kw["shape"] = tuple(reader_kw["shape"])
+    if "out_dtype" in params:
+        params["dtype"] = params.pop("out_dtype")
+    return IngestParams(ReaderOptions(**reader_kw), PreprocessParams.from_dict(params),
+                        compressor)
+
+
+# ---------------------------------------------------------------- preset → config → flags
+
+def resolve(stage: str, *, preset: str | None = None, config: str | Path | None = None,
+            flags: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The ``[stage]`` table of preset ⊕ config file ⊕ ``flags`` (flags that are None
+    were not given)."""
+    table = section(document(preset, config), stage, config)
+    table.update({k: v for k, v in (flags or {}).items() if v is not None})
+    return table
+
+
+def gradient_params(config: str | Path | None = None, **flags: Any) -> GradientParams:
+    """``[gradient]`` of ``config`` with ``flags`` (method, smooth, dtype, shard_rows)."""
+    return GradientParams.from_dict(resolve("gradient", config=config, flags=flags))
+
+
+def classify_params(preset: str | None = None, config: str | Path | None = None, *,
+                    tf: str | None = None, **flags: Any) -> ClassifyParams:
+    """``[classify]`` of preset ⊕ config ⊕ flags; ``tf`` (breakpoints text) replaces the
+    mapping. A mapping must come from one of them: the CT bone default is never
+    assumed here."""
+    if preset and tf is not None:
+        raise ParameterError("give --tf or --preset, not both")
+    table = resolve("classify", preset=preset, config=config, flags=flags)
+    if tf is not None:
+        table.pop("transfer_function", None)
+        table["tf"] = tf  # an empty mapping is refused by the transfer function
+    if "tf" not in table and "transfer_function" not in table:
+        raise ParameterError("give a mapping: --tf \"value:opacity,...\", --preset NAME, or "
+                             "tf in the [classify] table of --config")
+    return ClassifyParams.from_dict(table)
+
+
+def render_params(preset: str | None = None, config: str | Path | None = None, *,
+                  printer: PrinterGeometry | None = None, views: int | None = None,
+                  **flags: Any) -> tuple[RenderParams, ClassifyParams | None]:
+    """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ flags: the
+    ``[classify]`` table of the same document is the mapping the render classifies with
+    (None if the document has none). ``printer`` replaces ``[render.printer]`` whole;
+    ``views`` then replaces its view count."""
+    doc = document(preset, config)
+    table = section(doc, "render", config)
+    table.update({k: v for k, v in flags.items() if v is not None})
+    cd = section(doc, "classify", config)
+    params = RenderParams.from_dict(table)
+    geometry = printer if printer is not None else params.printer
+    if views is not None:
+        if views < 1:
+            raise ParameterError(f"--views must be at least 1, not {views}")
+        geometry = dataclasses.replace(geometry, views=views)
+    if geometry is not params.printer:
+        params = dataclasses.replace(params, printer=geometry)
+    return params, (ClassifyParams.from_dict(cd) if cd else None)
