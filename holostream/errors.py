@@ -28,6 +28,10 @@ class StoreError(HolostreamError):
     """A store that is missing, incomplete, foreign, stale or unwritable."""
 
 
+class ReadOnlyStoreError(StoreError):
+    """A store that must be written (a derived array made) but cannot be."""
+
+
 class ParameterError(HolostreamError):
     """A parameter or configuration value that makes no sense."""
 

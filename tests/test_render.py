@@ -14,7 +14,7 @@ from reference_renderer import reference_render
 from scipy import ndimage
 from test_kernel import ref_shading, ref_views
 
-from holostream.errors import ParameterError
+from holostream.errors import ParameterError, StoreError
 from holostream.params import ClassifyParams, RenderParams
 from holostream.raycast.derive import classify
 from holostream.raycast.kernel import render_in_memory
@@ -194,6 +194,23 @@ def test_unclassified_read_only_store_is_refused(tmp_path: Path) -> None:
         _no_frames_left(tmp_path)
     finally:
         subprocess.run(["umount", str(ro)])
+
+
+def test_unclassified_store_without_a_mapping_is_refused(tmp_path: Path) -> None:
+    """No silent CT bone mapping: the render names the classify command, and renders
+    with the mapping it is given."""
+    path = tmp_path / "v.zarr"
+    write_volume(ArraySource(_volume()), path, progress=False)
+    params = RenderParams.from_dict({"printer": {"views": 2}})
+    with pytest.raises(StoreError, match="run holostream classify"):
+        render(path, tmp_path / "f.zarr", params, progress=False)
+    assert not open_volume(path).has("opacity") and not (tmp_path / "f.zarr").exists()
+    r = _cli("render", str(path), "-o", str(tmp_path / "f.zarr"), "--views", "2")
+    assert r.returncode == 2 and "holostream classify" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    frames = render(path, tmp_path / "f.zarr", params, progress=False,
+                    classify_params=ClassifyParams(tf=TF))
+    assert frames.views == 2 and open_volume(path).has("opacity")
 
 
 def test_render_params_validation() -> None:

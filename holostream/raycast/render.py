@@ -28,7 +28,7 @@ import dask
 import numpy as np
 
 from holostream import __version__
-from holostream.errors import Interrupted, ParameterError, StoreError
+from holostream.errors import Interrupted, ParameterError, ReadOnlyStoreError, StoreError
 from holostream.params import ClassifyParams, RenderParams, jsonable
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera
@@ -513,20 +513,25 @@ def _run_graph(writes: list[Any], units: dict[str, int], plan: Plan, progress: b
 
 
 def _ensure_classified(path: str | Path, params: ClassifyParams | None, progress: bool) -> None:
-    store = open_volume(path)
-    if params is None and all(store.has(n) for n in ("opacity", "occupancy", "plane_max")):
+    """Classify with ``params`` (a no-op when the opacity of that mapping is current);
+    without a mapping, refuse a store whose opacity is missing or stale rather than
+    assume one."""
+    if params is None:
+        store = open_volume(path)
         try:
             require_classified(path)
-            return
+            if not store.has("plane_max"):
+                raise StoreError("the store has no 'plane_max' array", path)
         except StoreError:
-            pass
+            raise StoreError("the opacity volume is missing or stale and cannot be rebuilt "
+                             "without a mapping: run holostream classify (or give --preset "
+                             "or a [classify] table in --config)", path) from None
+        return
     try:
         classify(path, params, progress=progress)
-    except StoreError as exc:
-        if "read-only" in str(exc):
-            raise StoreError("the opacity volume is missing or stale and cannot be rebuilt: "
-                             "the store is read-only", path) from None
-        raise
+    except ReadOnlyStoreError:
+        raise StoreError("the opacity volume is missing or stale and cannot be rebuilt: "
+                         "the store is read-only", path) from None
 
 
 def _check_init(init: str, camera: Camera) -> None:

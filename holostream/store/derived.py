@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-from holostream.errors import StoreError
+from holostream.errors import Interrupted, ReadOnlyStoreError, StoreError
 from holostream.store.location import Location, locate, open_array, rmtree, write_atomic
 from holostream.store.volume import VolumeStore, blosc
 
@@ -52,7 +52,8 @@ def check_writable(store: VolumeStore) -> None:
     try:
         fd, probe = tempfile.mkstemp(dir=store.path, prefix=".holostream-probe-")
     except OSError as exc:
-        raise StoreError(f"the store is read-only ({exc.strerror}); derived arrays cannot be "
+        raise ReadOnlyStoreError(f"the store is read-only ({exc.strerror}); derived arrays "
+                                 "cannot be "
                          "written", store.path) from None
     os.close(fd)
     os.unlink(probe)
@@ -153,8 +154,7 @@ class DerivedWriter:
                     break
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
-        if exc_type is KeyboardInterrupt or (isinstance(exc, StoreError) and
-                                            "interrupted" in str(exc)):
+        if exc_type is KeyboardInterrupt or isinstance(exc, Interrupted):
             return  # keep the finished slabs: the same command resumes
         if exc_type is not None:
             self._cleanup()
@@ -231,5 +231,5 @@ def _os_error(exc: OSError, where: Path) -> StoreError:
     if exc.errno == errno.ENOSPC:
         return StoreError("the disk is full; the previous arrays are intact", where)
     if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
-        return StoreError(f"the store is read-only ({exc.strerror})", where)
+        return ReadOnlyStoreError(f"the store is read-only ({exc.strerror})", where)
     return StoreError(f"cannot write derived array: {exc.strerror or exc}", where)
