@@ -33,6 +33,14 @@ def current_rss() -> int:
     return int(psutil.Process().memory_info().rss)
 
 
+def process_base(allowance: int, floor: int = 0) -> int:
+    """The planners' one model of the process's own memory (ingest, gradient/classify,
+    render): its resident set now plus ``allowance`` for what the running stage adds
+    beyond the buffers it plans (event loops, scheduler, heap slack), at least
+    ``floor``. Each planner adds only what is specific to its stage."""
+    return max(floor, current_rss() + allowance)
+
+
 def set_malloc(arenas: int, mmap_threshold: int, trim_threshold: int) -> bool:
     """Set glibc's malloc: at most ``arenas`` heaps, buffers from ``mmap_threshold``
     bytes up mmapped (returned to the OS when freed), heap trimmed above

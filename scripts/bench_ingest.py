@@ -113,8 +113,9 @@ def _key(store: Path) -> str:
 
 def cluster_start_s(workers: int) -> float:
     """Wall time to start and stop a LocalCluster of ``workers`` (in a child)."""
-    code = ("from holostream.cluster import cluster_client\n"
-            f"with cluster_client(workers={workers}): pass\n")
+    code = ("from holostream.execute import cluster_client\n"
+            "from holostream.params import Execution\n"
+            f"with cluster_client(Execution(workers={workers})): pass\n")
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", code], check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t0

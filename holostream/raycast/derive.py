@@ -10,22 +10,19 @@ of the stored float32 gradient.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
 import os
-from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import dask
 import numpy as np
-from dask.callbacks import Callback
-from dask.delayed import Delayed
 
 from holostream.errors import Interrupted, ParameterError, StoreError
+from holostream.execute import run_graph
+from holostream.memstat import process_base
 from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
 from holostream.raycast.gradient import box_plane, gradient_plane, magnitude
@@ -68,6 +65,8 @@ def layout(shape: tuple[int, ...], shard_rows: int | None) -> dict[str, Any]:
 F16_MAX = float(np.finfo(np.float16).max)
 #: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
 SLAB_BYTES_PER_VOXEL = 28
+#: what a gradient/classify process adds beyond its slab tasks' working sets
+SLAB_RUNTIME_OVERHEAD = 64 << 20
 
 
 def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None = None,
@@ -76,11 +75,9 @@ def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None
     ``threads`` of them, with their halos, within ``memory_limit``)."""
     per_plane = max(plane_voxels * SLAB_BYTES_PER_VOXEL, 1)
     if memory_limit is not None:
-        import psutil
-
         from holostream.raycast.planner import BASE_OVERHEAD
 
-        base = max(BASE_OVERHEAD, psutil.Process().memory_info().rss + (64 << 20))
+        base = process_base(SLAB_RUNTIME_OVERHEAD, BASE_OVERHEAD)
         room = (memory_limit - base) // threads
         if room < per_plane * (1 + 2 * halo):
             need = base + threads * per_plane * (1 + 2 * halo)
@@ -220,74 +217,25 @@ def _tree_sum(parts: list[Any]) -> Any:
     return parts[0]
 
 
-# ---------------------------------------------------------------- progress
-
-class _DaskProgress(Callback):
-    """Feeds a :class:`Progress` from Dask's task-finished events."""
-
-    def __init__(self, progress: Progress, prefix: str) -> None:
-        super().__init__()
-        self.progress, self.prefix = progress, prefix
-
-    def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
-        name = key[0] if isinstance(key, tuple) else key
-        if str(name).startswith(self.prefix):
-            self.progress.update(1)
-
-
-@contextlib.contextmanager
-def local_pool(threads: int = 2) -> Iterator[ThreadPoolExecutor]:
-    """A thread pool for Dask's local scheduler that, on the way out (also on an error
-    or Ctrl-C), waits for the tasks still running: nothing writes after a stage ends."""
-    pool = ThreadPoolExecutor(threads)
-    try:
-        yield pool
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
+# ---------------------------------------------------------------- running
 
 def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, parts: list[Any],
-             progress: bool, execution: Execution | None = None, already: int = 0,
+             progress: bool, execution: Execution, already: int = 0,
              reduce: bool = False) -> Any:
-    """Run the slab tasks ``parts`` (named ``prefix-k0``), locally or on a cluster, with
+    """Run the slab tasks ``parts`` (named ``prefix-k0``) through the executor, with
     progress in planes; ``reduce`` sums their results (histograms)."""
     nz = sum(k1 - k0 for k0, k1 in slabs) + already
-    ex = execution or Execution()
+    sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
     try:
         with Progress(label, nz, enabled=progress) as bar:
             bar.update(already)
-            if ex.workers is None and ex.scheduler is None:
-                obj = _tree_sum(parts) if reduce else parts
-                with _Planes(bar, prefix, slabs), local_pool() as pool:
-                    return dask.compute(obj, scheduler="threads", pool=pool)[0]
-            from distributed import as_completed
-
-            from holostream.cluster import cluster_client
-
-            sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
-            with cluster_client(workers=ex.workers, scheduler=ex.scheduler) as client:
-                futures = client.compute([p for p in parts if isinstance(p, Delayed)])
-                for fut in as_completed(futures):
-                    bar.update(sizes.get(str(fut.key), 0))
-                results = client.gather(futures)
-            results += [p for p in parts if not isinstance(p, Delayed)]
+            if reduce and not execution.cluster:
+                parts = [_tree_sum(parts)]  # few partial histograms alive at once
+            results = run_graph(parts, execution, bar, units=sizes)
             return sum(results[1:], results[0]) if reduce else results
     except KeyboardInterrupt:
         raise Interrupted(f"{label} interrupted; finished slabs are kept: run the same "
                           "command again to resume") from None
-
-
-class _Planes(_DaskProgress):
-    """Counts planes (not tasks) for slab tasks named ``prefix-k0``."""
-
-    def __init__(self, progress: Progress, prefix: str, slabs: list[tuple[int, int]]) -> None:
-        super().__init__(progress, prefix)
-        self.sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
-
-    def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
-        n = self.sizes.get(str(key))
-        if n:
-            self.progress.update(n)
 
 
 # ---------------------------------------------------------------- stages
@@ -322,7 +270,7 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
         log.info("gradient is current (key %s); not recomputed", key[:12])
         return False, None
     nz, ny, nx = store.shape
-    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.workers or 2,
+    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.tasks_per_process,
                      halo=_halo(params))
     writer = DerivedWriter(store, _gradient_spec(store, params, key))
     with writer as arrays:
@@ -413,7 +361,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
                                        tf=params.tf if auto else None, execution=ex)
     store = open_volume(path, mode="r+")
     nz, ny, nx = store.shape
-    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.workers or 2,
+    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.tasks_per_process,
                      halo=_halo(gparams, params))
     slabs = plan_slabs(nz, 0, size=size)
     spacing = tuple(store.spacing)

@@ -43,7 +43,7 @@ from dataclasses import asdict, dataclass, field
 import psutil
 
 from holostream.errors import ParameterError
-from holostream.memstat import current_rss, set_malloc
+from holostream.memstat import process_base, set_malloc
 from holostream.params import SLAB_PLANES
 from holostream.raycast.kernel import COLOUR_CACHE_BYTES
 from holostream.store.limits import human_size
@@ -305,7 +305,7 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
     view does not fit."""
     limit = memory_limit or default_limit()
     if base is None:
-        base = max(BASE_OVERHEAD, current_rss() + RUNTIME_OVERHEAD)
+        base = process_base(RUNTIME_OVERHEAD, BASE_OVERHEAD)
         if processes > 1:
             base += WORKER_OVERHEAD
     nz = nz or 2 * slab

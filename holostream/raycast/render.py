@@ -29,7 +29,8 @@ import numpy as np
 
 from holostream import __version__
 from holostream.errors import Interrupted, ParameterError, ReadOnlyStoreError, StoreError
-from holostream.params import ClassifyParams, RenderParams, jsonable
+from holostream.execute import process_count, run_graph, worker_threads
+from holostream.params import ClassifyParams, Execution, RenderParams, jsonable
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera
 from holostream.raycast.derive import classify, open_array, require_classified
@@ -401,14 +402,12 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     init = None if init_from is None else str(init_from)
     if init is not None:
         _check_init(init, camera)
-    cluster = workers is not None or scheduler is not None
-    processes = 1
-    if cluster:  # the limit and the plan are per worker process (one Dask thread each)
-        from holostream.cluster import cluster_size
-
-        processes = workers if workers is not None else cluster_size(scheduler)
+    execution = Execution(threads=threads, workers=workers, scheduler=scheduler,
+                          memory_limit=memory_limit)
+    cluster = execution.cluster
+    # on a cluster the limit and the plan are per worker process (one Dask thread each)
     plan = _plan(store, camera, params, memory_limit=memory_limit,
-                 threads=1 if cluster else threads, processes=processes,
+                 threads=execution.tasks_per_process, processes=process_count(execution),
                  group=group, band=band, cluster=cluster)
     key = render_key(store, camera, params, init)
     attrs = {"render_key": key, "camera": camera_attrs(camera),
@@ -434,7 +433,7 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     else:
         writer.group.attrs["tasks"] = tasks
     try:
-        _run_graph(writes, units, plan, progress, workers=workers, scheduler=scheduler)
+        _run_graph(writes, units, plan, progress, execution)
     except KeyboardInterrupt:
         finished = len(writer.done)
         raise Interrupted(f"render interrupted with {finished} of {len(tasks)} chains "
@@ -454,8 +453,6 @@ def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
     nz, ny, nx = store.shape
     chunk_rows = int(store.array("gradient").chunks[1])  # inner chunks, if sharded
     import numba
-
-    from holostream.cluster import worker_threads
 
     return plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
                        prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
@@ -480,36 +477,17 @@ def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> None:
                    a_max=float(params.a_max), sample_range=(0, spv), data=slab.get("data"))
 
 
-def _run_graph(writes: list[Any], units: dict[str, int], plan: Plan, progress: bool, *,
-               workers: int | None = None, scheduler: str | None = None) -> None:
+def _run_graph(writes: list[Any], units: dict[str, int], plan: Plan, progress: bool,
+               execution: Execution) -> None:
     """Compute the graph with a progress bar in view-planes per row band (ETA): by step
-    on the local scheduler, by finished chain on a cluster."""
-    from dask.callbacks import Callback
-
+    on the local scheduler (``plan.threads`` threads), by finished chain on a cluster."""
     total = units.get("total", 0)
-    pending = sum(v for k, v in units.items() if k.startswith("step-"))
+    steps = {k: v for k, v in units.items() if k.startswith("step-")}
+    chains = {k: v for k, v in units.items() if k.startswith("write-")}
     with Progress("render", total, unit="view-planes", enabled=progress) as bar:
-        bar.update(max(total - pending, 0))  # finished before a resume
-        if workers is None and scheduler is None:
-            class Bar(Callback):
-                def _posttask(self, key: Any, result: Any, dsk: Any, state: Any,
-                              id: Any) -> None:
-                    if isinstance(key, str) and key.startswith("step-"):
-                        bar.update(units.get(key, 0))
-
-            from holostream.raycast.derive import local_pool
-
-            with Bar(), local_pool(plan.threads) as pool:
-                dask.compute(writes, scheduler="threads", pool=pool)
-            return
-        from holostream.cluster import cluster_client
-
-        with cluster_client(workers=workers, scheduler=scheduler) as client:
-            from distributed import as_completed
-
-            futures = client.compute(writes)
-            for fut in as_completed(futures):
-                bar.update(units.get(f"write-{fut.result()}", 0))
+        bar.update(max(total - sum(steps.values()), 0))  # finished before a resume
+        run_graph(writes, dataclasses.replace(execution, threads=plan.threads), bar,
+                  units=steps, cluster_units=chains)
 
 
 def _ensure_classified(path: str | Path, params: ClassifyParams | None, progress: bool) -> None:

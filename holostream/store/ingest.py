@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from holostream.errors import HolostreamError, InputError, Interrupted, ParameterError, StoreError
+from holostream.errors import HolostreamError, InputError, Interrupted, StoreError
+from holostream.execute import run_each
+from holostream.params import Execution
 from holostream.progress import Progress
 from holostream.store import ingest_tasks as tasks
 from holostream.store.histogram import Histogram
@@ -101,9 +103,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
         opts.out_dir = str(out.absolute().parent)
     params = preprocess if preprocess is not None else PreprocessParams()
     limit = memory_limit
-    if workers is not None and workers < 1:
-        raise ParameterError(f"--workers must be at least 1, not {workers}")
-    execution = (workers, scheduler) if workers or scheduler else None
+    execution = Execution(workers=workers, scheduler=scheduler, memory_limit=memory_limit)
     partial = partial_ingest_path(out)
     if limit is not None:
         tasks.settle_allocator()
@@ -119,7 +119,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     try:
         # scratch (an out-of-core reorientation's transpose): in the partial store, where
         # every worker sees it; into an object store without a cluster, on the local disk
-        if remote and execution is None:
+        if remote and not execution.cluster:
             local_scratch = tempfile.mkdtemp(prefix="holostream-scratch-")
             scratch: Path | Location = Path(local_scratch)
         else:
@@ -235,7 +235,7 @@ def _settle(pipeline: PlaneSource, partial: Path | Location, state: dict[str, An
 def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location,
            state: dict[str, Any], src: str, opts: ReaderOptions, params: Any, scratch: str,
            *, overwrite: bool, compressor: str, progress: bool,
-           execution: tuple[int | None, str | None] | None) -> VolumeStore:
+           execution: Execution) -> VolumeStore:
     nz = pipeline.shape[0]
     check_volume_size(pipeline.shape, pipeline.dtype, src,
                       None if isinstance(out, Location) else out.absolute().parent)
@@ -282,30 +282,11 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
 
 
 def _run(label: str, todo: list[tuple[int, int]], nz: int, progress: bool,
-         execution: tuple[int | None, str | None] | None, task: Callable[[int, int, Any], int],
+         execution: Execution, task: Callable[[int, int, Any], int],
          adopt: Callable[[], None] | None) -> None:
-    """Run ``task(k0, k1, on_plane)`` for each of ``todo``: here, in order, or on a Dask
-    cluster; progress in planes."""
+    """Run ``task(k0, k1, on_plane)`` for each of ``todo`` through the executor (here, in
+    order, or on a Dask cluster); progress in planes."""
     done = nz - sum(k1 - k0 for k0, k1 in todo)
     with Progress(label, nz, enabled=progress) as bar:
         bar.update(done)
-        if not todo:
-            return
-        if execution is None:
-            if adopt is not None:
-                adopt()
-            for k0, k1 in todo:
-                task(k0, k1, bar.update)
-            return
-        from distributed import as_completed
-
-        from holostream.cluster import cluster_client
-
-        with cluster_client(workers=execution[0], scheduler=execution[1]) as client:
-            futures = [client.submit(task, k0, k1, None, key=f"ingest-{label}-{k0}",
-                                     pure=False) for k0, k1 in todo]
-            sizes = {f.key: k1 - k0 for f, (k0, k1) in zip(futures, todo, strict=True)}
-            for fut in as_completed(futures):
-                fut.result()  # raises the task's error here
-                bar.update(sizes[fut.key])
-
+        run_each(task, todo, execution, bar, name=f"ingest-{label}", before_local=adopt)

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import HolostreamError, InputError, ParameterError, StoreError
-from holostream.memstat import current_rss, set_malloc
+from holostream.memstat import process_base, set_malloc
 from holostream.store.histogram import Histogram
 from holostream.store.limits import WINDOW_PLANES, human_size
 from holostream.store.location import Location, locate, open_array, write_atomic
@@ -371,7 +371,7 @@ def plan_memory(planning: PlaneSource, limit: int | None, user_band: int | None
     :class:`ParameterError` with the minimum. ``planning`` is the pipeline built without
     the crop (an upper bound of the real one)."""
     sizes = reorient_sizes(planning)
-    base = current_rss() + SLACK
+    base = process_base(SLACK)
     if sizes is None:
         need = base + working_set(planning, 1, 1)
         if limit is not None and need > limit:
