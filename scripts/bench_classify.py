@@ -31,7 +31,8 @@ def peak_kib():
 
 JOB_CLASSIFY = PEAK + """
 import json, sys, time
-from holostream.raycast.derive import classify, ClassifyParams
+from holostream.params import ClassifyParams
+from holostream.raycast.derive import classify
 t = time.perf_counter()
 r = classify(sys.argv[1], ClassifyParams(), progress=False)
 dt = time.perf_counter() - t
@@ -41,7 +42,8 @@ print(json.dumps({"seconds": dt, "peak_mib": peak_kib() / 1024, "g_ref": r.g_ref
 JOB_IO = PEAK + """
 import json, sys, time
 import dask, numpy as np, zarr
-from holostream.raycast.derive import open_array, plan_slabs
+from holostream.raycast.slab_plan import plan_slabs
+from holostream.store.cached import open_cached_array as open_array
 from holostream.store.volume import open_volume, blosc
 path = sys.argv[1]
 store = open_volume(path, mode="r+")

@@ -310,7 +310,7 @@ def main() -> None:
 
     from holostream import __version__
     from holostream.params import RenderParams
-    from holostream.raycast.render import make_camera
+    from holostream.raycast.camera import make_camera
     from holostream.store.volume import open_volume
 
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="bench_render-"))

@@ -66,7 +66,9 @@ print(json.dumps({"seconds": time.perf_counter() - t, "bytes": nbytes}))
 COMPUTE_FLOOR = r"""
 import json, math, sys, time
 import numpy as np, zarr
-from holostream.raycast.render import RenderParams, make_camera, slabs_for
+from holostream.params import RenderParams
+from holostream.raycast.camera import make_camera
+from holostream.raycast.render_graph import slabs_for
 from holostream.raycast.kernel import sweep_slab
 from holostream.store.volume import open_volume
 store_path, views, width = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])

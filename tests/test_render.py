@@ -16,9 +16,10 @@ from test_kernel import ref_shading, ref_views
 
 from holostream.errors import ParameterError, StoreError
 from holostream.params import ClassifyParams, RenderParams
+from holostream.raycast.camera import make_camera
 from holostream.raycast.derive import classify
 from holostream.raycast.kernel import render_in_memory
-from holostream.raycast.render import make_camera, render
+from holostream.raycast.render import render
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.frames import open_frames
 from holostream.store.ingest import write_volume

@@ -191,23 +191,24 @@ def test_a_resumed_chain_keeps_the_checkpoint_it_started_from(tmp_path: Path) ->
     """A restore recomputed mid-run (its worker was lost) must read the state it was
     planned for, not a checkpoint the chain wrote since; a checkpoint cut short falls
     back to the one before."""
-    from holostream.raycast import render as r
+    from holostream.raycast import render_tasks as r
+    from holostream.store import checkpoint as c
 
     frames, name, shape = tmp_path / "frames", "v00000-00002_y00000-00003", (2, 3, 4)
     frames.mkdir()
     states = {i: (np.full((*shape, 3), i, np.float32), np.full(shape, i / 10, np.float32))
               for i in (2, 5, 8)}
     r._LAST_CHECKPOINT.clear()
-    r._checkpoint(states[2], frames=str(frames), name=name, index=2)
-    assert r.latest_checkpoint(frames, name, shape) == 2
+    r.checkpoint_state(states[2], frames=str(frames), name=name, index=2)
+    assert c.latest_checkpoint(frames, name, shape) == 2
     for i in (5, 8):  # the resumed run (from 2) moves on
         r._LAST_CHECKPOINT.clear()
-        r._checkpoint(states[i], frames=str(frames), name=name, index=i, keep=2)
-    assert sorted(r.chain_checkpoints(frames, name)) == [2, 8]
-    assert r.latest_checkpoint(frames, name, shape) == 8
-    color, coverage = r._restore(str(frames), name, 2)
+        r.checkpoint_state(states[i], frames=str(frames), name=name, index=i, keep=2)
+    assert sorted(c.chain_checkpoints(frames, name)) == [2, 8]
+    assert c.latest_checkpoint(frames, name, shape) == 8
+    color, coverage = c.load_checkpoint(str(frames), name, 2)
     assert np.array_equal(color, states[2][0]) and np.array_equal(coverage, states[2][1])
-    path = r.checkpoint_path(frames, name, 8)
+    path = c.checkpoint_path(frames, name, 8)
     path.write_bytes(path.read_bytes()[:100])  # a kill during the upload of the next one
-    assert r.latest_checkpoint(frames, name, shape) == 2
-    assert r.latest_checkpoint(frames, name, (2, 3, 5)) == -1  # another chain's shape
+    assert c.latest_checkpoint(frames, name, shape) == 2
+    assert c.latest_checkpoint(frames, name, (2, 3, 5)) == -1  # another chain's shape

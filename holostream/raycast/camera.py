@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import ParameterError
-from holostream.params import PrinterGeometry, positive
+from holostream.params import PrinterGeometry, RenderParams, jsonable, positive
 
 MAX_TURNTABLE_ANGLE = 60.0
 """Largest ``|θ|`` (degrees) a turntable view may have; see the module docstring."""
@@ -241,3 +241,20 @@ def _width(width: int | None, default: float) -> int:
     if isinstance(width, bool) or not isinstance(width, int | np.integer) or width < 1:
         raise ParameterError(f"image width must be a whole number ≥ 1, not {width!r}")
     return int(width)
+
+
+def make_camera(store: Any, params: RenderParams) -> Camera:
+    """The camera of a render of ``store`` (anything with ``shape`` and ``spacing``):
+    the turntable's if ``params.turntable``, else the printer's stereogram."""
+    shape, spacing = store.shape, store.spacing
+    if params.turntable is not None:
+        return Camera.turntable(params.turntable, shape, spacing, width=params.width,
+                                z_c=params.shear_plane,
+                                viewing_distance=params.printer.viewing_distance)
+    return Camera.stereogram(params.printer, shape, spacing, width=params.width,
+                             z_c=params.shear_plane)
+
+
+def camera_attrs(camera: Camera) -> dict[str, Any]:
+    """The camera's fields as JSON values (frame store attributes)."""
+    return jsonable({f.name: getattr(camera, f.name) for f in dataclasses.fields(camera)})

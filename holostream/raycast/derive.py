@@ -10,9 +10,7 @@ of the stored float32 gradient.
 
 from __future__ import annotations
 
-import functools
 import logging
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -22,17 +20,18 @@ import numpy as np
 
 from holostream.errors import Interrupted, ParameterError, StoreError
 from holostream.execute import run_graph
-from holostream.memstat import process_base
 from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
-from holostream.raycast.gradient import box_plane, gradient_plane, magnitude
+from holostream.raycast.gradient import magnitude
+from holostream.raycast.slab_plan import plan_slabs, slab_size
 from holostream.raycast.transfer import (
     TransferFunction,
     gmag_histogram,
     occupancy_rows,
-    opacity_plane,
     percentile_from_histogram,
 )
+from holostream.raycast.windows import gradient_window, opacity_window, window_halo
+from holostream.store.cached import open_cached_array
 from holostream.store.derived import (
     DerivedWriter,
     derive_key,
@@ -40,125 +39,17 @@ from holostream.store.derived import (
     interrupted_attrs,
     mark_done,
 )
-from holostream.store.limits import human_size
-from holostream.store.location import Location, locate
-from holostream.store.location import open_array as open_zarr_array
+from holostream.store.layout import chunk_layout
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
-OCC_CHUNK = 64
 
-
-def layout(shape: tuple[int, ...], shard_rows: int | None) -> dict[str, Any]:
-    """Chunking of a derived (Z, Y, ...) array: one plane per chunk, or with
-    ``shard_rows`` one plane per shard in chunks of that many rows (the shard rounded up
-    to whole chunks; zarr clips the last at the array's edge)."""
-    plane = (1, *shape[1:])
-    if shard_rows is None or shard_rows >= shape[1]:
-        return {"chunks": plane}
-    rows = -(-shape[1] // shard_rows) * shard_rows
-    return {"chunks": (1, shard_rows, *shape[2:]), "shards": (1, rows, *shape[2:])}
-
-
-# ---------------------------------------------------------------- kernels on windows
 
 F16_MAX = float(np.finfo(np.float16).max)
-#: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
-SLAB_BYTES_PER_VOXEL = 28
-#: what a gradient/classify process adds beyond its slab tasks' working sets
-SLAB_RUNTIME_OVERHEAD = 64 << 20
-
-
-def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None = None,
-              threads: int = 2, halo: int = 1) -> int:
-    """Planes per slab task so one task's working set stays near ``budget`` bytes (and
-    ``threads`` of them, with their halos, within ``memory_limit``)."""
-    per_plane = max(plane_voxels * SLAB_BYTES_PER_VOXEL, 1)
-    if memory_limit is not None:
-        from holostream.raycast.planner import BASE_OVERHEAD
-
-        base = process_base(SLAB_RUNTIME_OVERHEAD, BASE_OVERHEAD)
-        room = (memory_limit - base) // threads
-        if room < per_plane * (1 + 2 * halo):
-            need = base + threads * per_plane * (1 + 2 * halo)
-            raise ParameterError(f"memory limit {human_size(memory_limit)} is too small for "
-                                 f"one plane of this volume; the minimum is {human_size(need)}")
-        budget = min(budget, room - 2 * halo * per_plane)
-    return int(np.clip(budget // per_plane, 1, 32))
-
-
-def plan_slabs(nz: int, plane_voxels: int, budget: int = 8 << 20, *,
-               size: int | None = None) -> list[tuple[int, int]]:
-    """Split ``nz`` planes into slabs of consecutive planes, one task each (``size``
-    planes, or as many as fit ``budget`` at ~28 bytes a voxel)."""
-    size = size or slab_size(plane_voxels, budget)
-    return [(k0, min(k0 + size, nz)) for k0 in range(0, nz, size)]
-
-
-def _clamp(k: int, nz: int) -> int:
-    return min(max(k, 0), nz - 1)
-
-
-def gradient_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
-                    spacing: tuple[float, float, float], params: GradientParams) -> np.ndarray:
-    """Gradients of planes ``k0:k1`` from ``window`` = data planes ``a:a+len(window)``,
-    which must hold planes ``k0 - 1 - r .. k1 + r`` (clamped to the volume; ``r`` the
-    smoothing radius). ``(k1 - k0, Y, X, 3)`` float32."""
-    r = (params.smooth or 1) // 2
-    plane = lambda k: window[_clamp(k, nz) - a]  # noqa: E731
-    raw = {k: gradient_plane(plane(k - 1), plane(k), plane(k + 1), k, nz, spacing,
-                             params.method)
-           for k in range(max(k0 - r, 0), min(k1 + r, nz))}
-    if not params.smooth:
-        return np.stack([raw[k] for k in range(k0, k1)])
-    return np.stack([box_plane([raw[_clamp(j, nz)] for j in range(k - r, k + r + 1)],
-                               params.smooth) for k in range(k0, k1)])
-
-
-def opacity_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
-                   spacing: tuple[float, float, float], gparams: GradientParams,
-                   params: ClassifyParams, g_ref: float | None) -> np.ndarray:
-    """Opacities of planes ``k0:k1`` (smoothed if asked) from data planes ``a:...``."""
-    ro = (params.smooth_opacity or 1) // 2
-    lo, hi = max(k0 - ro, 0), min(k1 + ro, nz)
-    mags = magnitude(gradient_window(window, a, lo, hi, nz, spacing, gparams))
-    ops = {k: opacity_plane(window[k - a], mags[k - lo], params.tf, g_ref)
-           for k in range(lo, hi)}
-    if not params.smooth_opacity:
-        return np.stack([ops[k] for k in range(k0, k1)])
-    return np.stack([box_plane([ops[_clamp(j, nz)] for j in range(k - ro, k + ro + 1)],
-                               params.smooth_opacity) for k in range(k0, k1)])
-
-
-def _halo(gparams: GradientParams, cparams: ClassifyParams | None = None) -> int:
-    """Data planes needed on each side of a slab."""
-    return 1 + (gparams.smooth or 0) // 2 + ((cparams.smooth_opacity or 0) // 2 if cparams else 0)
-
-
-@functools.lru_cache(maxsize=64)
-def _open_cached(path: str, mode: str, stamp: object) -> Any:
-    return open_zarr_array(path, mode=mode)
-
-
-def open_array(path: str, mode: str = "r") -> Any:
-    """A zarr array, opened once per process while its metadata file is unchanged
-    (opening costs ~1 ms; slab tasks open arrays thousands of times). On an object store
-    the metadata object's ETag tells (one HEAD request instead of a GET)."""
-    meta = locate(f"{path}/zarr.json")
-    stamp: object
-    try:
-        if isinstance(meta, Location):
-            stamp = meta.stamp()
-        else:
-            st = os.stat(meta)
-            stamp = (st.st_mtime_ns, st.st_ino)
-    except OSError:
-        stamp = (0, 0)
-    return _open_cached(path, mode, stamp)
 
 
 def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
-    data = open_array(f"{store}/data", "r")
+    data = open_cached_array(f"{store}/data", "r")
     nz = data.shape[0]
     a, b = max(k0 - halo, 0), min(k1 + halo, nz)
     try:
@@ -173,12 +64,12 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
                    spacing: tuple[float, float, float], gparams: GradientParams,
                    tf: TransferFunction | None, marker: str) -> np.ndarray | None:
 
-    window, a = _read_window(store, k0, k1, _halo(gparams))
+    window, a = _read_window(store, k0, k1, window_halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
     if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
-    out = open_array(f"{store}/{target}", "r+")
+    out = open_cached_array(f"{store}/{target}", "r+")
     for i in range(k1 - k0):  # one chunk at a time: zarr holds a few copies of what it encodes
         out[k0 + i] = grads[i].astype(gparams.dtype, copy=False)
     hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
@@ -188,7 +79,7 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
 
 def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, float, float],
                gparams: GradientParams, tf: TransferFunction) -> np.ndarray:
-    window, a = _read_window(store, k0, k1, _halo(gparams))
+    window, a = _read_window(store, k0, k1, window_halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
     return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
 
@@ -197,14 +88,14 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
                   spacing: tuple[float, float, float], gparams: GradientParams,
                   params: ClassifyParams, g_ref: float | None, marker: str) -> None:
 
-    window, a = _read_window(store, k0, k1, _halo(gparams, params))
+    window, a = _read_window(store, k0, k1, window_halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
-    out = open_array(f"{store}/{targets['opacity']}", "r+")
+    out = open_cached_array(f"{store}/{targets['opacity']}", "r+")
     for i in range(k1 - k0):
         out[k0 + i] = ops[i]
-    open_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
+    open_cached_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
         [occupancy_rows(p) for p in ops])
-    open_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
+    open_cached_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
         ops.shape[0], -1).max(axis=1)
     mark_done(marker, str(k0))
 
@@ -247,7 +138,8 @@ def gradient_key(store: VolumeStore, params: GradientParams) -> str:
 def _gradient_spec(store: VolumeStore, params: GradientParams, key: str) -> dict[str, Any]:
     nz, ny, nx = store.shape
     return {"gradient": {"shape": (nz, ny, nx, 3),
-                         **layout((nz, ny, nx, 3), params.shard_rows), "dtype": params.dtype,
+                         **chunk_layout((nz, ny, nx, 3), params.shard_rows),
+                         "dtype": params.dtype,
                          "key": key, "dims": ("z", "y", "x", "c"),
                          "inputs": {"data": store.content_key}, "params": asdict(params),
                          "attrs": {"components": ["x", "y", "z"], "units": "value per mm"}}}
@@ -271,7 +163,7 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
         return False, None
     nz, ny, nx = store.shape
     size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.tasks_per_process,
-                     halo=_halo(params))
+                     halo=window_halo(params))
     writer = DerivedWriter(store, _gradient_spec(store, params, key))
     with writer as arrays:
         target = writer.path_of("gradient")
@@ -311,7 +203,7 @@ def gradient_graph(data: Any, spacing: tuple[float, float, float],
     """The lazy gradient volume (Z, Y, X, 3) of an in-memory or Dask array, for tests and
     small volumes: the same window kernels as the store pass, one task per chunk."""
     nz = data.shape[0]
-    halo = _halo(params)
+    halo = window_halo(params)
 
     def block(b: np.ndarray, block_info: dict | None = None) -> np.ndarray:
         k0, k1 = block_info[None]["array-location"][0]
@@ -362,7 +254,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     store = open_volume(path, mode="r+")
     nz, ny, nx = store.shape
     size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.tasks_per_process,
-                     halo=_halo(gparams, params))
+                     halo=window_halo(gparams, params))
     slabs = plan_slabs(nz, 0, size=size)
     spacing = tuple(store.spacing)
     if params.gradient_scale == "off":
@@ -384,7 +276,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     occ_chunk = _resumed_slab(store, key) or size
     slabs = plan_slabs(nz, 0, size=occ_chunk)
     spec = {
-        "opacity": {"shape": (nz, ny, nx), **layout((nz, ny, nx), params.shard_rows),
+        "opacity": {"shape": (nz, ny, nx),
+                    **chunk_layout((nz, ny, nx), params.shard_rows),
                     "dtype": "float32",
                     "key": key, "inputs": inputs, "params": params.key_params(),
                     "attrs": attrs, "dims": ("z", "y", "x")},

@@ -46,6 +46,7 @@ from holostream.errors import ParameterError
 from holostream.memstat import process_base, set_malloc
 from holostream.params import SLAB_PLANES
 from holostream.raycast.kernel import COLOUR_CACHE_BYTES
+from holostream.store.checkpoint import BUFFER as CHECKPOINT_BUFFER
 from holostream.store.limits import human_size
 
 log = logging.getLogger("holostream")
@@ -86,8 +87,6 @@ TRIM_THRESHOLD = 32 << 20
 READ_BYTES = 8 << 20
 #: a finished chain's frames are written a few views at a time, this many bytes a call
 WRITE_BYTES = 4 << 20
-#: a checkpoint is written through buffers of this size
-CHECKPOINT_BUFFER = 1 << 20
 #: a chain skips a checkpoint while its last one ended less than this many times that
 #: one's duration ago, so checkpoints cost at most ~1/CHECKPOINT_RATIO of a chain's time
 #: beyond its first (a 100-view 512² state: 0.55 s each, 17 % of the render when every

@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import struct
 import threading
 import zlib
@@ -39,6 +38,7 @@ from holostream.store.limits import WINDOW_PLANES, human_size
 from holostream.store.location import Location, locate, open_array, write_atomic
 from holostream.store.readers import ReaderOptions, open_source
 from holostream.store.source import PlaneSource
+from holostream.tasklog import log_task
 
 #: errors that libraries raise on corrupt files, turned into one-line input errors
 READ_ERRORS = (ValueError, OSError, EOFError, zlib.error, struct.error, KeyError, IndexError)
@@ -133,14 +133,6 @@ def release_pipelines() -> None:
 
 # ---------------------------------------------------------------- tasks
 
-def log_task(kind: str, k0: int) -> None:
-    """Append to ``$HOLOSTREAM_TASK_LOG`` (tests count recomputed tasks with it)."""
-    path = os.environ.get("HOLOSTREAM_TASK_LOG")
-    if path:
-        with open(path, "a") as f:
-            f.write(f"ingest {kind} {k0}\n")
-
-
 def _open_data(partial: str) -> Any:
     return open_array(locate(partial) / "data", mode="r+")
 
@@ -172,7 +164,7 @@ def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
     parts = hist.to_parts()
     _save_marker(recipe.partial, f"planes-{k0}", k1=np.array([k1]),
                  digests=np.frombuffer(b"".join(digests), np.uint8).reshape(-1, 32), **parts)
-    log_task("planes", k0)
+    log_task(f"ingest planes {k0}")
     return k1 - k0
 
 
@@ -183,7 +175,7 @@ def hist_task(partial: str, k0: int, k1: int, edges: np.ndarray) -> int:
     for k in range(k0, k1):
         counts += np.histogram(np.asarray(data[k]), bins=edges)[0]
     _save_marker(partial, f"hist-{k0}", counts=counts)
-    log_task("histogram", k0)
+    log_task(f"ingest histogram {k0}")
     return k1 - k0
 
 

@@ -1,0 +1,44 @@
+"""Slab sizing of the gradient and classify passes: how many planes a slab task takes so
+its working set fits a budget, and ``threads`` of them (with their halos) fit the
+process's memory limit beside its base (:func:`holostream.memstat.process_base`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from holostream.errors import ParameterError
+from holostream.memstat import process_base
+from holostream.store.limits import human_size
+
+#: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
+SLAB_BYTES_PER_VOXEL = 28
+
+
+#: what a gradient/classify process adds beyond its slab tasks' working sets
+SLAB_RUNTIME_OVERHEAD = 64 << 20
+
+
+def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None = None,
+              threads: int = 2, halo: int = 1) -> int:
+    """Planes per slab task so one task's working set stays near ``budget`` bytes (and
+    ``threads`` of them, with their halos, within ``memory_limit``)."""
+    per_plane = max(plane_voxels * SLAB_BYTES_PER_VOXEL, 1)
+    if memory_limit is not None:
+        from holostream.raycast.planner import BASE_OVERHEAD
+
+        base = process_base(SLAB_RUNTIME_OVERHEAD, BASE_OVERHEAD)
+        room = (memory_limit - base) // threads
+        if room < per_plane * (1 + 2 * halo):
+            need = base + threads * per_plane * (1 + 2 * halo)
+            raise ParameterError(f"memory limit {human_size(memory_limit)} is too small for "
+                                 f"one plane of this volume; the minimum is {human_size(need)}")
+        budget = min(budget, room - 2 * halo * per_plane)
+    return int(np.clip(budget // per_plane, 1, 32))
+
+
+def plan_slabs(nz: int, plane_voxels: int, budget: int = 8 << 20, *,
+               size: int | None = None) -> list[tuple[int, int]]:
+    """Split ``nz`` planes into slabs of consecutive planes, one task each (``size``
+    planes, or as many as fit ``budget`` at ~28 bytes a voxel)."""
+    size = size or slab_size(plane_voxels, budget)
+    return [(k0, min(k0 + size, nz)) for k0 in range(0, nz, size)]
