@@ -4,11 +4,10 @@ process while its metadata is unchanged."""
 from __future__ import annotations
 
 import functools
-import os
 from typing import Any
 
-from holostream.store.location import Location, locate
 from holostream.store.location import open_array as open_zarr_array
+from holostream.store.location import stamp
 
 
 @functools.lru_cache(maxsize=64)
@@ -20,14 +19,4 @@ def open_cached_array(path: str, mode: str = "r") -> Any:
     """A zarr array, opened once per process while its metadata file is unchanged
     (opening costs ~1 ms; slab tasks open arrays thousands of times). On an object store
     the metadata object's ETag tells (one HEAD request instead of a GET)."""
-    meta = locate(f"{path}/zarr.json")
-    stamp: object
-    try:
-        if isinstance(meta, Location):
-            stamp = meta.stamp()
-        else:
-            st = os.stat(meta)
-            stamp = (st.st_mtime_ns, st.st_ino)
-    except OSError:
-        stamp = (0, 0)
-    return _open_cached(path, mode, stamp)
+    return _open_cached(path, mode, stamp(f"{path}/zarr.json"))

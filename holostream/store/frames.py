@@ -22,7 +22,14 @@ import zarr
 
 from holostream import __version__
 from holostream.errors import StoreError
-from holostream.store.location import Location, locate, open_group, rmtree
+from holostream.store.location import (
+    Location,
+    is_remote,
+    locate,
+    open_group,
+    partial_place,
+    rmtree,
+)
 from holostream.store.volume import (
     _marker,
     _open_checked,
@@ -52,15 +59,12 @@ def _done_markers(folder: Path | Location) -> set[str]:
 def partial_frames_path(final: str | Path | Location) -> Path | Location:
     """Where a render into ``final`` keeps its partial store: a hidden sibling, or on an
     object store ``final`` itself."""
-    final = locate(final)
-    if isinstance(final, Location):
-        return final
-    return final.parent / f".{final.name}.partial"
+    return partial_place(final, ".{name}.partial")
 
 
 def _is_partial(path: Path | Location) -> bool:
     """Whether the partial place of a render holds an interrupted render."""
-    return interrupted(path, KIND) if isinstance(path, Location) else path.exists()
+    return interrupted(path, KIND) if is_remote(path) else path.exists()
 
 
 class FrameWriter:

@@ -30,7 +30,15 @@ from holostream.store.histogram import Histogram
 from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
 from holostream.store.ingest_tasks import naming as _naming
 from holostream.store.limits import check_volume_size, human_size
-from holostream.store.location import Location, locate, rmtree
+from holostream.store.location import (
+    Location,
+    is_remote,
+    local_folder,
+    locate,
+    partial_place,
+    place_name,
+    rmtree,
+)
 from holostream.store.readers import ReaderOptions, exists, open_source
 from holostream.store.source import PlaneSource
 from holostream.store.volume import (
@@ -52,7 +60,7 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
     out = locate(out)
     check_output(out, overwrite)
     check_volume_size(source.shape, source.dtype, where or out,
-                      None if isinstance(out, Location) else out.absolute().parent)
+                      local_folder(out))
     with VolumeWriter(out, source.shape, source.dtype, source.geometry,
                       modality=source.modality, provenance=source.provenance,
                       description=source.description, overwrite=overwrite,
@@ -68,10 +76,7 @@ def partial_ingest_path(out: str | Path | Location) -> Path | Location:
     """Where an ingest into ``out`` keeps its partial store (fixed, so it can be resumed):
     ``.NAME.partial`` beside a local ``out``; on an object store ``out`` itself, marked
     ``complete: false`` until the ingest finishes (a rename there would copy every object)."""
-    target = locate(out)
-    if isinstance(target, Location):
-        return target
-    return target.absolute().parent / f".{target.name}.partial"
+    return partial_place(out, ".{name}.partial", absolute=True)
 
 
 def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = None,
@@ -93,7 +98,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     from holostream.store.preprocess import PreprocessParams, build_pipeline
 
     out = locate(out)
-    remote = isinstance(out, Location)
+    remote = is_remote(out)
     src = str(src)
     check_output(out, overwrite)
     if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
@@ -140,7 +145,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
             resolved = {k: plan[k] for k in ("reorient_band", "reorient_stack") if k in plan}
             state = {"key": key, "record": record, "resolved": resolved,
                      "planned_peak": plan["planned_peak"]}
-            if isinstance(partial, Location):
+            if remote:
                 start_in_place(partial)
             else:
                 partial.mkdir()
@@ -183,7 +188,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
 def _partial_exists(partial: Path | Location) -> bool:
     """Whether an interrupted ingest is there (on an object store: a volume store there
     marked incomplete; a complete one is an output, not a partial store)."""
-    return interrupted(partial) if isinstance(partial, Location) else partial.exists()
+    return interrupted(partial) if is_remote(partial) else partial.exists()
 
 
 def _discard(partial: Path | Location) -> None:
@@ -207,7 +212,7 @@ def _resume_state(partial: Path | Location, out: Path | Location, record: dict[s
         return None
     if state["key"] != key:
         what = tasks.first_difference(state.get("record", {}), record)
-        where = "at this URL" if isinstance(partial, Location) else f"in {partial.name}"
+        where = place_name(partial)
         raise StoreError(f"an interrupted ingest with other inputs is {where} "
                          f"({what} changed); use --restart to discard it", out)
     return state
@@ -238,7 +243,7 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
            execution: Execution) -> VolumeStore:
     nz = pipeline.shape[0]
     check_volume_size(pipeline.shape, pipeline.dtype, src,
-                      None if isinstance(out, Location) else out.absolute().parent)
+                      local_folder(out))
     size = state.get("task_planes")
     todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size)
     if size is None:

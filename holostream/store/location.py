@@ -260,6 +260,44 @@ def open_array(where: str | os.PathLike[str] | Location, mode: str = "r", **kwar
     return _zarr_open("array", where, mode, kwargs)
 
 
+def partial_place(final: str | os.PathLike[str] | Location, sibling: str, *,
+                  absolute: bool = False) -> Path | Location:
+    """Where a store bound for ``final`` is written before it is complete: on a local
+    disk the hidden sibling ``sibling`` (``{name}`` is ``final``'s name), renamed into
+    place when finished; on an object store, where a rename copies every object,
+    ``final`` itself (written in place, marked complete last). ``absolute``: the local
+    sibling as an absolute path."""
+    p = locate(final)
+    if isinstance(p, Location):
+        return p
+    return (p.absolute() if absolute else p).parent / sibling.format(name=p.name)
+
+
+def local_folder(where: str | os.PathLike[str] | Location) -> Path | None:
+    """The local folder that holds ``where`` (for free-space checks); None for a URL."""
+    p = locate(where)
+    return None if isinstance(p, Location) else p.absolute().parent
+
+
+def stamp(where: str | os.PathLike[str] | Location) -> object:
+    """A token that changes whenever the file at ``where`` is rewritten: its ETag on an
+    object store, its modification time and inode on a disk; ``(0, 0)`` if missing."""
+    p = locate(where)
+    try:
+        if isinstance(p, Location):
+            return p.stamp()
+        st = os.stat(p)
+        return (st.st_mtime_ns, st.st_ino)
+    except OSError:
+        return (0, 0)
+
+
+def place_name(where: str | os.PathLike[str] | Location) -> str:
+    """``where`` for a message: "at this URL" for a URL, else "in NAME"."""
+    p = locate(where)
+    return "at this URL" if isinstance(p, Location) else f"in {p.name}"
+
+
 def rmtree(where: Path | Location) -> None:
     """Delete a folder (or prefix) and everything in it; nothing there is no error."""
     if isinstance(where, Location):

@@ -24,7 +24,7 @@ from zarr.codecs import BloscCodec
 from holostream import __version__
 from holostream.errors import Interrupted, StoreError
 from holostream.store.histogram import Histogram
-from holostream.store.location import Location, locate, open_group, rmtree
+from holostream.store.location import Location, locate, open_group, partial_place, rmtree
 from holostream.store.source import Geometry, Provenance
 
 FORMAT = "holostream-volume"
@@ -54,9 +54,7 @@ def _marker(kind: str, complete: bool) -> dict[str, Any]:
 def partial_path(final: Path | Location) -> Path | Location:
     """A hidden sibling of ``final`` to write into before publishing (on an object store
     ``final`` itself: a store there is written in place and marked complete last)."""
-    if isinstance(final, Location):
-        return final
-    return final.parent / f".{final.name}.partial-{uuid.uuid4().hex[:8]}"
+    return partial_place(final, f".{{name}}.partial-{uuid.uuid4().hex[:8]}")
 
 
 def check_output(path: str | Path | Location, overwrite: bool, kind: str = "volume") -> None:
