@@ -30,7 +30,6 @@ import numpy as np
 
 from holostream.config import check_keys, document, section
 from holostream.errors import ParameterError
-from holostream.raycast.gradient import METHODS
 from holostream.raycast.shading import Shading
 from holostream.raycast.transfer import TransferFunction
 
@@ -169,6 +168,8 @@ class GradientParams:
     shard_rows: int | None = None
 
     def __post_init__(self) -> None:
+        from holostream.raycast.gradient import METHODS  # numba: only when used
+
         check_shard_rows(self.shard_rows)
         if self.method not in METHODS:
             raise ParameterError(f"gradient method {self.method!r} is not one of {METHODS}")

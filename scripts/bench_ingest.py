@@ -124,7 +124,7 @@ def cluster_start_s(workers: int) -> float:
 def scale_runs(ingest_cmd: list[str], store_out: Path, work: Path, serial: Run, nbytes: int,
                workers: int, cap: str) -> None:
     """The --workers and --memory-limit runs of issue 5, against the serial ingest."""
-    from holostream.store.limits import parse_size
+    from holostream.store.limits import parse_byte_size
 
     mib = 1 << 20
     key = _key(store_out)
@@ -143,7 +143,7 @@ def scale_runs(ingest_cmd: list[str], store_out: Path, work: Path, serial: Run, 
     cap_out = work / "cap.zarr"
     cmd = [*ingest_cmd[:ingest_cmd.index("-o")], "-o", str(cap_out), "--memory-limit", cap]
     capped = run_measured(cmd, work / "rusage")
-    limit = parse_size(cap)
+    limit = parse_byte_size(cap)
     print(f"ingest --memory-limit {cap}: {capped.wall_s:.2f} s wall, peak RSS "
           f"{capped.peak_rss / mib:.1f} MiB ({capped.peak_rss / limit:.0%} of the cap); "
           f"content key {'identical' if _key(cap_out) == key else 'DIFFERENT'}")

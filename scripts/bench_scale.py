@@ -215,7 +215,7 @@ def main() -> None:
     ap.add_argument("--floor-fraction", type=float, default=1.0,
                     help="fraction of the bands the compute floor times (scaled by rows)")
     args = ap.parse_args()
-    from holostream.store.limits import disk_free, parse_size
+    from holostream.store.limits import disk_free, parse_byte_size
 
     n = args.size
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_scale_"))
@@ -274,7 +274,7 @@ def main() -> None:
         print(f"workers: {workers['seconds']:.1f} s", flush=True)
     shutil.rmtree(capped["path"], ignore_errors=True)
 
-    limit = parse_size(args.limit)
+    limit = parse_byte_size(args.limit)
     print()
     print(f"{'job':<44} {'time s':>8} {'peak RSS':>10}  notes")
     for name, secs, peak, note in rows:

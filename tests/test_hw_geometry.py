@@ -9,7 +9,7 @@ import pytest
 
 from holostream.errors import ParameterError
 from holostream.hw.bands import band_geometry, h1_distance, object_angle, spatial_frequency
-from holostream.hw.cli import printer_show
+from holostream.hw.expose import printer_show
 from holostream.hw.printer import Printer, default_printer, load_printer, to_toml
 from holostream.params import PrinterGeometry
 from holostream.raycast.camera import Camera

@@ -14,8 +14,8 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from holostream.hw.cli import run_expose
 from holostream.hw.demo import SimulatedPrinter, synthetic_frames
+from holostream.hw.expose import run_expose
 from holostream.hw.journal import Journal
 from holostream.hw.plan import make_plan
 from holostream.hw.printer import load_printer

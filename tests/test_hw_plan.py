@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from holostream.errors import ParameterError, StoreError
-from holostream.hw.cli import run_expose
 from holostream.hw.demo import synthetic_frames
+from holostream.hw.expose import run_expose
 from holostream.hw.plan import make_plan
 from holostream.hw.printer import Calibration, Printer, default_printer, to_toml
 from holostream.hw.separation import image_digest, separation_image
@@ -154,7 +154,7 @@ def test_dry_run_prints_plan_and_touches_nothing(tmp_path, frames100, capsys):
 def test_cli_hook_registers_printer_show_and_expose(frames100, capsys):
     import argparse
 
-    from holostream.hw.cli import add_cli
+    from holostream.cli.hardware import add_cli
 
     parser = argparse.ArgumentParser(prog="holostream")
     add_cli(parser.add_subparsers(dest="command", required=True))

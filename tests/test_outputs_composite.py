@@ -11,7 +11,7 @@ from PIL import Image
 from test_outputs_common import make_frames, view_content
 
 from holostream.errors import ParameterError, StoreError
-from holostream.outputs import PostParams, composite_background, composite_over, open_source
+from holostream.outputs import PostParams, composite_background, composite_over, open_frame_source
 from holostream.outputs.composite import load_background
 from holostream.store.frames import FrameStore, FrameWriter
 
@@ -69,7 +69,7 @@ def test_front_over_back_is_a_new_frame_store(tmp_path: Path) -> None:
     back = _store(tmp_path / "back.zarr", cb, ab, "b")
     out = composite_over(front, back, tmp_path / "both.zarr", progress=False)
     assert out.complete and out.shape == (3, 5, 7)
-    both, _ = open_source(tmp_path / "both.zarr")
+    both, _ = open_frame_source(tmp_path / "both.zarr")
     for v in range(3):
         color, cov = both.read_view(v)
         t = 1 - af[v]

@@ -14,7 +14,7 @@ from test_outputs_common import BACKGROUND, flattened, make_frames, view_content
 
 from holostream.errors import ParameterError
 from holostream.outputs import PostParams, export, render_view, separation
-from holostream.outputs.postprocess import MAX_SIDE, output_size, pad, parse_size, resize
+from holostream.outputs.postprocess import MAX_SIDE, output_size, pad, parse_image_size, resize
 from holostream.store.frames import FrameStore
 
 V, H, W = 5, 10, 14
@@ -142,7 +142,7 @@ def test_bad_parameters_are_refused(kw: dict) -> None:
 def test_bad_sizes(frames_path: Path) -> None:
     for text in ("0x10", "10x-3", "99999x10", "ax4", "10"):
         with pytest.raises(ParameterError):
-            parse_size(text, "--resize")
+            parse_image_size(text, "--resize")
     with pytest.raises(ParameterError, match="smaller than the frames"):
         render_view(FrameStore(frames_path), 0, PostParams(pad_size=(W - 1, H)))
     with pytest.raises(ParameterError, match="over"):

@@ -11,7 +11,7 @@ from PIL import Image
 from test_outputs_common import make_frames
 
 from holostream.outputs import PostParams, demo_outputs, render_view, write_viewer
-from holostream.outputs.source import open_source
+from holostream.outputs.source import open_frame_source
 from holostream.outputs.viewer import format_value
 
 
@@ -26,7 +26,7 @@ def page_data(index: Path) -> dict:
 def test_viewer_folder(tmp_path: Path) -> None:
     path = make_frames(tmp_path / "f.zarr", views=5, height=6, width=8,
                        extra={"params": {"note": "</script><script>alert(1)</script>"}})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     index = write_viewer(frames, views, tmp_path / "viewer", PostParams(resize=(16, 12)),
                          title="Heart <MRI>", progress=False)
     folder = index.parent
@@ -54,7 +54,7 @@ def test_viewer_folder(tmp_path: Path) -> None:
 def test_viewer_reads_odd_attributes(tmp_path: Path) -> None:
     path = make_frames(tmp_path / "f.zarr", views=2, height=3, width=4,
                        extra={"camera": "sheared", "printer": {"views": "many"}})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     data = page_data(write_viewer(frames, views, tmp_path / "v", progress=False))
     info = {s["title"]: dict(s["rows"]) for s in data["info"]}
     assert info["Camera"] == {"value": "sheared"} and info["Printer"] == {"views": "many"}

@@ -395,7 +395,7 @@ def test_expose_dry_run_reads_frames_from_s3(s3: str, tmp_path: Path,
     out = capsys.readouterr().out
     assert f"300 exposures of {url}" in out and "no device was touched" in out
     assert not list(tmp_path.iterdir())  # a dry run writes no journal
-    from holostream.hw.cli import default_journal
+    from holostream.hw.expose import default_journal
 
     assert default_journal(url, "rainbow") == tmp_path / "expose.zarr.rainbow.journal.jsonl"
     err = _one_line_error(["expose", url, "--dry-run", "--journal", f"s3://{BUCKET}/j.jsonl"],

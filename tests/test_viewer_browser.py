@@ -19,7 +19,7 @@ from PIL import Image
 from test_outputs_common import make_frames
 
 from holostream.outputs import export, write_viewer
-from holostream.outputs.source import open_source
+from holostream.outputs.source import open_frame_source
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium"
                                         if Path("/usr/bin/chromium").exists() else None)
@@ -36,7 +36,7 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is n
 def site(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("viewer")
     store = make_frames(root / "f.zarr", views=V, height=H, width=W)
-    frames, views = open_source(store)
+    frames, views = open_frame_source(store)
     index = write_viewer(frames, views, root / "viewer", progress=False)
     pngs = export(store, "png", root / "png", progress=False)
     return index, pngs

@@ -12,9 +12,9 @@
   their shared base), and
   :mod:`~holostream.hw.display`; :mod:`~holostream.hw.rig` builds them.
 - :mod:`~holostream.hw.journal` and :mod:`~holostream.hw.job`: resumable, journalled
-  exposure jobs; :mod:`~holostream.hw.cli`: ``printer show`` and ``expose``
-  (:func:`~holostream.hw.cli.add_cli`, :func:`~holostream.hw.cli.printer_show`,
-  :func:`~holostream.hw.cli.run_expose`).
+  exposure jobs; :mod:`~holostream.hw.expose`: the library behind ``printer show`` and
+  ``expose`` (:func:`~holostream.hw.expose.printer_show`,
+  :func:`~holostream.hw.expose.run_expose`; the commands: ``holostream/cli/hardware.py``).
 - :mod:`~holostream.hw.simulators`: the three controllers and a display program, each
   in its own process on a pseudo-terminal; :mod:`~holostream.hw.demo`: the simulated
   printer (``run_print_demo``).

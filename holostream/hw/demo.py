@@ -216,7 +216,7 @@ def _terminated(signum: int, frame: Any) -> None:
 
 
 def _print_demo(out: Path, frames: str | Path, store: FrameStore, progress: bool) -> int:
-    from holostream.hw.cli import run_expose
+    from holostream.hw.expose import run_expose
 
     with SimulatedPrinter(out / "printer-sim", views=store.views, exposure=(0.05, 0.05, 0.05),
                           settle=0.005, dwell_step=0.05,

@@ -24,9 +24,9 @@ from holostream.outputs.postprocess import PostParams, output_size
 from holostream.outputs.quilt import write_quilt
 from holostream.outputs.sequence import write_separations, write_sequence
 from holostream.outputs.sheet import write_sheet
-from holostream.outputs.source import evenly, open_source, parse_views
+from holostream.outputs.source import evenly, open_frame_source, parse_views
 
-FORMATS = ("png", "tiff", "separations", "gif", "mp4", "quilt", "hogel", "sheet")
+EXPORT_FORMATS = ("png", "tiff", "separations", "gif", "mp4", "quilt", "hogel", "sheet")
 SHEET_VIEWS = 12
 
 
@@ -42,11 +42,12 @@ def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams 
     spread for ``sheet``). ``post`` defaults to :class:`PostParams` (16 bits for
     ``tiff``).
     """
-    if fmt not in FORMATS:
-        raise ParameterError(f"unknown export format {fmt!r}; choose from {', '.join(FORMATS)}")
+    if fmt not in EXPORT_FORMATS:
+        raise ParameterError(f"unknown export format {fmt!r}; choose from "
+                             f"{', '.join(EXPORT_FORMATS)}")
     if post is None:
         post = PostParams(bits=16 if fmt == "tiff" else 8)
-    frames, available = open_source(frames_path, allow_partial)
+    frames, available = open_frame_source(frames_path, allow_partial)
     chosen = parse_views(views, available, frames.views)
     output_size(post, *frames.shape[1:])  # size and memory bounds before any output
     common: dict[str, Any] = {"overwrite": overwrite, "progress": progress}

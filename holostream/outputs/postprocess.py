@@ -79,7 +79,7 @@ def check_area(width: int, height: int, what: str) -> None:
                              f"{MAX_AREA} (2^{MAX_AREA.bit_length() - 1})")
 
 
-def parse_size(text: str, what: str) -> tuple[int, int]:
+def parse_image_size(text: str, what: str) -> tuple[int, int]:
     """``"640x480"`` (or ``"640,480"``) → ``(640, 480)``, checked."""
     parts = str(text).lower().replace(",", "x").split("x")
     try:
@@ -195,7 +195,7 @@ class PostParams:
         kw = dict(values)
         for key in ("pad_size", "resize"):
             if isinstance(kw.get(key), str):
-                kw[key] = parse_size(kw[key], key.replace("_", " "))
+                kw[key] = parse_image_size(kw[key], key.replace("_", " "))
         return cls(**kw)
 
     def to_dict(self) -> dict[str, Any]:

@@ -25,7 +25,7 @@ def format_ranges(views: list[int], limit: int = 12) -> str:
     return ", ".join(text)
 
 
-def open_source(path: str | Path | Location, allow_partial: bool = False
+def open_frame_source(path: str | Path | Location, allow_partial: bool = False
                 ) -> tuple[FrameStore, list[int]]:
     """Open a frame store; return it and the views that can be exported.
 

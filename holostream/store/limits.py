@@ -63,7 +63,7 @@ def human_size(n: float) -> str:
     return _size(n)
 
 
-def parse_size(text: str) -> int:
+def parse_byte_size(text: str) -> int:
     """``'1GiB'``, ``'512MB'``, ``'200M'``, ``'1e9'`` → bytes."""
     t = text.strip().replace(" ", "")
     units = {"": 1, "B": 1, "K": 1 << 10, "KB": 10**3, "KIB": 1 << 10, "M": 1 << 20,

@@ -7,50 +7,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 from holostream.errors import InputError
+from holostream.store.readers.formats import SCAN_FORMATS
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import PlaneSource
-
-#: format name → "module:function" opening it as ``fn(path: str, options) -> PlaneSource``
-FORMATS: dict[str, str] = {
-    "dicom": "holostream.store.readers.dicom:open_dicom",
-    "nifti": "holostream.store.readers.nifti:open_nifti",
-    "metaimage": "holostream.store.readers.metaimage:open_metaimage",
-    "raw": "holostream.store.readers.raw:open_raw",
-    "raw-slices": "holostream.store.readers.raw:open_raw_slices",
-    "tiff": "holostream.store.readers.tiff:open_tiff",
-    "hdf5": "holostream.store.readers.hdf5:open_hdf5",
-    "npy": "holostream.store.readers.npy:open_npy",
-    "zarr": "holostream.store.readers.zarr_array:open_zarr",
-}
-
-
-@dataclass
-class ReaderOptions:
-    """Everything a user may tell a reader. Unused fields are ignored by a format."""
-
-    #: force a format from :data:`FORMATS` instead of detecting it
-    format: str | None = None
-    #: raw: ``(Z, Y, X)``; raw-slices: ``(Y, X)``
-    shape: tuple[int, ...] | None = None
-    #: raw / raw-slices: numpy dtype name, e.g. ``"uint16"``
-    dtype: str | None = None
-    #: raw / raw-slices: ``"little"`` or ``"big"``
-    byte_order: str = "little"
-    #: override of the voxel spacing ``(sz, sy, sx)`` in mm (``--input-spacing``)
-    spacing: tuple[float, float, float] | None = None
-    #: raw / raw-slices: bytes to skip at the start of each file
-    header_bytes: int = 0
-    #: DICOM: which series (a SeriesInstanceUID, or its number in the listing)
-    series: str | None = None
-    #: DICOM / raw-slices: resample across missing slices instead of refusing
-    allow_gaps: bool = False
-    #: HDF5 / Zarr: path of the dataset inside the file (also ``file.h5:/path``)
-    dataset: str | None = None
-    #: output directory of the ingest, for the disk-space check
-    out_dir: str | None = None
 
 
 def detect_format(path: str) -> str:
@@ -67,9 +29,9 @@ def open_source(path: str | Path, options: ReaderOptions | None = None) -> Plane
     opts = options or ReaderOptions()
     path = str(path)
     fmt = opts.format or detect_format(path)
-    if fmt not in FORMATS:
-        raise InputError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})", path)
-    module, func = FORMATS[fmt].split(":")
+    if fmt not in SCAN_FORMATS:
+        raise InputError(f"unknown format {fmt!r} (known: {', '.join(SCAN_FORMATS)})", path)
+    module, func = SCAN_FORMATS[fmt].split(":")
     opener = getattr(importlib.import_module(module), func)
     return opener(path, opts)
 

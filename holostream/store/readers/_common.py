@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import InputError, ParameterError
-from holostream.store.readers import ReaderOptions
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
 
 log = logging.getLogger("holostream.readers")

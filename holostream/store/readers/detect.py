@@ -13,8 +13,8 @@ import zlib
 from pathlib import Path
 
 from holostream.errors import InputError
-from holostream.store.readers import FORMATS
 from holostream.store.readers._common import split_inner_path
+from holostream.store.readers.formats import SCAN_FORMATS
 
 _TIFF_MAGIC = (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+")
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
@@ -119,13 +119,13 @@ def _what_else(path: Path) -> str | None:
 
 def _unrecognised(path: Path, why: str = "") -> InputError:
     return InputError(f"not a recognised image file or folder{why} "
-                      f"(formats: {', '.join(FORMATS)})", path)
+                      f"(formats: {', '.join(SCAN_FORMATS)})", path)
 
 
 def _mismatch(path: Path, fmt: str) -> InputError:
     what = _what_else(path) if path.stat().st_size else "an empty file"
     shown = f"is {what}" if what else "does not hold the data its name says"
-    return InputError(f"has a {fmt} file name but {shown} (formats: {', '.join(FORMATS)})",
+    return InputError(f"has a {fmt} file name but {shown} (formats: {', '.join(SCAN_FORMATS)})",
                       path)
 
 

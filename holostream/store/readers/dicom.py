@@ -40,8 +40,8 @@ from pydicom.uid import (
 from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
 from holostream.store.positions import check_positions
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import check_spacing
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
 
 #: elements larger than this stay on disk while headers are read

@@ -17,7 +17,6 @@ import psutil
 
 from holostream.errors import InputError
 from holostream.store.limits import WINDOW_PLANES, check_volume_size
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import (
     ReaderSource,
     leading_singletons,
@@ -25,6 +24,7 @@ from holostream.store.readers._common import (
     split_inner_path,
     store_dtype,
 )
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry
 
 #: a chunk slab is cached whole if it is at most this big (or WINDOW_PLANES planes)

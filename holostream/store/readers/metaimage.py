@@ -18,8 +18,8 @@ import numpy as np
 
 from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import ReaderSource, resolve_spacing, store_dtype
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.readers.raw import RawPlaneSource
 from holostream.store.source import Geometry, Vec3
 

@@ -9,13 +9,13 @@ import numpy as np
 
 from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import (
     ReaderSource,
     leading_singletons,
     resolve_spacing,
     store_dtype,
 )
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry
 
 

@@ -18,7 +18,6 @@ import numpy as np
 from holostream.errors import InputError, ParameterError
 from holostream.store.limits import check_volume_size
 from holostream.store.positions import check_positions
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import (
     ReaderSource,
     parse_dtype,
@@ -26,6 +25,7 @@ from holostream.store.readers._common import (
     store_dtype,
     with_byte_order,
 )
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry
 
 #: plane k → (file, byte offset of the plane in it)

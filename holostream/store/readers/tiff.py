@@ -16,7 +16,6 @@ import numpy as np
 
 from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import (
     ReaderSource,
     library_messages,
@@ -25,6 +24,7 @@ from holostream.store.readers._common import (
     store_dtype,
     unit_to_mm,
 )
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry
 
 TIFF_SUFFIXES = (".tif", ".tiff")

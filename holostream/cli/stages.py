@@ -1,39 +1,36 @@
-"""The ``holostream`` command line: parses arguments and calls the Python API.
-
-Every user error is a :class:`~holostream.errors.HolostreamError`, printed as one line
-without a traceback; the exit code is non-zero (2 for bad input or parameters).
-"""
+"""The stage commands: ``demo``, ``ingest``, ``info``, ``gradient``, ``classify``,
+``render`` and ``plan``; each parses its arguments, calls :mod:`holostream.api` and
+prints."""
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import logging
-import signal
-import sys
-import warnings
-from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
-from holostream import __version__
-from holostream.errors import HolostreamError, ParameterError
-from holostream.params import A_MAX, SLAB_PLANES
-
-log = logging.getLogger("holostream")
+from holostream import api
+from holostream.config import PRESET_NAMES
+from holostream.params import (
+    A_MAX,
+    SLAB_PLANES,
+    Execution,
+    classify_params,
+    gradient_params,
+    numbers,
+    whole_numbers,
+)
 
 
 def _floats(text: str, n: tuple[int, ...], what: str) -> tuple[float, ...]:
-    from holostream.params import numbers
-
     return numbers(text, n, what)
 
 
 def _ints(text: str, n: tuple[int, ...], what: str) -> tuple[int, ...]:
-    from holostream.params import whole_numbers
-
     return whole_numbers(text, n, what)
+
+
+def _bytes(text: str | None) -> int | None:
+    return api.parse_byte_size(text) if text else None
 
 
 # ---------------------------------------------------------------- ingest
@@ -84,9 +81,6 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_ingest(args: argparse.Namespace) -> int:
-    from holostream.params import ingest_params
-    from holostream.store.ingest import ingest
-    from holostream.store.limits import parse_size
 
     flags: dict[str, Any] = {key: getattr(args, key) for key in (
         "format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps", "dataset",
@@ -106,16 +100,13 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         flags["size"] = _ints(args.size, (2,), "--size")
     if args.window:
         flags["window"] = _floats(args.window.replace(":", ","), (2,), "--window")
-    params = ingest_params(args.config, **flags)
-    store = ingest(args.src, args.output, reader=params.reader, preprocess=params.preprocess,
-                   overwrite=args.overwrite, compressor=params.compressor,
-                   progress=not args.quiet, restart=args.restart, workers=args.workers,
-                   scheduler=args.scheduler,
-                   memory_limit=parse_size(args.memory_limit) if args.memory_limit else None)
+    ex = _execution(args)
+    store = api.ingest(args.src, args.output, api.ingest_params(args.config, **flags),
+                       overwrite=args.overwrite, progress=not args.quiet,
+                       restart=args.restart, workers=ex.workers, scheduler=ex.scheduler,
+                       memory_limit=ex.memory_limit)
     if not args.quiet:
-        from holostream.info import format_info
-
-        print(format_info(store))
+        print(api.describe(store.path))
     return 0
 
 
@@ -130,19 +121,9 @@ def _add_info(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from holostream.info import format_info, info_dict, plot_histogram
-    from holostream.store.volume import open_volume
-
-    store = open_volume(args.store)
-    print(json.dumps(info_dict(store), indent=2) if args.json else format_info(store))
+    print(api.describe(args.store, as_json=args.json))
     if args.plot:
-        if Path(args.plot).suffix.lower() != ".png":
-            raise ParameterError("--plot must name a .png file", args.plot)
-        try:
-            print(f"histogram written to {plot_histogram(store, args.plot)}")
-        except OSError as exc:
-            raise ParameterError(f"cannot write the plot: {exc.strerror or exc}",
-                                 args.plot) from None
+        print(f"histogram written to {api.histogram_png(args.store, args.plot)}")
     return 0
 
 
@@ -178,33 +159,24 @@ def _add_execution(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None
 
 
 def _execution(args: argparse.Namespace) -> Any:
-    from holostream.params import Execution
-    from holostream.store.limits import parse_size
-
     return Execution(workers=args.workers, scheduler=args.scheduler,
-                     memory_limit=parse_size(args.memory_limit) if args.memory_limit else None)
+                     memory_limit=_bytes(args.memory_limit))
 
 
 def _gradient_params(args: argparse.Namespace) -> Any:
-    from holostream.params import gradient_params
-
     return gradient_params(args.config, **{key: getattr(args, key, None) for key in (
         "method", "smooth", "dtype", "shard_rows")})
 
 
 def _cmd_gradient(args: argparse.Namespace) -> int:
-    from holostream.raycast.derive import compute_gradient
-
-    done, _ = compute_gradient(args.store, _gradient_params(args), force=args.force,
-                               progress=not args.quiet, execution=_execution(args))
+    done = api.gradient(args.store, _gradient_params(args), force=args.force,
+                        progress=not args.quiet, execution=_execution(args))
     if not args.quiet:
         print("gradient computed" if done else "gradient is current; nothing to do")
     return 0
 
 
 def _add_classify(sub: argparse._SubParsersAction) -> None:
-    from holostream.config import PRESET_NAMES
-
     p = sub.add_parser("classify", help="compute the opacity volume of a store",
                        description="Map values to opacities (piecewise-linear breakpoints) "
                        "scaled by gradient magnitude; records per-row occupancy for the "
@@ -223,18 +195,11 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_classify(args: argparse.Namespace) -> int:
-    from holostream.params import classify_params
-    from holostream.raycast.derive import classify, stored_gradient_params
-
     params = classify_params(args.preset, args.config, tf=args.tf, **{
         key: getattr(args, key) for key in ("gradient_scale", "percentile", "smooth_opacity",
                                              "shard_rows")})
-    gradient = None
-    if params.shard_rows is not None:  # the gradient is read by the same bands
-        gradient = dataclasses.replace(stored_gradient_params(args.store),
-                                       shard_rows=params.shard_rows)
-    result = classify(args.store, params, gradient, force=args.force,
-                      progress=not args.quiet, execution=_execution(args))
+    result = api.classify(args.store, params, force=args.force, progress=not args.quiet,
+                          execution=_execution(args))
     if params.gradient_scale == "off":
         g = "off"
     elif result.g_ref is None:
@@ -250,8 +215,6 @@ def _cmd_classify(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------- render
 
 def _add_render(sub: argparse._SubParsersAction) -> None:
-    from holostream.config import PRESET_NAMES
-
     p = sub.add_parser("render", help="render all views in one streaming sweep",
                        description="Render the view sequence of a holographic stereogram "
                        "(or a turntable) from a classified volume store into a frame store.")
@@ -291,19 +254,13 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
 
 def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
     """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ flags."""
-    from holostream.params import render_params
-
-    printer = None
-    if getattr(args, "printer", None):
-        from holostream.hw.printer import load_printer
-
-        printer = load_printer(args.printer).geometry
     planes = None
     if args.planes:
         planes = _ints(args.planes.replace(":", ","), (2,), "--planes") if \
             not args.planes.startswith("0:") else (0, int(args.planes.split(":")[1]))
-    return render_params(
-        args.preset, args.config, printer=printer, views=args.views, width=args.width,
+    return api.render_params(
+        args.preset, args.config, printer=getattr(args, "printer", None), views=args.views,
+        width=args.width,
         samples_per_voxel=args.samples_per_voxel, a_max=args.a_max,
         shear_plane=args.shear_plane,
         opacity_correction=False if args.no_opacity_correction else None,
@@ -312,19 +269,13 @@ def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from holostream.raycast.render import render
-    from holostream.store.limits import parse_size
-
     params, cparams = render_params_from_args(args)
-    limit = parse_size(args.memory_limit) if args.memory_limit else None
-    for flag in ("view_group", "band_rows", "workers"):
-        value = getattr(args, flag)
-        if value is not None and value < 1:
-            raise ParameterError(f"--{flag.replace('_', '-')} must be at least 1, not {value}")
-    frames = render(args.store, args.output, params, classify_params=cparams,
-                    memory_limit=limit, init_from=args.init_from, overwrite=args.overwrite,
-                    restart=args.restart, progress=not args.quiet, group=args.view_group,
-                    band=args.band_rows, workers=args.workers, scheduler=args.scheduler)
+    frames = api.render(args.store, args.output, params, classify_params=cparams,
+                        memory_limit=_bytes(args.memory_limit), init_from=args.init_from,
+                        overwrite=args.overwrite, restart=args.restart,
+                        progress=not args.quiet, view_group=args.view_group,
+                        band_rows=args.band_rows, workers=args.workers,
+                        scheduler=args.scheduler)
     v, h, w = frames.shape
     if not args.quiet:
         print(f"rendered {v} views of {w} x {h} into {frames.path}")
@@ -356,25 +307,12 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    import os
-
-    from holostream.plan import describe, paper_plan
-    from holostream.store.limits import parse_size
-
     shape = _ints(args.shape, (3,), "--shape")
-    for flag in ("views", "width", "height", "workers", "cores", "band_rows"):
-        value = getattr(args, flag)
-        if value is not None and value < 1:
-            raise ParameterError(f"--{flag.replace('_', '-')} must be at least 1, not {value}")
-    if args.slab < 2:
-        raise ParameterError(f"--slab must be at least 2, not {args.slab}")
     if not args.verbose:  # the plan is the output; the planner's log lines repeat it
         logging.getLogger("holostream").setLevel(logging.WARNING)
-    plan = paper_plan(shape, args.views, args.width, height=args.height,
-                      memory_limit=parse_size(args.memory_limit) if args.memory_limit
-                      else None, workers=args.workers, slab=args.slab,
-                      cores=args.cores or os.cpu_count() or 1, chunk_rows=args.band_rows)
-    print("\n".join(describe(plan, shape, args.width, chunk_rows=args.band_rows)))
+    print(api.plan(shape, args.views, args.width, height=args.height,
+                   memory_limit=_bytes(args.memory_limit), workers=args.workers,
+                   slab=args.slab, cores=args.cores, band_rows=args.band_rows))
     return 0
 
 
@@ -391,88 +329,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from holostream.demo import run_demo
-
-    if args.size < 8 or args.views < 1:
-        raise ParameterError("--size must be at least 8 and --views at least 1")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise ParameterError("--out must be a folder; a file of that name exists", args.out)
-    run_demo(Path(args.out), size=args.size, views=args.views, progress=not args.quiet)
+    api.demo(args.out, size=args.size, views=args.views, progress=not args.quiet)
     if args.print_:
-        from holostream.hw.demo import run_print_demo
-
-        return run_print_demo(Path(args.out), progress=not args.quiet)
+        return api.print_demo(args.out, progress=not args.quiet)
     return 0
 
 
-# ---------------------------------------------------------------- main
-
-def _add_outputs(sub: argparse._SubParsersAction) -> None:
-    from holostream.outputs.cli import add_cli
-
-    add_cli(sub)
-
-
-def _add_hardware(sub: argparse._SubParsersAction) -> None:
-    from holostream.hw.cli import add_cli
-
-    add_cli(sub)
-
-
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render, _add_plan,
-    _add_outputs, _add_hardware]
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="holostream", description="Medical scans to holographic stereogram views.")
-    parser.add_argument("--version", action="version", version=f"holostream {__version__}")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    # -q / -v also after the command ("holostream render ... -q")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS)
-    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)
-    add_parser = sub.add_parser
-
-    def with_common(*args: Any, **kwargs: Any) -> argparse.ArgumentParser:
-        kwargs["parents"] = [common, *kwargs.get("parents", [])]
-        return add_parser(*args, **kwargs)
-
-    sub.add_parser = with_common  # type: ignore[method-assign]
-    for add in COMMANDS:
-        add(sub)
-    return parser
-
-
-def _terminate(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet
-                        else logging.INFO, format="%(message)s", stream=sys.stderr)
-    for noisy in ("distributed", "bokeh", "tornado", "asyncio", "botocore", "aiobotocore",
-                  "s3fs", "fsspec"):
-        logging.getLogger(noisy).setLevel(logging.DEBUG if args.verbose else logging.ERROR)
-    signal.signal(signal.SIGTERM, _terminate)  # stop as cleanly as on Ctrl-C
-    # a Ctrl-C that lands inside zarr's event loop can leave a coroutine unawaited; its
-    # warning, printed as the interpreter exits, would bury the one-line message
-    warnings.filterwarnings("ignore", message="coroutine .* was never awaited",
-                            category=RuntimeWarning)
-    try:
-        return int(args.func(args) or 0)
-    except HolostreamError as exc:
-        print(f"holostream: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except KeyboardInterrupt:
-        print("holostream: interrupted; nothing incomplete was left behind", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+COMMANDS = [_add_demo, _add_ingest, _add_info, _add_gradient, _add_classify, _add_render,
+            _add_plan]

@@ -1,13 +1,11 @@
-"""Command-line entry points of the hardware layer: ``printer show`` and ``expose``.
-
-The main CLI hooks these in with :func:`add_cli`; :func:`printer_show` and
-:func:`run_expose` are the functions behind them (usable from Python).
-``python -m holostream.hw.cli expose …`` runs the same commands standalone.
+"""Exposure orchestration, the library behind ``holostream expose`` and ``holostream
+printer show``: plan a plate from a frame store, check it, and run the journalled job
+on the printer (:func:`run_expose`); the printer's derived geometry as text
+(:func:`printer_show`).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import shlex
 import sys
@@ -34,10 +32,10 @@ def printer_show(path: str | Path | None = None) -> str:
 def default_journal(frames: str | Path, mode: str) -> Path:
     """``<frames>.<mode>.journal.jsonl`` beside a local frame store; for a store at a URL
     in the current folder (a journal is a local file: it is locked while a job runs)."""
-    from holostream.store.location import Location, locate
+    from holostream.store.location import is_remote, locate
 
     p = locate(frames)
-    if isinstance(p, Location):
+    if is_remote(p):
         return Path.cwd() / f"{p.name}.{mode}.journal.jsonl"
     p = p.resolve()
     return p.parent / f"{p.name}.{mode}.journal.jsonl"
@@ -83,7 +81,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                                  f"{mode} mode exposes every band's own separation)")
         printer = load_printer(printer_toml)
         cal = load_calibration(calibration, printer.calibration) if calibration else None
-        store = open_frames(frames)
+        store = open_complete_frames(frames)
         plan = make_plan(store, printer, cal, mode=mode, separation=separation or "red",
                          serpentine=serpentine)
         plan.check_travel()
@@ -143,15 +141,15 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
         return 130
 
 
-def open_frames(path: str | Path) -> FrameStore:
+def open_complete_frames(path: str | Path) -> FrameStore:
     """The frame store at ``path`` (a folder or URL); an interrupted render is refused
     naming its missing views (rather than as "no such frames store")."""
     from holostream.store.frames import KIND, FrameStore, partial_frames_path
-    from holostream.store.location import Location, locate
+    from holostream.store.location import is_remote, locate
     from holostream.store.volume import interrupted
 
     final = locate(path)
-    if isinstance(final, Location):  # written in place there, marked complete last
+    if is_remote(final):  # written in place there, marked complete last
         unfinished = interrupted(final, KIND)
     else:
         unfinished = not final.exists() and partial_frames_path(final).exists()
@@ -171,65 +169,3 @@ def open_frames(path: str | Path) -> FrameStore:
         raise StoreError(f"the render is incomplete: {what}; resume the render to finish "
                          "it before exposing", path)
     return FrameStore(path)
-
-
-# ---------------------------------------------------------------- argparse
-
-def _cmd_printer_show(args: argparse.Namespace) -> int:
-    if args.toml:
-        from holostream.hw.printer import load_printer, to_toml
-
-        print(to_toml(load_printer(args.printer).to_dict()))
-    else:
-        print(printer_show(args.printer))
-    return 0
-
-
-def _cmd_expose(args: argparse.Namespace) -> int:
-    return run_expose(args.frames, args.printer, args.port or (), dry_run=args.dry_run,
-                      resume=args.resume, assume_exposed=args.assume_exposed,
-                      redo_last=args.redo_last, journal=args.journal, mode=args.mode,
-                      separation=args.separation, calibration=args.calibration,
-                      display_dir=args.display_dir, serpentine=not args.no_serpentine,
-                      progress=not getattr(args, "quiet", False))
-
-
-def add_cli(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``printer show`` and ``expose`` on the main CLI's subparsers."""
-    p = subparsers.add_parser("printer", help="printer descriptions",
-                              description="Inspect a printer description (TOML).")
-    sub = p.add_subparsers(dest="printer_command", metavar="ACTION", required=True)
-    s = sub.add_parser("show", help="print the derived geometry as a table",
-                       description="Print the camera track, slit positions, the colour "
-                       "bands from the grating equations, stage travel and devices. "
-                       "Without a file: the thesis's 100 × 3 mm flat-format printer.")
-    s.add_argument("printer", nargs="?", help="printer description (TOML)")
-    s.add_argument("--toml", action="store_true",
-                   help="print the full description as TOML instead (a starting point)")
-    s.set_defaults(func=_cmd_printer_show)
-
-    e = subparsers.add_parser("expose", help="expose a frame store on the printer",
-                              description="Plan the exposures of a plate from a frame store "
-                              "and run them on the printer, journalled and resumable.")
-    e.add_argument("frames", help="frame store (a folder or a URL such as s3://bucket/f.zarr)")
-    e.add_argument("--printer", help="printer description (TOML); default: the thesis's")
-    e.add_argument("--port", action="append", metavar="NAME=PATH",
-                   help="serial port of a controller (grbl, sc10, smc100); repeatable")
-    e.add_argument("--dry-run", action="store_true",
-                   help="check the plan against the stage travel and estimate its duration")
-    e.add_argument("--resume", action="store_true", help="continue a journalled job")
-    e.add_argument("--assume-exposed", action="store_true",
-                   help="with --resume: count an interrupted exposure as done")
-    e.add_argument("--redo-last", action="store_true",
-                   help="with --resume: expose an interrupted exposure again")
-    e.add_argument("--journal", help="journal file, always local (default "
-                   "FRAMES.MODE.journal.jsonl beside FRAMES; for a URL in this folder)")
-    e.add_argument("--mode", choices=["rainbow", "achromatic"], default="rainbow")
-    e.add_argument("--separation", choices=["red", "green", "blue"],
-                   help="achromatic mode only: the separation to expose (default red)")
-    e.add_argument("--calibration",
-                   help="calibration TOML, merged over the printer's [calibration]")
-    e.add_argument("--display-dir", help="directory the display program watches")
-    e.add_argument("--no-serpentine", action="store_true",
-                   help="every band left to right (default: alternate directions)")
-    e.set_defaults(func=_cmd_expose)

@@ -1,22 +1,15 @@
-"""Command-line front ends of the outputs: ``export``, ``composite`` and ``view``.
-
-The main CLI calls :func:`add_cli` with its subparsers; each command only parses and
-calls the Python API. ``python -m holostream.outputs.cli`` runs these commands alone.
-"""
+"""The output commands: ``export``, ``composite`` and ``view``; each parses its
+arguments, calls :mod:`holostream.api` and prints what it wrote."""
 
 from __future__ import annotations
 
 import argparse
 import functools
-import logging
 from collections.abc import Callable
 from typing import Any
 
+from holostream import api
 from holostream.errors import ParameterError
-from holostream.outputs.output import sigterm_as_interrupt
-from holostream.outputs.postprocess import FILTERS, TONES, PostParams, parse_size
-
-log = logging.getLogger("holostream")
 
 
 def _terminable(command: Callable[[argparse.Namespace], int]
@@ -25,15 +18,9 @@ def _terminable(command: Callable[[argparse.Namespace], int]
     (the main CLI reports it like Ctrl-C)."""
     @functools.wraps(command)
     def run(args: argparse.Namespace) -> int:
-        with sigterm_as_interrupt():
+        with api.sigterm_as_interrupt():
             return command(args)
     return run
-
-
-def _load_post_table(path: str | None) -> dict[str, Any]:
-    from holostream.params import resolve
-
-    return resolve("post", config=path)
 
 
 def _add_common(p: argparse.ArgumentParser, background: bool = True) -> None:
@@ -52,30 +39,31 @@ def _add_common(p: argparse.ArgumentParser, background: bool = True) -> None:
     q.add_argument("--pad", metavar="WxH", help="pad with background to this size")
     q.add_argument("--pad-aspect", metavar="W:H", help="pad with background to this aspect")
     q.add_argument("--resize", metavar="WxH", help="resample to this size")
-    q.add_argument("--filter", choices=list(FILTERS), help="resampling filter (bicubic)")
+    choices = api.post_choices()
+    q.add_argument("--filter", choices=list(choices["filter"]),
+                   help="resampling filter (bicubic)")
     q.add_argument("--exposure", type=float, help="multiply values by this before tone")
-    q.add_argument("--tone", choices=list(TONES), help="clip (default) or reinhard")
+    q.add_argument("--tone", choices=list(choices["tone"]), help="clip (default) or reinhard")
     q.add_argument("--gamma", help="encoding gamma (1 = none, 2.2) or srgb")
     q.add_argument("--bits", type=int, choices=[8, 16], help="8 or 16 bits per sample")
 
 
 def post_from_args(args: argparse.Namespace, default_bits: int = 8,
-                   background: Any = None) -> PostParams:
-    """:class:`PostParams` from a ``[post]`` table overridden by command-line flags."""
-    values: dict[str, Any] = dict(_load_post_table(getattr(args, "config", None)))
+                   background: Any = None) -> Any:
+    """:class:`~holostream.outputs.postprocess.PostParams` from a ``[post]`` table
+    overridden by command-line flags."""
     flags = {"background": getattr(args, "flatten_bg", None) or background,
              "pad_aspect": args.pad_aspect, "filter": args.filter, "exposure": args.exposure,
              "tone": args.tone, "bits": args.bits}
     if args.pad:
-        flags["pad_size"] = parse_size(args.pad, "--pad")
+        flags["pad_size"] = api.parse_image_size(args.pad, "--pad")
     if args.resize:
-        flags["resize"] = parse_size(args.resize, "--resize")
+        flags["resize"] = api.parse_image_size(args.resize, "--resize")
     if args.gamma is not None:
         flags["gamma"] = args.gamma if args.gamma.lower() == "srgb" else _float(args.gamma,
                                                                                 "--gamma")
-    values.update({k: v for k, v in flags.items() if v is not None})
-    values.setdefault("bits", default_bits)
-    return PostParams.from_dict(values)
+    return api.post_params(config=getattr(args, "config", None),
+                           defaults={"bits": default_bits}, **flags)
 
 
 def _float(text: str, what: str) -> float:
@@ -111,15 +99,14 @@ def _add_frames_command(sub: argparse._SubParsersAction, name: str,
 # ---------------------------------------------------------------- export
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
-    from holostream.outputs.export import FORMATS
-
+    formats = api.export_formats()
     p = _add_frames_command(sub, "export", cmd_export,
                             help="write views as images, separations, previews, a quilt, "
                             "hogels or a contact sheet",
                             description="Export a frame store, one view at a time. "
-                            "Formats: " + ", ".join(FORMATS) + ".")
+                            "Formats: " + ", ".join(formats) + ".")
     p.add_argument("--format", required=True, metavar="FORMAT",
-                   help="one of " + ", ".join(FORMATS))
+                   help="one of " + ", ".join(formats))
     f = p.add_argument_group("format options")
     f.add_argument("--fps", type=float, default=25.0, help="gif/mp4 frames per second")
     f.add_argument("--no-swing", action="store_true",
@@ -135,10 +122,8 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 
 @_terminable
 def cmd_export(args: argparse.Namespace) -> int:
-    from holostream.outputs.export import export
-
     post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8)
-    written = export(args.frames, args.format, args.output, post, views=args.views,
+    written = api.export(args.frames, args.format, args.output, post, views=args.views,
                      allow_partial=args.allow_partial, overwrite=args.overwrite,
                      progress=_progress(args), fps=args.fps, swing=not args.no_swing,
                      columns=args.columns, rows=args.rows, tile_width=args.tile_width,
@@ -167,10 +152,6 @@ def _add_composite(sub: argparse._SubParsersAction) -> None:
 
 @_terminable
 def cmd_composite(args: argparse.Namespace) -> int:
-    from holostream.outputs.composite import composite_background, composite_over
-    from holostream.outputs.source import open_source, parse_views
-    from holostream.store.frames import FrameStore
-
     if args.over:
         for flag in ("views", "pad", "pad_aspect", "resize", "filter", "exposure", "tone",
                      "gamma", "bits", "config", "pad_color"):
@@ -180,20 +161,15 @@ def cmd_composite(args: argparse.Namespace) -> int:
         if args.allow_partial:
             raise ParameterError("--allow-partial does not apply to --over: compositing "
                                  "needs complete front and back renders")
-        # opened as they are; composite_over refuses an incomplete one, saying so plainly
-        front, _ = open_source(args.frames, allow_partial=True)
-        back, _ = open_source(args.over, allow_partial=True)
-        store = composite_over(front, back, args.output, overwrite=args.overwrite,
-                               progress=_progress(args))
-        assert isinstance(store, FrameStore)
-        return _done(args, f"frame store written to {store.path}")
+        path = api.composite(args.frames, args.output, over=args.over,
+                             overwrite=args.overwrite, progress=_progress(args))
+        return _done(args, f"frame store written to {path}")
     post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8,
                           background=args.pad_color)
-    frames, available = open_source(args.frames, args.allow_partial)
-    views = parse_views(args.views, available, frames.views)
-    out = composite_background(frames, views, args.background, args.output, post,
-                               image_format=args.format, overwrite=args.overwrite,
-                               progress=_progress(args))
+    out = api.composite(args.frames, args.output, background=args.background, post=post,
+                        views=args.views, allow_partial=args.allow_partial,
+                        image_format=args.format, overwrite=args.overwrite,
+                        progress=_progress(args))
     return _done(args, f"composite written to {out}")
 
 
@@ -212,16 +188,11 @@ def _add_view(sub: argparse._SubParsersAction) -> None:
 
 @_terminable
 def cmd_view(args: argparse.Namespace) -> int:
-    from holostream.outputs.source import open_source, parse_views
-    from holostream.outputs.viewer import write_viewer
-
     if args.bits == 16:
         raise ParameterError("the viewer shows 8-bit images; drop --bits 16")
-    post = post_from_args(args)
-    frames, available = open_source(args.frames, args.allow_partial)
-    views = parse_views(args.views, available, frames.views)
-    index = write_viewer(frames, views, args.output, post, title=args.title,
-                         overwrite=args.overwrite, progress=_progress(args))
+    index = api.view(args.frames, args.output, post_from_args(args), views=args.views,
+                     allow_partial=args.allow_partial, title=args.title,
+                     overwrite=args.overwrite, progress=_progress(args))
     return _done(args, f"viewer written to {index} (open it in a browser)")
 
 

@@ -1,0 +1,77 @@
+"""The ``holostream`` command line: parses arguments, calls :mod:`holostream.api`, prints.
+
+Commands live in :mod:`.stages` (demo, ingest, info, gradient, classify, render, plan),
+:mod:`.outputs` (export, composite, view) and :mod:`.hardware` (printer show, expose);
+none imports the engine's packages (store, raycast, hw, outputs) directly. Every user
+error is a :class:`~holostream.errors.HolostreamError`, printed as one line without a
+traceback; the exit code is non-zero (2 for bad input or parameters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from holostream import __version__
+from holostream.cli import hardware, outputs, stages
+from holostream.errors import HolostreamError
+
+log = logging.getLogger("holostream")
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    *stages.COMMANDS, outputs.add_cli, hardware.add_cli]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="holostream", description="Medical scans to holographic stereogram views.")
+    parser.add_argument("--version", action="version", version=f"holostream {__version__}")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress or summaries")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    # -q / -v also after the command ("holostream render ... -q")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS)
+    add_parser = sub.add_parser
+
+    def with_common(*args: Any, **kwargs: Any) -> argparse.ArgumentParser:
+        kwargs["parents"] = [common, *kwargs.get("parents", [])]
+        return add_parser(*args, **kwargs)
+
+    sub.add_parser = with_common  # type: ignore[method-assign]
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING if args.quiet
+                        else logging.INFO, format="%(message)s", stream=sys.stderr)
+    for noisy in ("distributed", "bokeh", "tornado", "asyncio", "botocore", "aiobotocore",
+                  "s3fs", "fsspec"):
+        logging.getLogger(noisy).setLevel(logging.DEBUG if args.verbose else logging.ERROR)
+    signal.signal(signal.SIGTERM, _terminate)  # stop as cleanly as on Ctrl-C
+    # a Ctrl-C that lands inside zarr's event loop can leave a coroutine unawaited; its
+    # warning, printed as the interpreter exits, would bury the one-line message
+    warnings.filterwarnings("ignore", message="coroutine .* was never awaited",
+                            category=RuntimeWarning)
+    try:
+        return int(args.func(args) or 0)
+    except HolostreamError as exc:
+        print(f"holostream: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("holostream: interrupted; nothing incomplete was left behind", file=sys.stderr)
+        return 130
