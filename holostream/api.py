@@ -52,8 +52,8 @@ log = logging.getLogger("holostream")
 
 __all__ = [
     "ClassifyParams", "Execution", "GradientParams", "IngestParams", "PrinterGeometry",
-    "RenderParams", "classify", "classify_params", "composite", "demo", "describe",
-    "export", "export_formats", "expose", "gradient", "gradient_params", "histogram_png",
+    "RenderParams", "classify", "classify_params", "composite", "demo",
+    "export", "export_formats", "expose", "gradient", "gradient_params", "histogram_png", "info",
     "ingest", "ingest_params", "load_printer_geometry", "parse_byte_size",
     "parse_image_size", "plan",
     "post_choices", "post_params", "print_demo", "printer_show", "printer_toml",
@@ -83,7 +83,7 @@ def ingest(src: str | Path, out: str | Path, params: IngestParams | None = None,
                workers=workers, scheduler=scheduler, memory_limit=memory_limit)
 
 
-def describe(store: str | Path, *, as_json: bool = False) -> str:
+def info(store: str | Path, *, as_json: bool = False) -> str:
     """The facts of a volume store as text (shape, spacing, orientation, histogram,
     derived arrays and whether they are current), or as JSON."""
     from holostream.info import format_info, info_dict
@@ -207,8 +207,7 @@ def plan(shape: Sequence[int], views: int, width: int, *, height: int | None = N
     """The memory planner's split of a render of a ``shape`` (Z, Y, X) volume into
     ``views`` frames of ``height`` (default Y) × ``width``, without a store: view
     groups, row bands, chains and tasks, bytes read, the planned peak by part."""
-    from holostream.paper_plan import describe as describe_plan
-    from holostream.paper_plan import paper_plan
+    from holostream.paper_plan import describe_plan, paper_plan
     from holostream.params import SLAB_PLANES
 
     shape3 = tuple(int(v) for v in shape)
@@ -361,7 +360,7 @@ def expose(frames: str | Path, printer: str | Path | None = None,
 def demo(out: str | Path, *, size: int = 128, views: int = 100, progress: bool = True
          ) -> Path:
     """The whole pipeline on the built-in head phantom into the folder ``out``."""
-    from holostream.demo import run_demo
+    from holostream.pipeline_demo import run_demo
 
     if size < 8 or views < 1:
         raise ParameterError("--size must be at least 8 and --views at least 1")
@@ -372,6 +371,6 @@ def demo(out: str | Path, *, size: int = 128, views: int = 100, progress: bool =
 
 def print_demo(out: str | Path, *, progress: bool = True) -> int:
     """Expose the demo's frames on the simulated printer (in ``out``); the exit code."""
-    from holostream.hw.demo import run_print_demo
+    from holostream.hw.print_demo import run_print_demo
 
     return run_print_demo(Path(out), progress=progress)

@@ -1,7 +1,7 @@
 """``holostream plan``: the split the memory planner would make for a render of a volume
 of a given shape, without a store (planning on paper: docs/perf-notes.md, README).
 
-The planner is the render's (:func:`holostream.raycast.planner.plan_render`); only the
+The planner is the render's (:func:`holostream.raycast.render_plan.plan_render`); only the
 base differs: a render measures its own process after a warm-up, the paper plan takes
 :data:`PAPER_BASE`. Bytes read are whole chunks decoded (one-plane chunks: every band
 decodes whole planes) and their compressed size at :data:`GRADIENT_RATIO` and
@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 from holostream.params import PREFETCH, SLAB_PLANES
-from holostream.raycast.planner import (
+from holostream.raycast.render_plan import (
     BASE_OVERHEAD,
     CHECKPOINT_EVERY,
     RUNTIME_OVERHEAD,
@@ -53,7 +53,7 @@ def paper_plan(shape: tuple[int, int, int], views: int, width: int, *,
                        base=PAPER_BASE + (WORKER_OVERHEAD if cluster else 0))
 
 
-def describe(plan: Plan, shape: tuple[int, int, int], width: int, *,
+def describe_plan(plan: Plan, shape: tuple[int, int, int], width: int, *,
              chunk_rows: int | None = None) -> list[str]:
     """Lines describing ``plan``: chains and tasks, bytes read per load, per chain and in
     all, the planned peak by part."""

@@ -58,7 +58,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--work", type=Path, default=None)
     args = ap.parse_args()
-    from holostream.demo import views_png
+    from holostream.pipeline_demo import views_png
     from holostream.store.frames import open_frames
 
     work = Path(tempfile.mkdtemp(dir=args.work))

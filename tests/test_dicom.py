@@ -137,7 +137,7 @@ def test_two_series_are_listed_and_chosen(tmp_path: Path) -> None:
 def test_subfolders_are_searched(shared_data: Path, tmp_path: Path) -> None:
     """Slices in nest/a/b/ (and nest/a/c/) are found; hidden folders are not entered;
     series are grouped across folders as before."""
-    from holostream.store.readers import open_source
+    from holostream.store.readers import open_scan
 
     nest = tmp_path / "nest"
     copy_to = [nest / "a" / "b", nest / "a" / "c"]
@@ -147,9 +147,9 @@ def test_subfolders_are_searched(shared_data: Path, tmp_path: Path) -> None:
         shutil.copy(shared_data / "dicom-pacsman" / f"slice{k}.dcm", dst)
     hidden = nest / ".trash"
     make_series(hidden, [100.0, 101.0], rows=4, cols=4, series=generate_uid())
-    with open_source(nest) as src:
+    with open_scan(nest) as src:
         assert src.shape == (10, 128, 128)
-        flat = open_source(shared_data / "dicom-pacsman")
+        flat = open_scan(shared_data / "dicom-pacsman")
         for k in (0, 9):
             np.testing.assert_array_equal(src.read_plane(k), flat.read_plane(k))
         assert all(f["path"].startswith(str(nest / "a")) for f in src.provenance.files)

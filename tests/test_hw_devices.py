@@ -9,7 +9,6 @@ import tty
 
 import pytest
 
-from holostream.hw.demo import GRBL_FAST, SMC100_FAST
 from holostream.hw.devices import (
     DeviceAlarm,
     DeviceDisconnected,
@@ -18,6 +17,7 @@ from holostream.hw.devices import (
     HardwareError,
 )
 from holostream.hw.grbl import GrblController
+from holostream.hw.print_demo import GRBL_FAST, SMC100_FAST
 from holostream.hw.sc10 import SC10Shutter
 from holostream.hw.serialport import SerialLink
 from holostream.hw.simulators.analysis import shutter_intervals

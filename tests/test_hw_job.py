@@ -14,10 +14,10 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from holostream.hw.demo import SimulatedPrinter, synthetic_frames
 from holostream.hw.expose import run_expose
+from holostream.hw.exposure_plan import make_plan
 from holostream.hw.journal import Journal
-from holostream.hw.plan import make_plan
+from holostream.hw.print_demo import SimulatedPrinter, synthetic_frames
 from holostream.hw.printer import load_printer
 from holostream.hw.separation import image_digest, separation_image
 from holostream.hw.simulators.analysis import shutter_intervals
@@ -343,7 +343,7 @@ def test_simulators_do_not_outlive_a_killed_print_demo(tmp_path, frames4, how):
     out = tmp_path / "out"
     sim = out / "printer-sim"
     demo = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from holostream.hw.demo import run_print_demo; "
+        [sys.executable, "-c", "import sys; from holostream.hw.print_demo import run_print_demo; "
          f"sys.exit(run_print_demo({str(out)!r}, {str(frames4.path)!r}, progress=False))"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     logs = [sim / "grbl.events.jsonl", sim / "display.events.jsonl"]

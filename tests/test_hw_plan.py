@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from holostream.errors import ParameterError, StoreError
-from holostream.hw.demo import synthetic_frames
 from holostream.hw.expose import run_expose
-from holostream.hw.plan import make_plan
+from holostream.hw.exposure_plan import make_plan
+from holostream.hw.print_demo import synthetic_frames
 from holostream.hw.printer import Calibration, Printer, default_printer, to_toml
 from holostream.hw.separation import image_digest, separation_image
 from holostream.params import PrinterGeometry

@@ -12,8 +12,8 @@ from scipy import ndimage
 
 from holostream.cli import main
 from holostream.params import ClassifyParams, RenderParams
-from holostream.raycast import planner
 from holostream.raycast import render as render_mod
+from holostream.raycast import render_plan as planner
 from holostream.raycast.derive import classify
 from holostream.raycast.render import render
 from holostream.raycast.transfer import TransferFunction

@@ -372,11 +372,11 @@ def test_nan_to_must_fit_working_and_output_dtype(tmp_path):
 
 
 def test_resample_errors_name_the_input(tmp_path):
-    from holostream.store.readers import ReaderOptions, open_source
+    from holostream.store.readers import ReaderOptions, open_scan
 
     raw = tmp_path / "scan.raw"
     np.zeros((10, 4, 4), np.uint8).tofile(raw)
-    src = open_source(raw, ReaderOptions(shape=(10, 4, 4), dtype="uint8"))
+    src = open_scan(raw, ReaderOptions(shape=(10, 4, 4), dtype="uint8"))
     with pytest.raises(ParameterError) as info:
         build_pipeline(src, PreprocessParams(spacing=1e-5), tmp_path)
     text = str(info.value)

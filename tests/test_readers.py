@@ -16,7 +16,7 @@ import tifffile
 import zarr
 
 from holostream.errors import InputError, ParameterError
-from holostream.store.readers import ReaderOptions, open_source
+from holostream.store.readers import ReaderOptions, open_scan
 from holostream.store.readers.hdf5 import open_hdf5
 from holostream.store.readers.metaimage import open_metaimage
 from holostream.store.readers.nifti import open_nifti
@@ -46,7 +46,7 @@ def volume(shape: tuple[int, int, int] = (5, 6, 7), dtype: str = "uint16") -> np
 
 def test_mr_head_metaimage(shared_data: Path) -> None:
     mhd = shared_data / "mr-head" / "HeadMRVolume.mhd"
-    with open_source(mhd) as src:
+    with open_scan(mhd) as src:
         assert src.provenance.format == "metaimage"
         assert src.shape == (42, 62, 48) and src.dtype == np.uint8
         assert src.geometry.spacing == (4.0, 4.0, 4.0)
@@ -60,7 +60,7 @@ def test_mr_head_metaimage(shared_data: Path) -> None:
 def test_mni_nifti(shared_data: Path) -> None:
     path = shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz"
     img = nib.load(path)
-    with open_source(path) as src:
+    with open_scan(path) as src:
         assert src.provenance.format == "nifti"
         assert src.shape == (91, 109, 91) and src.dtype == np.uint8
         assert src.geometry.spacing == (2.0, 2.0, 2.0)
@@ -77,7 +77,7 @@ def test_ct_head_raw_slices(shared_data: Path, form: str) -> None:
     folder = shared_data / "ct-head-quarter"
     path = {"folder": folder, "prefix": folder / "quarter", "member": folder / "quarter.1"}[form]
     opts = ReaderOptions(shape=(64, 64), dtype="uint16", spacing=(1.5, 3.2, 3.2))
-    with open_source(path, opts) as src:
+    with open_scan(path, opts) as src:
         assert src.provenance.format == "raw-slices"
         assert src.shape == (93, 64, 64)
         assert src.geometry.spacing == (1.5, 3.2, 3.2)
@@ -133,7 +133,7 @@ def test_raw_truncated(tmp_path: Path) -> None:
 def test_raw_spacing_option(tmp_path: Path) -> None:
     path = tmp_path / "v.bin"
     volume((2, 3, 4), "float32").tofile(path)
-    src = open_source(path, ReaderOptions(shape=(2, 3, 4), dtype="float32",
+    src = open_scan(path, ReaderOptions(shape=(2, 3, 4), dtype="float32",
                                           spacing=(2.5, 0.5, 0.5)))
     assert src.geometry.spacing == (2.5, 0.5, 0.5) and src.dtype == np.float32
 
@@ -159,7 +159,7 @@ def test_huge_declared_sizes_refused_before_allocating(tmp_path: Path) -> None:
         for path, opts in [(raw, ReaderOptions(shape=(100000,) * 3, dtype="uint16")),
                            (mhd, ReaderOptions()), (npy, ReaderOptions()), (nii, ReaderOptions())]:
             with pytest.raises(InputError, match="declared") as err:
-                open_source(path, opts)
+                open_scan(path, opts)
             assert path.name in str(err.value)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
@@ -241,7 +241,7 @@ def test_metaimage_zraw_big_endian_with_orientation(tmp_path: Path) -> None:
         "CompressedDataSize": str(len(data)), "ElementSpacing": "0.5 0.75 2",
         "Offset": "10 20 30", "TransformMatrix": "0 1 0 -1 0 0 0 0 1",
         "Modality": "MET_MOD_CT", "ElementDataFile": "v.zraw"}))
-    with open_source(tmp_path / "v.mhd") as src:
+    with open_scan(tmp_path / "v.mhd") as src:
         assert src.shape == (6, 5, 4) and src.dtype == np.int16
         assert src.modality == "CT"
         assert src.geometry.spacing == (2.0, 0.75, 0.5)
@@ -333,7 +333,7 @@ def test_nifti_affine_to_lps(tmp_path: Path) -> None:
     img.set_sform(affine, code=1)
     path = tmp_path / "rot.nii"
     nib.save(img, path)
-    with open_source(path) as src:
+    with open_scan(path) as src:
         assert src.shape == (5, 6, 7) and src.dtype == np.int16
         np.testing.assert_allclose(src.geometry.spacing, (2.5, 0.9, 0.8))
         np.testing.assert_array_equal(planes(src), data.transpose(2, 1, 0))
@@ -362,7 +362,7 @@ def test_nifti_scaling_and_4d(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="3-D volumes"):
         open_nifti(str(tmp_path / "t.nii"), ReaderOptions())
     nib.save(nib.Nifti2Image(data, np.eye(4)), tmp_path / "n2.nii")
-    np.testing.assert_array_equal(planes(open_source(tmp_path / "n2.nii")),
+    np.testing.assert_array_equal(planes(open_scan(tmp_path / "n2.nii")),
                                   data.transpose(2, 1, 0))
 
 
@@ -405,7 +405,7 @@ def test_tiff_multipage_and_folder(tmp_path: Path) -> None:
     vol = volume((12, 5, 6))
     tifffile.imwrite(tmp_path / "stack.tif", vol, imagej=True, resolution=(2.0, 4.0),
                      metadata={"spacing": 3.0, "unit": "um", "axes": "ZYX"})
-    with open_source(tmp_path / "stack.tif") as src:
+    with open_scan(tmp_path / "stack.tif") as src:
         assert src.provenance.format == "tiff"
         np.testing.assert_array_equal(planes(src), vol)
         np.testing.assert_allclose(src.geometry.spacing, (0.003, 0.00025, 0.0005))
@@ -414,7 +414,7 @@ def test_tiff_multipage_and_folder(tmp_path: Path) -> None:
     for k, plane in enumerate(vol):
         tifffile.imwrite(folder / f"img{k}.tif", plane)  # img10 sorts after img9
     (folder / "readme.txt").write_text("not a slice")
-    with open_source(folder, ReaderOptions(spacing=(1, 2, 3))) as src:
+    with open_scan(folder, ReaderOptions(spacing=(1, 2, 3))) as src:
         np.testing.assert_array_equal(planes(src), vol)
         assert src.geometry.spacing == (1.0, 2.0, 3.0)
 
@@ -464,7 +464,7 @@ def test_nifti_library_messages_are_notes(shared_data: Path, tmp_path: Path,
 
     logging.getLogger("nibabel.global").setLevel(logging.DEBUG)  # as verbose as it gets
     try:
-        with open_source(shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz") as src:
+        with open_scan(shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz") as src:
             src.read_plane(0)
             qfac = [n for n in src.provenance.notes if "qfac" in n]
     finally:
@@ -483,7 +483,7 @@ def test_hdf5_dataset_forms(tmp_path: Path) -> None:
         ds = f.create_dataset("grp/vol", data=vol, chunks=(3, 5, 4), compression="gzip")
         ds.attrs["element_size_um"] = [2000.0, 500.0, 250.0]
         f.create_dataset("meta/table", data=np.arange(10))
-    with open_source(f"{path}:/grp/vol") as src:
+    with open_scan(f"{path}:/grp/vol") as src:
         assert src.provenance.format == "hdf5"
         np.testing.assert_array_equal(planes(src), vol)
         assert src.geometry.spacing == (2.0, 0.5, 0.25)
@@ -503,12 +503,12 @@ def test_hdf5_several_datasets(tmp_path: Path) -> None:
         f["b/c"] = np.zeros((2, 3, 4), np.uint8)
         f["flat"] = np.zeros((3, 4), np.uint8)
     with pytest.raises(InputError, match=r"2 3-D datasets.*/a, /b/c"):
-        open_source(path)
-    with open_source(path, ReaderOptions(dataset="/b/c")) as src:
+        open_scan(path)
+    with open_scan(path, ReaderOptions(dataset="/b/c")) as src:
         assert src.shape == (2, 3, 4)
         assert any("1 mm" in n for n in src.provenance.notes)
     with pytest.raises(InputError, match="not a 3-D volume"):
-        open_source(f"{path}:/flat")
+        open_scan(f"{path}:/flat")
 
 
 # ------------------------------------------------------------------ npy
@@ -517,7 +517,7 @@ def test_hdf5_several_datasets(tmp_path: Path) -> None:
 def test_npy(tmp_path: Path) -> None:
     vol = volume((4, 3, 5), ">i4")
     np.save(tmp_path / "v.npy", vol)
-    with open_source(tmp_path / "v.npy") as src:
+    with open_scan(tmp_path / "v.npy") as src:
         assert src.dtype == np.dtype("int32") and src.dtype.isnative
         np.testing.assert_array_equal(planes(src), vol)
         src.read_plane(0)[:] = -1
@@ -541,7 +541,7 @@ def test_zarr_array(tmp_path: Path, zarr_format: int) -> None:
     arr = zarr.create_array(store=str(path), shape=vol.shape, dtype=vol.dtype, chunks=(3, 5, 3),
                             zarr_format=zarr_format)
     arr[:] = vol
-    with open_source(path) as src:
+    with open_scan(path) as src:
         assert src.provenance.format == "zarr"
         np.testing.assert_array_equal(planes(src), vol)
         np.testing.assert_array_equal(src.read_plane(1), vol[1])
@@ -558,7 +558,7 @@ def test_zarr_group_and_volume_store(tmp_path: Path) -> None:
         open_zarr(str(tmp_path / "g.zarr"), ReaderOptions())
     src = open_zarr(str(tmp_path / "g.zarr"), ReaderOptions(dataset="x/two"))
     np.testing.assert_array_equal(planes(src), vol * 2)
-    np.testing.assert_array_equal(planes(open_source(f"{tmp_path / 'g.zarr'}:/x/one")), vol)
+    np.testing.assert_array_equal(planes(open_scan(f"{tmp_path / 'g.zarr'}:/x/one")), vol)
 
     store = zarr.open_group(str(tmp_path / "vol.zarr"), mode="w", zarr_format=3)
     store.create_array("data", shape=vol.shape, dtype=vol.dtype, chunks=(1, 4, 5))[:] = vol
@@ -566,7 +566,7 @@ def test_zarr_group_and_volume_store(tmp_path: Path) -> None:
     geom = Geometry(spacing=(2.0, 0.5, 0.25), origin=(1.0, 2.0, 3.0),
                     axes=((0, 0, 1), (0, 1, 0), (1, 0, 0)))
     store.attrs.update({**geom.to_attrs(), "modality": "MR"})
-    with open_source(tmp_path / "vol.zarr") as src:
+    with open_scan(tmp_path / "vol.zarr") as src:
         assert src.geometry == geom and src.modality == "MR"
         np.testing.assert_array_equal(planes(src), vol)
 
@@ -578,17 +578,17 @@ def test_non_image_files_give_input_errors(tmp_path: Path) -> None:
     text = tmp_path / "notes.nii"
     text.write_text("this is not a NIfTI file\n" * 10)
     with pytest.raises(InputError, match=r"notes\.nii: .*NIfTI"):
-        open_source(text)
+        open_scan(text)
     with pytest.raises(InputError, match=r"notes\.nii: not a readable NIfTI"):
         open_nifti(str(text), ReaderOptions())
     png = tmp_path / "photo.png"
     png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))
     with pytest.raises(InputError, match=r"photo\.png: not a recognised image .*PNG"):
-        open_source(png)
+        open_scan(png)
     bad_mhd = tmp_path / "x.mha"
     bad_mhd.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))
     with pytest.raises(InputError, match=r"x\.mha"):
-        open_source(bad_mhd)
+        open_scan(bad_mhd)
     with pytest.raises(InputError, match="not a MetaImage header"):
         open_metaimage(str(bad_mhd), ReaderOptions())
 
@@ -632,7 +632,7 @@ def stream_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[st
 def test_readers_stream_plane_by_plane(stream_files: dict, fmt: str) -> None:
     """Reading every plane keeps a few planes in memory, never the 16 MiB volume."""
     path, opts = stream_files[fmt]
-    src = open_source(path, opts)
+    src = open_scan(path, opts)
     tracemalloc.start()
     try:
         total = 0
@@ -648,7 +648,7 @@ def test_readers_stream_plane_by_plane(stream_files: dict, fmt: str) -> None:
 
 def test_spacing_option_overrides_the_file(shared_data: Path) -> None:
     nii = shared_data / "mni-avg152" / "avg152T1_RL_nifti.nii.gz"
-    with open_source(nii, ReaderOptions(spacing=(1.0, 1.5, 2.5))) as src:
+    with open_scan(nii, ReaderOptions(spacing=(1.0, 1.5, 2.5))) as src:
         assert src.geometry.spacing == (1.0, 1.5, 2.5)
         assert src.geometry.axes is not None  # orientation is kept
         assert any("overrides" in n for n in src.provenance.notes)
@@ -660,12 +660,12 @@ def test_spacing_messages_name_input_spacing(tmp_path: Path, shared_data: Path) 
     """A reader's spacing is --input-spacing (--spacing is the resampling target)."""
     path = tmp_path / "v.raw"
     volume((2, 3, 4), "uint8").tofile(path)
-    with open_source(path, ReaderOptions(shape=(2, 3, 4), dtype="uint8")) as src:
+    with open_scan(path, ReaderOptions(shape=(2, 3, 4), dtype="uint8")) as src:
         note = next(n for n in src.notes if "assumed 1 mm" in n)
         assert "--input-spacing" in note and "--spacing)" not in note
     bad = (1.0, -2.0, 1.0)
     with pytest.raises(ParameterError,
                        match=r"^--input-spacing 1,-2,1 must be three positive numbers"):
-        open_source(path, ReaderOptions(shape=(2, 3, 4), dtype="uint8", spacing=bad))
+        open_scan(path, ReaderOptions(shape=(2, 3, 4), dtype="uint8", spacing=bad))
     with pytest.raises(ParameterError, match=r"^--input-spacing 1,-2,1 must be three positive"):
-        open_source(shared_data / "dicom-pacsman", ReaderOptions(spacing=bad))
+        open_scan(shared_data / "dicom-pacsman", ReaderOptions(spacing=bad))

@@ -78,7 +78,7 @@ def test_splitting_never_changes_results(store: Path, tmp_path: Path, monkeypatc
     for i, slab in enumerate((2, 3, 7)):
         other = render(store, tmp_path / f"s{i}.zarr", _params(slab=slab), progress=False)
         assert np.array_equal(base.color[:], other.color[:]), slab
-    from holostream.raycast import planner
+    from holostream.raycast import render_plan as planner
 
     # the process's own memory, fixed for the planner, plus a budget of 100 kB: too little
     # for one chain of all views and rows (~390 kB), so it must split

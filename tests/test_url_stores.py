@@ -26,7 +26,7 @@ pytest.importorskip("moto.server", reason="moto[server] is in the test extras")
 
 from holostream.cli import main  # noqa: E402
 from holostream.errors import StoreError  # noqa: E402
-from holostream.hw.demo import synthetic_frames  # noqa: E402
+from holostream.hw.print_demo import synthetic_frames  # noqa: E402
 from holostream.params import (
     ClassifyParams,  # noqa: E402
     RenderParams,  # noqa: E402

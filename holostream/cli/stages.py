@@ -106,7 +106,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
                        restart=args.restart, workers=ex.workers, scheduler=ex.scheduler,
                        memory_limit=ex.memory_limit)
     if not args.quiet:
-        print(api.describe(store.path))
+        print(api.info(store.path))
     return 0
 
 
@@ -121,7 +121,7 @@ def _add_info(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    print(api.describe(args.store, as_json=args.json))
+    print(api.info(args.store, as_json=args.json))
     if args.plot:
         print(f"histogram written to {api.histogram_png(args.store, args.plot)}")
     return 0

@@ -4,7 +4,7 @@
   :class:`~holostream.raycast.camera.PrinterGeometry`; :mod:`~holostream.hw.bands`: the
   colour bands on H1 from the grating equations (SPEC §8); :mod:`~holostream.hw.show`:
   the table of ``holostream printer show``.
-- :mod:`~holostream.hw.plan`: the ordered exposures of a plate;
+- :mod:`~holostream.hw.exposure_plan`: the ordered exposures of a plate;
   :mod:`~holostream.hw.separation`: the image shown for one exposure.
 - :mod:`~holostream.hw.devices`: the stage / shutter / display interfaces and the
   hardware errors; drivers :mod:`~holostream.hw.grbl`, :mod:`~holostream.hw.sc10`,
@@ -16,7 +16,7 @@
   ``expose`` (:func:`~holostream.hw.expose.printer_show`,
   :func:`~holostream.hw.expose.run_expose`; the commands: ``holostream/cli/hardware.py``).
 - :mod:`~holostream.hw.simulators`: the three controllers and a display program, each
-  in its own process on a pseudo-terminal; :mod:`~holostream.hw.demo`: the simulated
+  in its own process on a pseudo-terminal; :mod:`~holostream.hw.print_demo`: the simulated
   printer (``run_print_demo``).
 
 Nothing here is imported by ``import holostream``; import the modules you need.

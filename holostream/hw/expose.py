@@ -67,9 +67,9 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     4 an interrupted exposure needs ``assume_exposed`` or ``redo_last``. Errors are
     printed as one line on stderr.
     """
-    from holostream.hw.job import ExposureJob, Interrupted
+    from holostream.hw.exposure_plan import make_plan
+    from holostream.hw.job import ExposureInterrupted, ExposureJob
     from holostream.hw.journal import Journal, JournalError, JournalLocked
-    from holostream.hw.plan import make_plan
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
     from holostream.store.location import is_remote
@@ -129,7 +129,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     except HolostreamError as exc:
         print(f"holostream: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except (KeyboardInterrupt, Interrupted):
+    except (KeyboardInterrupt, ExposureInterrupted):
         if job is not None and job.touched:
             what = ("interrupted while the job was stopping; CHECK THE SHUTTER BY HAND and "
                     f"the journal {job.journal_path}")

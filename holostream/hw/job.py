@@ -33,8 +33,8 @@ from typing import Any
 
 from holostream.errors import HolostreamError, ParameterError
 from holostream.hw.devices import Display, HardwareError, Shutter, Stage
+from holostream.hw.exposure_plan import Exposure, ExposurePlan
 from holostream.hw.journal import Journal, JournalError, JournalState
-from holostream.hw.plan import Exposure, ExposurePlan
 from holostream.hw.separation import separation_image
 from holostream.progress import Progress
 from holostream.store.frames import FrameStore
@@ -52,7 +52,7 @@ class DecisionRequired(HardwareError):
     exit_code = 4
 
 
-class Interrupted(BaseException):
+class ExposureInterrupted(BaseException):
     """Raised from a signal handler (SIGTERM) to stop the job safely."""
 
 
@@ -200,7 +200,7 @@ class ExposureJob:
                 self.deferred.append(name)
                 return
             self.stopping = True
-            raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted()
+            raise KeyboardInterrupt if signum == signal.SIGINT else ExposureInterrupted()
         return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
 
     def _run(self) -> JobResult:
@@ -306,11 +306,11 @@ class ExposureJob:
                                  else f"could not confirm the shutter closed: {err}")
             stage = _make_safe(rig, rig.stage, rig.stage.stop, "stopped",
                                lambda err: f"could not stop the stage: {err}")
-        if not isinstance(exc, HolostreamError | KeyboardInterrupt | Interrupted):
+        if not isinstance(exc, HolostreamError | KeyboardInterrupt | ExposureInterrupted):
             log.error("unexpected error in the exposure job", exc_info=exc)
         e = self.current
         what = _describe(exc)
-        if isinstance(exc, KeyboardInterrupt | Interrupted) and isinstance(
+        if isinstance(exc, KeyboardInterrupt | ExposureInterrupted) and isinstance(
                 exc.__context__, Exception) and not isinstance(
                 exc.__context__, KeyboardInterrupt):
             what = f"{_describe(exc.__context__)}, then {what}"
@@ -364,7 +364,7 @@ def _make_safe(rig: Rig, device: Any, action: Callable[[], None], done: str,
 def _describe(exc: BaseException) -> str:
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted (Ctrl-C)"
-    if isinstance(exc, Interrupted):
+    if isinstance(exc, ExposureInterrupted):
         return "interrupted (terminated by a signal)"
     if isinstance(exc, HolostreamError):
         return str(exc)

@@ -5,7 +5,7 @@ Everything streams one view at a time from the frame store. The printer's displa
 """
 
 from holostream.outputs.composite import composite_background, composite_over
-from holostream.outputs.demo import demo_outputs
+from holostream.outputs.demo_outputs import demo_outputs
 from holostream.outputs.export import EXPORT_FORMATS, export
 from holostream.outputs.postprocess import PostParams, display_view, render_view, separation
 from holostream.outputs.source import open_frame_source

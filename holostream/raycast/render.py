@@ -29,8 +29,8 @@ from holostream.progress import Progress
 from holostream.raycast.camera import Camera, camera_attrs, make_camera
 from holostream.raycast.derive import classify, require_classified
 from holostream.raycast.kernel import sweep_slab
-from holostream.raycast.planner import CHECKPOINT_EVERY, Plan, plan_render
 from holostream.raycast.render_graph import build_graph, render_key
+from holostream.raycast.render_plan import CHECKPOINT_EVERY, Plan, plan_render
 from holostream.raycast.render_tasks import KERNEL_LOCK, load_slab, settle_process
 from holostream.store.frames import FrameStore, FrameWriter, open_frames
 from holostream.store.location import locate

@@ -16,7 +16,7 @@ from holostream.errors import ParameterError
 from holostream.params import RenderParams
 from holostream.raycast.camera import Camera, camera_attrs
 from holostream.raycast.kernel import sample_count
-from holostream.raycast.planner import CHECKPOINT_EVERY, Plan
+from holostream.raycast.render_plan import CHECKPOINT_EVERY, Plan
 from holostream.raycast.render_tasks import (
     SweepSettings,
     after_tasks,

@@ -18,7 +18,7 @@ import numpy as np
 
 from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import sweep_slab
-from holostream.raycast.planner import (
+from holostream.raycast.render_plan import (
     CHECKPOINT_RATIO,
     WRITE_BYTES,
     decoded_rows,

@@ -24,7 +24,7 @@ def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None
     ``threads`` of them, with their halos, within ``memory_limit``)."""
     per_plane = max(plane_voxels * SLAB_BYTES_PER_VOXEL, 1)
     if memory_limit is not None:
-        from holostream.raycast.planner import BASE_OVERHEAD
+        from holostream.raycast.render_plan import BASE_OVERHEAD
 
         base = process_base(SLAB_RUNTIME_OVERHEAD, BASE_OVERHEAD)
         room = (memory_limit - base) // threads

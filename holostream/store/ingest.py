@@ -39,7 +39,7 @@ from holostream.store.location import (
     place_name,
     rmtree,
 )
-from holostream.store.readers import ReaderOptions, exists, open_source
+from holostream.store.readers import ReaderOptions, exists, open_scan
 from holostream.store.source import PlaneSource
 from holostream.store.volume import (
     DEFAULT_COMPRESSOR,
@@ -111,9 +111,9 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     execution = Execution(workers=workers, scheduler=scheduler, memory_limit=memory_limit)
     partial = partial_ingest_path(out)
     if limit is not None:
-        tasks.settle_allocator()
+        tasks.settle_ingest_allocator()
     try:
-        source = open_source(src, opts)
+        source = open_scan(src, opts)
     except HolostreamError:
         raise
     except _READ_ERRORS as exc:

@@ -36,7 +36,7 @@ from holostream.memstat import process_base, set_malloc
 from holostream.store.histogram import Histogram
 from holostream.store.limits import WINDOW_PLANES, human_size
 from holostream.store.location import Location, locate, open_array, write_atomic
-from holostream.store.readers import ReaderOptions, open_source
+from holostream.store.readers import ReaderOptions, open_scan
 from holostream.store.source import PlaneSource
 from holostream.tasklog import log_task
 
@@ -110,7 +110,7 @@ def _pipeline(recipe: Recipe) -> PlaneSource:
         for old in cache.values():
             old.close()
         try:
-            source = open_source(recipe.src, replace(recipe.reader))
+            source = open_scan(recipe.src, replace(recipe.reader))
         except HolostreamError:
             raise
         except READ_ERRORS as exc:
@@ -260,7 +260,7 @@ def save_state(partial: Path | Location, state: dict[str, Any]) -> None:
 
 # ---------------------------------------------------------------- memory
 
-def settle_allocator() -> None:
+def settle_ingest_allocator() -> None:
     """glibc malloc for a capped ingest: two arenas, planes from mmap (returned on free)."""
     set_malloc(2, 1 << 20, 1 << 20)
 

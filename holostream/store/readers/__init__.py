@@ -1,7 +1,7 @@
 """Readers for the scan formats medical users have, each producing a
 :class:`~holostream.store.source.PlaneSource` that streams plane by plane.
 
-``open_source(path, options)`` detects the format (overridable with
+``open_scan(path, options)`` detects the format (overridable with
 ``options.format``) and opens the right reader. Each reader module holds one format.
 """
 
@@ -22,7 +22,7 @@ def detect_format(path: str) -> str:
     return detect(path)
 
 
-def open_source(path: str | Path, options: ReaderOptions | None = None) -> PlaneSource:
+def open_scan(path: str | Path, options: ReaderOptions | None = None) -> PlaneSource:
     """Open ``path`` as a plane source; raises :class:`InputError` naming the file."""
     import importlib
 
