@@ -57,6 +57,7 @@ __all__ = [
     "ingest", "ingest_params", "load_printer_geometry", "parse_byte_size",
     "parse_image_size", "plan",
     "post_choices", "post_params", "print_demo", "printer_show", "printer_toml",
+    "quilt_displays", "quilt_summary",
     "render", "render_params", "sigterm_as_interrupt", "view",
 ]
 
@@ -274,15 +275,34 @@ def export_formats() -> tuple[str, ...]:
 
 
 def export(frames: str | Path, fmt: str, out: str | Path, post: PostParams | None = None,
-           **options: Any) -> Path:
+           *, memory_mib: float | None = None, **options: Any) -> Path:
     """Export a frame store as ``fmt`` (:func:`export_formats`: image sequences,
     separations, gif/mp4, quilt, hogels, a contact sheet) to ``out``, one view at a time;
     ``options`` as :func:`holostream.outputs.export.export` (views, allow_partial,
-    overwrite, progress, fps, swing, columns, rows, tile_width, image_format, memory).
-    Returns what was written."""
+    overwrite, progress, fps, swing, columns, rows, display, tile_width, image_format,
+    memory in bytes, or ``memory_mib``). Returns what was written."""
     from holostream.outputs.export import export as run
 
+    if memory_mib is not None:
+        from holostream.outputs.hogel import memory_from_mib
+
+        options["memory"] = memory_from_mib(memory_mib)
     return run(frames, fmt, out, post, **options)
+
+
+def quilt_displays() -> tuple[str, ...]:
+    """The Looking Glass displays whose preset quilt :func:`export` can write."""
+    from holostream.outputs.quilt import DISPLAYS
+
+    return tuple(DISPLAYS)
+
+
+def quilt_summary(quilt: str | Path) -> str:
+    """One line describing a written quilt (layout, size, views), from its record."""
+    from holostream.outputs.quilt import quilt_summary as summary
+
+    path = Path(quilt)
+    return summary(json.loads(path.with_name(path.name + ".json").read_text()))
 
 
 def composite(frames: str | Path, out: str | Path, *, over: str | Path | None = None,

@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from holostream.config import check_keys, document, section
+from holostream.config import PRESET_NAMES, check_keys, document, section
+from holostream.config import preset as preset_document
 from holostream.errors import ParameterError
 from holostream.raycast.shading import Shading
 from holostream.raycast.transfer import TransferFunction
@@ -228,6 +229,10 @@ class ClassifyParams:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClassifyParams:
         d = dict(d)
+        if "labels" in d:  # a label volume: opacity per label (holostream.raycast.labels)
+            from holostream.raycast.labels import LabelTable
+            return cls(tf=LabelTable.from_value(d.pop("labels")),  # type: ignore[arg-type]
+                       **check_keys(d, _names(cls), "classify"))
         tf = d.pop("tf", d.pop("transfer_function", DEFAULT_PRESET))
         colors = d.pop("colors", None)
         return cls(tf=TransferFunction.from_value(tf, colors),
@@ -361,6 +366,8 @@ def ingest_params(config: str | Path | None = None, **flags: Any) -> IngestParam
         table["lowpass_sigma"] = table.pop("lowpass")
     if isinstance(table.get("window"), str):  # "LO:HI" as on the command line
         table["window"] = numbers(table["window"].replace(":", ","), (2,), "[ingest] window")
+    if isinstance(table.get("rescale"), str):  # "SLOPE,INTERCEPT" as on the command line
+        table["rescale"] = numbers(table["rescale"], (2,), "[ingest] rescale")
     if flags.get("lowpass") is not None:
         flags["lowpass_sigma"] = flags.pop("lowpass")
     flags.pop("lowpass", None)
@@ -394,17 +401,22 @@ def gradient_params(config: str | Path | None = None, **flags: Any) -> GradientP
 
 
 def classify_params(preset: str | None = None, config: str | Path | None = None, *,
-                    tf: str | None = None, **flags: Any) -> ClassifyParams:
+                    tf: str | None = None, labels: str | Path | None = None,
+                    **flags: Any) -> ClassifyParams:
     """``[classify]`` of preset ⊕ config ⊕ flags; ``tf`` (breakpoints text) replaces the
-    mapping. A mapping must come from one of them: the CT bone default is never
-    assumed here."""
-    if preset and tf is not None:
-        raise ParameterError("give --tf or --preset, not both")
+    mapping, ``labels`` (a label table file, for label volumes) replaces it by a table.
+    A mapping must come from one of them: the CT bone default is never assumed here."""
+    if sum(x is not None for x in (preset, tf, labels)) > 1:
+        raise ParameterError("give one of --tf, --preset or --labels")
     table = resolve("classify", preset=preset, config=config, flags=flags)
+    if labels is not None:
+        table["labels"] = str(labels)
+    elif tf is not None or preset:
+        table.pop("labels", None)
     if tf is not None:
         table.pop("transfer_function", None)
         table["tf"] = tf  # an empty mapping is refused by the transfer function
-    if "tf" not in table and "transfer_function" not in table:
+    if "tf" not in table and "transfer_function" not in table and "labels" not in table:
         raise ParameterError("give a mapping: --tf \"value:opacity,...\", --preset NAME, or "
                              "tf in the [classify] table of --config")
     return ClassifyParams.from_dict(table)
@@ -430,3 +442,20 @@ def render_params(preset: str | None = None, config: str | Path | None = None, *
     if geometry is not params.printer:
         params = dataclasses.replace(params, printer=geometry)
     return params, (ClassifyParams.from_dict(cd) if cd else None)
+
+
+def matching_preset(shading: Shading, opacity_attrs: Any) -> str | None:
+    """The shipped preset whose look a render has: its ``[classify] tf`` (as the opacity
+    array's attributes record it) and its ``[render.shading]``.
+
+    Names what the frames show however the parameters were given (``--preset``, a copy of
+    the file, or the defaults); ``None`` when either differs from every preset. The
+    printer geometry and sampling are not part of a preset's look (``--views`` keeps it).
+    """
+    used = dict(opacity_attrs.get("params") or {}).get("tf")
+    for name in PRESET_NAMES:
+        doc = preset_document(name)
+        tf = ClassifyParams.from_dict(section(doc, "classify")).tf.to_attrs()
+        if tf == used and RenderParams.from_dict(section(doc, "render")).shading == shading:
+            return name
+    return None

@@ -113,6 +113,8 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
                    help="gif/mp4: play 0…V−1 only, not back again")
     f.add_argument("--columns", type=int, help="quilt/sheet columns")
     f.add_argument("--rows", type=int, help="quilt rows")
+    f.add_argument("--display", choices=list(api.quilt_displays()),
+                   help="quilt: that Looking Glass display's preset quilt (layout and size)")
     f.add_argument("--tile-width", type=int, help="sheet thumbnail width")
     f.add_argument("--image-format", choices=["png", "tiff"], default="png",
                    help="separations/hogel file type")
@@ -124,10 +126,13 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     post = post_from_args(args, default_bits=16 if args.format == "tiff" else 8)
     written = api.export(args.frames, args.format, args.output, post, views=args.views,
-                     allow_partial=args.allow_partial, overwrite=args.overwrite,
-                     progress=_progress(args), fps=args.fps, swing=not args.no_swing,
-                     columns=args.columns, rows=args.rows, tile_width=args.tile_width,
-                     image_format=args.image_format, memory=int(args.memory * 2**20))
+                         allow_partial=args.allow_partial, overwrite=args.overwrite,
+                         progress=_progress(args), fps=args.fps, swing=not args.no_swing,
+                         columns=args.columns, rows=args.rows, tile_width=args.tile_width,
+                         image_format=args.image_format, memory_mib=args.memory,
+                         display=args.display)
+    if args.format == "quilt":
+        return _done(args, f"{api.quilt_summary(written)}; written to {written}")
     return _done(args, f"{args.format} written to {written}")
 
 

@@ -73,6 +73,13 @@ def _add_ingest(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--box", type=int, choices=[3, 5], help="3-D box filter of 3 or 5 voxels")
     q.add_argument("--window", help="clip values to LO:HI")
     q.add_argument("--out-dtype", help="store dtype (default: the input's)")
+    # values and interpolation (issues 13, 14)
+    q.add_argument("--rescale", metavar="SLOPE,INTERCEPT",
+                   help="raw values to Hounsfield units: v * SLOPE + INTERCEPT (e.g. 1,-1024)")
+    q.add_argument("--interpolation", choices=["nearest", "linear", "cubic"],
+                   help="for every resampling (default: linear; nearest for labels)")
+    q.add_argument("--labels", action="store_true", default=None,
+                   help="the volume is a label map: nearest resampling, marked as labels")
     x = p.add_argument_group("execution")
     _add_execution(x)
     x.add_argument("--restart", action="store_true",
@@ -85,7 +92,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     flags: dict[str, Any] = {key: getattr(args, key) for key in (
         "format", "dtype", "byte_order", "header_bytes", "series", "allow_gaps", "dataset",
         "nan_to", "view", "axes", "crop", "auto_crop", "crop_margin", "box", "out_dtype",
-        "compressor", "lowpass")}
+        "compressor", "lowpass", "interpolation", "labels")}
     if args.shape:
         flags["shape"] = _ints(args.shape, (2, 3), "--shape")
     if args.input_spacing:
@@ -100,6 +107,8 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         flags["size"] = _ints(args.size, (2,), "--size")
     if args.window:
         flags["window"] = _floats(args.window.replace(":", ","), (2,), "--window")
+    if args.rescale:
+        flags["rescale"] = _floats(args.rescale, (2,), "--rescale")
     ex = _execution(args)
     store = api.ingest(args.src, args.output, api.ingest_params(args.config, **flags),
                        overwrite=args.overwrite, progress=not args.quiet,
@@ -185,6 +194,8 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="TOML parameter file; its [classify] table")
     p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
     p.add_argument("--preset", choices=PRESET_NAMES, help="a mapping from the thesis")
+    p.add_argument("--labels", metavar="TABLE.toml",
+                   help="a label volume: opacity and colour per label from this table")
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
     p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
     p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
@@ -195,7 +206,7 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_classify(args: argparse.Namespace) -> int:
-    params = classify_params(args.preset, args.config, tf=args.tf, **{
+    params = classify_params(args.preset, args.config, tf=args.tf, labels=args.labels, **{
         key: getattr(args, key) for key in ("gradient_scale", "percentile", "smooth_opacity",
                                              "shard_rows")})
     result = api.classify(args.store, params, force=args.force, progress=not args.quiet,

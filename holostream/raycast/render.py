@@ -24,7 +24,7 @@ import numpy as np
 from holostream import __version__
 from holostream.errors import Interrupted, ParameterError, ReadOnlyStoreError, StoreError
 from holostream.execute import process_count, run_graph, worker_threads
-from holostream.params import ClassifyParams, Execution, RenderParams
+from holostream.params import ClassifyParams, Execution, RenderParams, matching_preset
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera, camera_attrs, make_camera
 from holostream.raycast.derive import classify, require_classified
@@ -84,7 +84,8 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
                         "opacity_key": store.key_of("opacity"),
                         "gradient_key": store.key_of("gradient"),
                         "shape": list(store.shape), "spacing": list(store.spacing)},
-             "init_from": init, "software": __version__}
+             "init_from": init, "software": __version__,
+             "preset": matching_preset(params.shading, store.array("opacity").attrs)}
     if restart:
         FrameWriter.discard_partial(out)
     writer = FrameWriter(out, camera.views, ny, camera.width, plan.band, attrs,

@@ -28,8 +28,7 @@ from holostream.raycast.render_plan import (
 from holostream.raycast.shading import Shading
 from holostream.store.cached import open_cached_array
 from holostream.store.checkpoint import remove_checkpoints, save_checkpoint
-from holostream.store.frames import mark_task_done, open_frames
-from holostream.store.location import open_group
+from holostream.store.frames import frame_arrays, mark_task_done, open_frames
 from holostream.tasklog import log_task
 
 #: one sweep kernel call at a time per process: the kernel is itself parallel over the
@@ -138,8 +137,7 @@ def write_chain(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
     128 × 1024 written at once held ~20 MiB of buffers, one view ~1 MiB; but one call per
     view of a short band costs ~3 ms a view."""
     color, coverage = state
-    group = open_group(frames, mode="r+")
-    c_arr, a_arr = group["color"], group["coverage"]
+    c_arr, a_arr = frame_arrays(frames)  # every chunk written, none left to the fill value
     n = max(1, WRITE_BYTES // max(coverage[0].nbytes * 4, 1))
     for i in range(0, v1 - v0, n):
         e = min(i + n, v1 - v0)
