@@ -54,7 +54,8 @@ __all__ = [
     "ClassifyParams", "Execution", "GradientParams", "IngestParams", "PrinterGeometry",
     "RenderParams", "classify", "classify_params", "composite", "demo",
     "export", "export_formats", "expose", "gradient", "gradient_params", "histogram_png", "info",
-    "ingest", "ingest_params", "load_printer_geometry", "parse_byte_size",
+    "ingest", "ingest_params", "load_printer_geometry", "open_frames", "open_volume",
+    "parse_byte_size",
     "parse_image_size", "plan",
     "post_choices", "post_params", "print_demo", "printer_show", "printer_toml",
     "quilt_displays", "quilt_summary",
@@ -82,6 +83,20 @@ def ingest(src: str | Path, out: str | Path, params: IngestParams | None = None,
     return run(src, out, reader=p.reader, preprocess=p.preprocess, overwrite=overwrite,
                compressor=p.compressor, progress=progress, restart=restart,
                workers=workers, scheduler=scheduler, memory_limit=memory_limit)
+
+
+def open_volume(store: str | Path) -> VolumeStore:
+    """A volume store to read (``read_plane``, ``read_band``, its arrays and keys)."""
+    from holostream.store.volume import open_volume as open_store
+
+    return open_store(store)
+
+
+def open_frames(frames: str | Path) -> FrameStore:
+    """A frame store to read (``color``, ``coverage``, ``flatten(view)``, attributes)."""
+    from holostream.store.frames import open_frames as open_store
+
+    return open_store(frames)
 
 
 def info(store: str | Path, *, as_json: bool = False) -> str:
