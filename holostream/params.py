@@ -318,7 +318,7 @@ def jsonable(obj: Any) -> Any:
 
 #: [ingest] keys that are the reader's options (the rest are preprocessing)
 READER_KEYS = ("format", "shape", "dtype", "byte_order", "input_spacing", "header_bytes",
-               "series", "allow_gaps", "dataset")
+               "series", "allow_gaps", "dataset", "level")
 COMPRESSOR = "lz4"
 
 

@@ -182,6 +182,26 @@ def test_isotropic_labels_stay_labels(tmp_path: Path,
     assert not (tmp_path / "x.zarr").exists()
 
 
+def test_ome_zarr_levels_of_a_label_volume_are_labels(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The downsampled OME-Zarr levels of a label store pick voxels (a 2x2x2 mean of
+    labels 17 and 21 would invent 19)."""
+    import zarr
+
+    lab = np.full((140, 140, 140), 17, np.uint8)
+    lab[:, :, 1::2] = 21  # every 2x2x2 block holds both labels
+    lab[:20] = 0
+    np.save(tmp_path / "seg.npy", lab)
+    rc, _, err = run_cli(capsys, "ingest", tmp_path / "seg.npy", "--labels",
+                         "-o", tmp_path / "lab.zarr")
+    assert rc == 0, err
+    levels = zarr.open_group(str(tmp_path / "lab.zarr"), mode="r")["ngff"]
+    names = sorted(levels.array_keys())
+    assert names  # 140 voxels a side: at least one level below the full resolution
+    for name in names:
+        assert set(np.unique(levels[name][:])) <= {0, 17, 21}
+
+
 def _segmentation(path: Path, lab: np.ndarray) -> None:
     """A DICOM SEG (one binary-valued segment per frame position) as pydicom writes it."""
     meta = FileMetaDataset()

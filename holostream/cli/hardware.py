@@ -19,7 +19,8 @@ def _cmd_expose(args: argparse.Namespace) -> int:
                       redo_last=args.redo_last, journal=args.journal, mode=args.mode,
                       separation=args.separation, calibration=args.calibration,
                       display_dir=args.display_dir, serpentine=not args.no_serpentine,
-                      progress=not getattr(args, "quiet", False))
+                      progress=not getattr(args, "quiet", False), plate=args.plate,
+                      new_plate=args.new_plate, plates=args.plates)
 
 
 def add_cli(subparsers: argparse._SubParsersAction) -> None:
@@ -60,4 +61,13 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
     e.add_argument("--display-dir", help="directory the display program watches")
     e.add_argument("--no-serpentine", action="store_true",
                    help="every band left to right (default: alternate directions)")
+    e.add_argument("--plate", metavar="ID",
+                   help="the plate's identifier (default: made up and printed for a new "
+                   "plate; write it on the plate's holder)")
+    e.add_argument("--new-plate", action="store_true",
+                   help="a fresh plate is in the holder (needed when the printer's last "
+                   "plate has exposures under another journal)")
+    e.add_argument("--plates", metavar="FILE",
+                   help="the plate registry (default PRINTER.plates.jsonl beside the "
+                   "printer description)")
     e.set_defaults(func=_cmd_expose)

@@ -12,9 +12,10 @@
   their shared base), and
   :mod:`~holostream.hw.display`; :mod:`~holostream.hw.rig` builds them.
 - :mod:`~holostream.hw.journal` and :mod:`~holostream.hw.job`: resumable, journalled
-  exposure jobs; :mod:`~holostream.hw.expose`: the library behind ``printer show`` and
-  ``expose`` (:func:`~holostream.hw.expose.printer_show`,
-  :func:`~holostream.hw.expose.run_expose`; the commands: ``holostream/cli/hardware.py``).
+  exposure jobs; :mod:`~holostream.hw.plates`: the plate registry (a job is tied to a
+  plate); :mod:`~holostream.hw.expose`: ``expose`` as a library call
+  (:func:`~holostream.hw.expose.run_expose`, :func:`~holostream.hw.expose.printer_show`);
+  :mod:`holostream.cli.hardware`: their argument parsing.
 - :mod:`~holostream.hw.simulators`: the three controllers and a display program, each
   in its own process on a pseudo-terminal; :mod:`~holostream.hw.print_demo`: the simulated
   printer (``run_print_demo``).

@@ -1,7 +1,17 @@
-"""Exposure orchestration, the library behind ``holostream expose`` and ``holostream
-printer show``: plan a plate from a frame store, check it, and run the journalled job
-on the printer (:func:`run_expose`); the printer's derived geometry as text
-(:func:`printer_show`).
+"""``holostream expose`` as a library call: plan, check, and run a plate's exposure job.
+
+:func:`run_expose` takes plain arguments (no argparse: the command line in
+:mod:`holostream.cli.hardware` only parses them and calls it) and returns the exit code:
+0 done, 2 bad input (files, parameters, a plan outside the devices' limits, a journal
+for another plan or held by another job, a port that does not exist or is held by
+another program, a plate that already has exposures under another journal), 3 a device
+fault (the job stopped safely), 4 an interrupted exposure awaits ``assume_exposed`` or
+``redo_last``, 130 interrupted before the job could start. Errors are one line on
+stderr; a stopped job adds the exact command(s) to go on, one a line.
+
+A job is tied to a plate (:mod:`holostream.hw.plates`): its identifier is recorded in
+the journal and in the printer's plate registry; a new journal on a printer whose last
+plate has exposures is refused unless ``new_plate`` says a fresh plate is in the holder.
 """
 
 from __future__ import annotations
@@ -41,8 +51,9 @@ def default_journal(frames: str | Path, mode: str) -> Path:
     return p.parent / f"{p.name}.{mode}.journal.jsonl"
 
 
-def _resume_command(frames: str | Path, printer_toml: str | Path | None,
-                    ports: Mapping[str, str], journal: Path, extra: Sequence[str]) -> str:
+def resume_command(frames: str | Path, printer_toml: str | Path | None,
+                   ports: Mapping[str, str], journal: Path, extra: Sequence[str]) -> str:
+    """The ``holostream expose … --resume`` command line that continues this job."""
     words = ["holostream", "expose", str(frames)]
     if printer_toml:
         words += ["--printer", str(printer_toml)]
@@ -52,24 +63,38 @@ def _resume_command(frames: str | Path, printer_toml: str | Path | None,
     return " ".join(shlex.quote(w) for w in words)
 
 
+def report(exc: HolostreamError) -> None:
+    """Print an error as one line on stderr, then the command(s) it names to go on (a
+    stopped job's ``commands``), each alone on its line, ready to copy."""
+    print(f"holostream: error: {exc}", file=sys.stderr)
+    for command in getattr(exc, "commands", ()):
+        print(command, file=sys.stderr)
+
+
 def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                ports: Mapping[str, str] | Sequence[str] = (), *, dry_run: bool = False,
                resume: bool = False, assume_exposed: bool = False, redo_last: bool = False,
                journal: str | Path | None = None, mode: str = "rainbow",
                separation: str | None = None, calibration: str | Path | None = None,
                display_dir: str | Path | None = None, serpentine: bool = True,
-               progress: bool = True) -> int:
-    """``holostream expose``: plan, check, and (unless ``dry_run``) run the exposure job.
+               progress: bool = True, plate: str | None = None, new_plate: bool = False,
+               plates: str | Path | None = None) -> int:
+    """Plan, check, and (unless ``dry_run``) run the exposure job of one plate.
 
-    ``separation`` (achromatic mode only; default red) is refused in rainbow mode.
-    ``calibration`` is merged over the printer's ``[calibration]``.
-    Returns the exit code: 0 done, 2 bad input, 3 a device fault (the job stopped safely),
-    4 an interrupted exposure needs ``assume_exposed`` or ``redo_last``. Errors are
-    printed as one line on stderr.
+    ``frames``: the frame store; ``printer_toml``: the printer description (``None``:
+    the thesis's); ``ports``: ``NAME=PATH`` items or a mapping (over ``[devices]
+    ports``); ``journal``: default :func:`default_journal`; ``separation`` (achromatic
+    mode only; default red) is refused in rainbow mode; ``calibration`` is merged over
+    the printer's ``[calibration]``. ``plate``: the plate's identifier (default: made
+    up and printed for a new plate, the journal's on a resume); ``new_plate``: a fresh
+    plate is in the holder (needed when the printer's last plate has exposures);
+    ``plates``: the plate registry (default beside the printer description, see
+    :func:`holostream.hw.plates.registry_path`). Returns the exit code (module doc).
     """
     from holostream.hw.exposure_plan import make_plan
     from holostream.hw.job import ExposureInterrupted, ExposureJob
     from holostream.hw.journal import Journal, JournalError, JournalLocked
+    from holostream.hw.plates import PlateRegistry, registry_path
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
     from holostream.store.location import is_remote
@@ -89,15 +114,17 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
             raise ParameterError(f"the journal must be a local file (it is locked while the "
                                  f"job runs), not a URL: {journal}")
         journal_path = Path(journal) if journal else default_journal(frames, mode)
+        registry = PlateRegistry(Path(plates) if plates else registry_path(printer_toml))
         if dry_run:
             print(plan.summary())
             if journal_path.exists():
                 try:
                     with Journal.open(journal_path, repair=False) as j:  # locked: exit 2
                         st = j.state()
+                        plate_id = j.header.get("plate")
                     same = "this plan" if st.plan_digest == plan.digest else "ANOTHER plan"
-                    print(f"  journal {journal_path}: {len(st.done)} of {st.exposures} "
-                          f"exposures done for {same}"
+                    print(f"  journal {journal_path}: plate {plate_id or '(none)'}, "
+                          f"{len(st.done)} of {st.exposures} exposures done for {same}"
                           + (f"; exposure {st.pending + 1} awaits a decision"
                              if st.pending is not None else ""))
                 except JournalLocked:
@@ -113,21 +140,27 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
         extra = ["--mode", mode] + (["--separation", separation] if separation else [])
         if calibration:
             extra += ["--calibration", str(calibration)]
+        if plates:
+            extra += ["--plates", str(plates)]
         job = ExposureJob(plan, store, journal_path,
                           lambda: build_rig(printer, chosen, display_dir),
                           resume=resume, assume_exposed=assume_exposed, redo_last=redo_last,
-                          progress=progress,
-                          resume_command=_resume_command(frames, printer_toml, chosen,
-                                                         journal_path, extra))
+                          progress=progress, plate=plate, new_plate=new_plate,
+                          registry=registry, announce=lambda p, new: print(
+                              f"plate {p}" + (" (write it on the plate's holder)" if new
+                                              else "") + f", journal {journal_path}",
+                              flush=True),
+                          resume_command=resume_command(frames, printer_toml, chosen,
+                                                        journal_path, extra))
         result = job.run()  # handles SIGINT and SIGTERM itself while it runs
         if result.exposed:
-            print(f"exposed {result.exposed} of {len(plan)}; the plate is complete "
-                  f"(journal {result.journal})")
+            print(f"exposed {result.exposed} of {len(plan)}; plate {result.plate} is "
+                  f"complete (journal {result.journal})")
         else:
-            print(f"the plate was already complete (journal {result.journal})")
+            print(f"plate {result.plate} was already complete (journal {result.journal})")
         return 0
     except HolostreamError as exc:
-        print(f"holostream: error: {exc}", file=sys.stderr)
+        report(exc)
         return exc.exit_code
     except (KeyboardInterrupt, ExposureInterrupted):
         if job is not None and job.touched:
@@ -168,4 +201,6 @@ def open_complete_frames(path: str | Path) -> FrameStore:
             what = "it was never published"
         raise StoreError(f"the render is incomplete: {what}; resume the render to finish "
                          "it before exposing", path)
-    return FrameStore(path)
+    store = FrameStore(path)
+    store.verify_complete()  # a plate is never exposed from holes (missing chunks)
+    return store

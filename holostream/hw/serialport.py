@@ -15,6 +15,7 @@ import logging
 import os
 import select
 import stat
+import termios
 import time
 from collections.abc import Callable, Iterator
 from typing import TypeVar
@@ -34,6 +35,11 @@ from holostream.hw.devices import (
 
 log = logging.getLogger("holostream.hw")
 T = TypeVar("T")
+
+PORT_ERRORS = (serial.SerialException, OSError, termios.error, TypeError, ValueError)
+"""What a failing port raises through pyserial: ``SerialException``, ``OSError`` and
+also ``termios.error`` (``tcdrain``/``tcsetattr`` on a vanished tty), and ``TypeError`` /
+``ValueError`` from a port object closed underneath. Every one is a lost device."""
 
 
 class SerialLink:
@@ -61,8 +67,12 @@ class SerialLink:
             self._serial = serial.Serial(self.port, self.baudrate, timeout=0,
                                          write_timeout=2.0, xonxoff=self.xonxoff,
                                          exclusive=True)
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except PORT_ERRORS as exc:
             self._serial = None
+            if "exclusively lock" in str(exc):
+                raise PortInUse(f"{self.name}: serial port {self.port} is held by another "
+                                f"program (pid {port_holder(self.port) or 'unknown'}), "
+                                "e.g. another job on this printer") from None
             raise DeviceDisconnected(f"{self.name}: cannot open serial port {self.port}: "
                                      f"{exc}") from None
         self._buffer.clear()
@@ -75,7 +85,7 @@ class SerialLink:
 
     def close(self) -> None:
         if self._serial is not None:
-            with contextlib.suppress(serial.SerialException, OSError):
+            with contextlib.suppress(*PORT_ERRORS):
                 self._serial.close()
         self._serial = None
         self._buffer.clear()
@@ -87,7 +97,7 @@ class SerialLink:
         while True:
             try:
                 self.open()
-                log.warning("%s: reconnected to %s", self.name, self.port)
+                log.debug("%s: reconnected to %s", self.name, self.port)
                 return
             except DeviceDisconnected:
                 if time.monotonic() >= deadline:
@@ -103,16 +113,17 @@ class SerialLink:
             raise DeviceDisconnected(f"{self.name}: serial port {self.port} is not open")
         return self._serial
 
-    def _lost(self, exc: Exception) -> DeviceDisconnected:
+    def _lost(self, exc: BaseException) -> DeviceDisconnected:
         self.close()
-        return DeviceDisconnected(f"{self.name}: serial port {self.port} failed ({exc})")
+        what = f"{type(exc).__name__}: {exc}" if isinstance(exc, termios.error) else str(exc)
+        return DeviceDisconnected(f"{self.name}: serial port {self.port} failed ({what})")
 
     def write(self, data: bytes) -> None:
         port = self._port()
         try:
             port.write(data)
             port.flush()
-        except (serial.SerialException, OSError) as exc:
+        except PORT_ERRORS as exc:
             raise self._lost(exc) from None
 
     def _fill(self, wait: float) -> None:
@@ -122,7 +133,7 @@ class SerialLink:
             if not ready:
                 return
             chunk = port.read(max(1, port.in_waiting))
-        except (serial.SerialException, OSError, TypeError, ValueError) as exc:
+        except PORT_ERRORS as exc:
             raise self._lost(exc) from None
         self._buffer.extend(chunk)
 
@@ -220,7 +231,7 @@ class SerialDevice:
         try:
             return ask()
         except (DeviceTimeout, ProtocolError) as exc:
-            log.warning("%s: %s; asking again", self.device, unprefixed(exc, self.device))
+            log.debug("%s: %s; asking again", self.device, unprefixed(exc, self.device))
             self.link.drain(0.02, drain_for)
         return ask()
 
@@ -238,9 +249,28 @@ class SerialDevice:
                 if attempt:
                     raise HardwareError(f"{self.device}: could not confirm the shutter "
                                         f"closed: {unprefixed(exc, self.device)}") from exc
-                log.warning("%s: %s; reconnecting to close the shutter", self.device,
+                log.debug("%s: %s; reconnecting to close the shutter", self.device,
                             unprefixed(exc, self.device))
                 self.link.close()
+
+
+class PortInUse(DeviceDisconnected):
+    """The port is open (exclusively) by another program: bad input, exit 2, as the
+    docs say; nothing was sent to the device."""
+
+    exit_code = 2
+
+
+def port_holder(port: str) -> int | None:
+    """The pid holding the exclusive ``flock`` pyserial takes on ``port``, if known
+    (by its inode in ``/proc/locks``: the port is not opened, which could reset the
+    controller behind a USB adapter)."""
+    from holostream.hw.journal import lock_holder_of
+
+    try:
+        return lock_holder_of(os.stat(port))
+    except OSError:
+        return None
 
 
 def garbled(text: str) -> bool:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 class ReaderOptions:
     """Everything a user may tell a reader. Unused fields are ignored by a format."""
 
-    #: force a format from :data:`SCAN_FORMATS` instead of detecting it
+    #: force a format (see :data:`~holostream.store.readers.formats.SCAN_FORMATS`)
     format: str | None = None
     #: raw: ``(Z, Y, X)``; raw-slices: ``(Y, X)``
     shape: tuple[int, ...] | None = None
@@ -27,5 +27,7 @@ class ReaderOptions:
     allow_gaps: bool = False
     #: HDF5 / Zarr: path of the dataset inside the file (also ``file.h5:/path``)
     dataset: str | None = None
+    #: OME-Zarr: the resolution level to read (0: full resolution; ``--level``)
+    level: int | None = None
     #: output directory of the ingest, for the disk-space check
     out_dir: str | None = None
