@@ -29,11 +29,11 @@ from pathlib import Path
 
 import pytest
 
-from holostream.hw.cli import add_cli
-from holostream.hw.demo import SimulatedPrinter, synthetic_frames
+from holostream.cli.hardware import add_cli
 from holostream.hw.expose import run_expose
+from holostream.hw.exposure_plan import make_plan
 from holostream.hw.journal import Journal
-from holostream.hw.plan import make_plan
+from holostream.hw.print_demo import SimulatedPrinter, synthetic_frames
 from holostream.hw.printer import load_printer
 from holostream.hw.simulators.analysis import shutter_intervals
 

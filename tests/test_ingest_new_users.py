@@ -27,7 +27,7 @@ from pydicom.uid import (
 
 from holostream.cli import main
 from holostream.errors import InputError
-from holostream.store.readers import open_source
+from holostream.store.readers import open_scan
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
@@ -102,7 +102,7 @@ def test_compressed_data_size_is_a_hint(tmp_path: Path) -> None:
     for declared in (len(data) - 2067, len(data) + 5000, len(data)):
         path = tmp_path / f"v{declared}.mha"
         _zlib_mha(path, vol, declared, data)
-        with open_source(path) as src:
+        with open_scan(path) as src:
             got = np.stack([src.read_plane(k) for k in range(src.shape[0])])
         np.testing.assert_array_equal(got, vol)
 
@@ -112,14 +112,14 @@ def test_compressed_failures_say_which(tmp_path: Path) -> None:
     # the stream is complete but holds fewer voxels than DimSize says
     short = zlib.compress(vol[:5].tobytes())
     _zlib_mha(tmp_path / "short.mha", vol, len(short), short)
-    with open_source(tmp_path / "short.mha") as src, pytest.raises(
+    with open_scan(tmp_path / "short.mha") as src, pytest.raises(
             InputError, match=r"short\.mha: the zlib stream ends complete after "
                               r"10240 of the 12288 bytes .* plane 5"):
         [src.read_plane(k) for k in range(6)]
     # the file ends inside the stream
     cut = zlib.compress(vol.tobytes())[:-300]
     _zlib_mha(tmp_path / "cut.mha", vol, len(cut) + 300, cut)
-    with open_source(tmp_path / "cut.mha") as src, pytest.raises(
+    with open_scan(tmp_path / "cut.mha") as src, pytest.raises(
             InputError, match=r"cut\.mha: truncated: the file ends inside the "
                               r"zlib stream, after \d+ of 12288 bytes"):
         [src.read_plane(k) for k in range(6)]
@@ -151,7 +151,7 @@ def test_spm_analyze_with_mat_sidecar_hashes_it(tmp_path: Path) -> None:
     affine = np.array([[2 * c, -2 * s, 0, 5], [2 * s, 2 * c, 0, 6], [0, 0, 3, 7], [0, 0, 0, 1]])
     nib.save(nib.Spm99AnalyzeImage(vol, affine), tmp_path / "spm.img")
     assert (tmp_path / "spm.mat").is_file()  # the rotation needs the SPM sidecar
-    with open_source(tmp_path / "spm.hdr") as src:
+    with open_scan(tmp_path / "spm.hdr") as src:
         names = sorted(Path(f["path"]).name for f in src.provenance.files)
         assert names == ["spm.hdr", "spm.img", "spm.mat"]
         got = np.stack([src.read_plane(k) for k in range(src.shape[0])])
@@ -302,7 +302,7 @@ def _rt_dose(path: Path, offsets: list[float], z0: float = -40.0) -> np.ndarray:
 def test_rt_dose_positions_from_grid_frame_offsets(tmp_path: Path) -> None:
     (tmp_path / "rel").mkdir()
     frames = _rt_dose(tmp_path / "rel" / "dose.dcm", [0.0, 3.0, 6.0, 9.0, 12.0])
-    with open_source(tmp_path / "rel" / "dose.dcm") as src:
+    with open_scan(tmp_path / "rel" / "dose.dcm") as src:
         assert src.shape == (5, 12, 10)
         assert src.geometry.spacing == (3.0, 2.0, 2.5)
         assert src.geometry.origin == (-12.0, -20.0, -40.0)
@@ -312,13 +312,13 @@ def test_rt_dose_positions_from_grid_frame_offsets(tmp_path: Path) -> None:
     # the absolute form (axial only): each offset is the frame's z; here in reverse order
     (tmp_path / "abs").mkdir()
     frames = _rt_dose(tmp_path / "abs" / "dose.dcm", [-40.0, -44.0, -48.0], z0=-40.0)
-    with open_source(tmp_path / "abs" / "dose.dcm") as src:
+    with open_scan(tmp_path / "abs" / "dose.dcm") as src:
         assert src.geometry.spacing[0] == 4.0 and src.geometry.origin[2] == -48.0
         np.testing.assert_allclose(src.read_plane(0), frames[2] * 2.5e-5, rtol=1e-6)
     # neither form: said in one line
     _rt_dose(tmp_path / "odd.dcm", [5.0, 8.0, 11.0])
     with pytest.raises(InputError, match=r"odd\.dcm: GridFrameOffsetVector starts at 5"):
-        open_source(tmp_path / "odd.dcm")
+        open_scan(tmp_path / "odd.dcm")
 
 
 def test_bad_spacing_attribute_of_hdf5_and_zarr(tmp_path: Path) -> None:

@@ -188,7 +188,7 @@ def test_cubic_ingest_stays_within_its_planned_memory(tmp_path) -> None:
 
     from memtools import run_with_peak
 
-    from holostream.store.limits import parse_size
+    from holostream.store.limits import parse_byte_size
 
     rng = np.random.default_rng(0)
     raw = tmp_path / "v.raw"
@@ -204,7 +204,7 @@ def test_cubic_ingest_stays_within_its_planned_memory(tmp_path) -> None:
     assert rc == 0, err
     m = re.search(r"ingest planned: peak ([\d.]+ \w+)", err)
     assert m, err
-    planned = parse_size(m.group(1).replace(" ", ""))
+    planned = parse_byte_size(m.group(1).replace(" ", ""))
     assert planned > 80 * 2 ** 20  # the window is a real part of it
     # capped a little above the plan (the base is measured again in each process): it
     # runs, and its peak stays under the peak it planned
@@ -214,7 +214,7 @@ def test_cubic_ingest_stays_within_its_planned_memory(tmp_path) -> None:
     assert rc == 0, err
     m = re.search(r"ingest planned: peak ([\d.]+ \w+) within", err)
     assert m, err
-    planned = parse_size(m.group(1).replace(" ", ""))
+    planned = parse_byte_size(m.group(1).replace(" ", ""))
     assert peak < planned <= limit, f"peak {peak / 2**20:.0f} MiB, planned {planned / 2**20:.0f}"
     low = ["ingest", *args[2:-1], str(tmp_path / "low.zarr"), "--memory-limit",
            str(int(planned * 0.6))]

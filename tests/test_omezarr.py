@@ -22,7 +22,8 @@ from pydantic_zarr.v3 import ArraySpec
 from scipy import ndimage
 from zarr.storage import LocalStore
 
-from holostream.raycast.derive import ClassifyParams, classify
+from holostream.params import ClassifyParams
+from holostream.raycast.derive import classify
 from holostream.raycast.transfer import TransferFunction
 from holostream.store import ingest_tasks, ngff
 from holostream.store.ingest import ingest, write_volume

@@ -12,8 +12,9 @@ from test_outputs_common import make_frames
 
 from holostream import cli
 from holostream.errors import StoreError
-from holostream.raycast.derive import ClassifyParams, classify
-from holostream.raycast.render import RenderParams, render
+from holostream.params import ClassifyParams, RenderParams
+from holostream.raycast.derive import classify
+from holostream.raycast.render import render
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.frames import FrameStore, FrameWriter
 from holostream.store.ingest import write_volume

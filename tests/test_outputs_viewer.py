@@ -12,14 +12,15 @@ import pytest
 from PIL import Image
 from test_outputs_common import make_frames
 
-from holostream.config import PRESET_NAMES, matching_preset, preset, section
+from holostream.config import PRESET_NAMES, preset, section
 from holostream.outputs import PostParams, demo_outputs, render_view, write_viewer
-from holostream.outputs.source import open_source
+from holostream.outputs.source import open_frame_source
 from holostream.outputs.viewer import BOOKKEEPING, pretty_json
+from holostream.params import ClassifyParams, PrinterGeometry, RenderParams, matching_preset
 from holostream.phantom import PhantomSource
-from holostream.raycast.camera import Camera, PrinterGeometry
-from holostream.raycast.derive import ClassifyParams, classify
-from holostream.raycast.render import RenderParams, camera_attrs, render
+from holostream.raycast.camera import Camera, camera_attrs
+from holostream.raycast.derive import classify
+from holostream.raycast.render import render
 from holostream.raycast.shading import Shading
 from holostream.store.frames import open_frames
 from holostream.store.ingest import write_volume
@@ -58,7 +59,7 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_viewer_folder(tmp_path: Path) -> None:
     path = make_frames(tmp_path / "f.zarr", views=5, height=6, width=8,
                        extra={"params": {"note": "</script><script>alert(1)</script>"}})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     index = write_viewer(frames, views, tmp_path / "viewer", PostParams(resize=(16, 12)),
                          title="Heart <MRI>", progress=False)
     folder = index.parent
@@ -83,7 +84,7 @@ def test_viewer_folder(tmp_path: Path) -> None:
 
 
 def test_summary_of_a_real_render(rendered: Path, tmp_path: Path) -> None:
-    frames, views = open_source(rendered)
+    frames, views = open_frame_source(rendered)
     data = page_data(write_viewer(frames, views, tmp_path / "v", progress=False))
     summary = dict(data["summary"])
     n, h, w = frames.shape
@@ -113,7 +114,7 @@ def test_summary_of_a_real_render(rendered: Path, tmp_path: Path) -> None:
 
 
 def test_provenance_is_complete_and_pretty(rendered: Path, tmp_path: Path) -> None:
-    frames, views = open_source(rendered)
+    frames, views = open_frame_source(rendered)
     data = page_data(write_viewer(frames, views, tmp_path / "v", progress=False))
     titles = [s["title"] for s in data["provenance"]]
     assert titles[0].startswith("Frame store frames.zarr") and titles[1].startswith("Scan")
@@ -140,7 +141,7 @@ def test_turntable_summary(tmp_path: Path) -> None:
     camera = Camera.turntable([-20.0, -10.0, 0.0, 10.0, 20.0], (8, 6, 10), (1.0, 1.0, 1.0))
     path = make_frames(tmp_path / "t.zarr", views=5, height=6, width=camera.width,
                        extra={"camera": camera_attrs(camera)})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     data = page_data(write_viewer(frames, views[1:4], tmp_path / "v", progress=False))
     summary = dict(data["summary"])
     assert data["subtitle"] == "Turntable views · 5 views"
@@ -158,7 +159,7 @@ def test_a_single_view_stereogram(tmp_path: Path) -> None:
     camera = Camera.stereogram(geometry, (4, 3, 10), (1.0, 1.0, 1.0))
     path = make_frames(tmp_path / "s.zarr", views=1, height=3, width=camera.width,
                        extra={"camera": camera_attrs(camera), "printer": geometry.to_dict()})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     summary = dict(page_data(write_viewer(frames, views, tmp_path / "v",
                                           progress=False))["summary"])
     zone = math.degrees(2 * math.atan(6.0 / 600.0))  # one eyepoint, p = 6 mm wide
@@ -171,7 +172,7 @@ def test_viewer_reads_odd_attributes(tmp_path: Path) -> None:
                        extra={"camera": "sheared", "printer": {"views": "many"},
                               "volume": {"path": str(tmp_path / "gone.zarr"),
                                          "shape": [3, "y", 4]}})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     data = page_data(write_viewer(frames, views, tmp_path / "v", progress=False))
     summary = dict(data["summary"])
     assert summary["Scan"] == "gone.zarr" and "Volume" not in summary
@@ -200,7 +201,7 @@ def test_a_custom_look_is_not_called_a_preset(rendered: Path, tmp_path: Path) ->
     assert frames.attrs["preset"] == "ct-bone"
     path = make_frames(tmp_path / "c.zarr", views=3, height=4, width=5,
                        extra={"preset": None})
-    frames, views = open_source(path)
+    frames, views = open_frame_source(path)
     summary = dict(page_data(write_viewer(frames, views, tmp_path / "v",
                                           progress=False))["summary"])
     assert summary["Preset"] == "none (custom mapping and shading)"

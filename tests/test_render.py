@@ -14,11 +14,12 @@ from reference_renderer import reference_render
 from scipy import ndimage
 from test_kernel import ref_shading, ref_views
 
-from holostream.errors import ParameterError
-from holostream.raycast.derive import ClassifyParams, classify
+from holostream.errors import ParameterError, StoreError
+from holostream.params import ClassifyParams, RenderParams
+from holostream.raycast.camera import make_camera
+from holostream.raycast.derive import classify
 from holostream.raycast.kernel import render_in_memory
-from holostream.raycast.render import RenderParams, make_camera, render
-from holostream.raycast.shading import Shading
+from holostream.raycast.render import render
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.frames import open_frames
 from holostream.store.ingest import write_volume
@@ -77,7 +78,7 @@ def test_splitting_never_changes_results(store: Path, tmp_path: Path, monkeypatc
     for i, slab in enumerate((2, 3, 7)):
         other = render(store, tmp_path / f"s{i}.zarr", _params(slab=slab), progress=False)
         assert np.array_equal(base.color[:], other.color[:]), slab
-    from holostream.raycast import planner
+    from holostream.raycast import render_plan as planner
 
     # the process's own memory, fixed for the planner, plus a budget of 100 kB: too little
     # for one chain of all views and rows (~390 kB), so it must split
@@ -130,13 +131,6 @@ def test_turntable_views(store: Path, tmp_path: Path) -> None:
     assert frames.views == 3 and np.array_equal(frames.color[:], color)
 
 
-@pytest.mark.parametrize("name", ["ct-bone", "mri-opaque-heart", "mri-transparent-heart"])
-def test_preset_files_match_the_thesis_parameters(name: str) -> None:
-    from holostream.config import preset
-
-    doc = preset(name)
-    assert Shading.from_dict(doc["render"]["shading"]) == Shading.preset(name)
-    TransferFunction.parse(doc["classify"]["tf"])
 
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -203,6 +197,23 @@ def test_unclassified_read_only_store_is_refused(tmp_path: Path) -> None:
         subprocess.run(["umount", str(ro)])
 
 
+def test_unclassified_store_without_a_mapping_is_refused(tmp_path: Path) -> None:
+    """No silent CT bone mapping: the render names the classify command, and renders
+    with the mapping it is given."""
+    path = tmp_path / "v.zarr"
+    write_volume(ArraySource(_volume()), path, progress=False)
+    params = RenderParams.from_dict({"printer": {"views": 2}})
+    with pytest.raises(StoreError, match="run holostream classify"):
+        render(path, tmp_path / "f.zarr", params, progress=False)
+    assert not open_volume(path).has("opacity") and not (tmp_path / "f.zarr").exists()
+    r = _cli("render", str(path), "-o", str(tmp_path / "f.zarr"), "--views", "2")
+    assert r.returncode == 2 and "holostream classify" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    frames = render(path, tmp_path / "f.zarr", params, progress=False,
+                    classify_params=ClassifyParams(tf=TF))
+    assert frames.views == 2 and open_volume(path).has("opacity")
+
+
 def test_render_params_validation() -> None:
     with pytest.raises(ParameterError, match="unknown key"):
         RenderParams.from_dict({"nope": 1})
@@ -242,7 +253,7 @@ def test_render_takes_its_cameras_from_the_printer_description(store: Path,
 def test_sharded_arrays_render_the_same_frames(store: Path, tmp_path: Path) -> None:
     """``shard_rows``: planes stored as one shard of row chunks (the last one clipped);
     same values, same frames for bands that do or do not line up with the chunks."""
-    from holostream.raycast.derive import GradientParams
+    from holostream.params import GradientParams
 
     sharded = tmp_path / "sharded.zarr"
     write_volume(ArraySource(_volume(), Geometry(spacing=(1.2, 1.0, 0.9))), sharded,

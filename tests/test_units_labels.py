@@ -16,7 +16,7 @@ from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
 from holostream.cli import main
 from holostream.errors import ParameterError
-from holostream.raycast.derive import ClassifyParams
+from holostream.params import ClassifyParams
 from holostream.raycast.labels import LabelTable, label_lookup
 from holostream.raycast.shading import Shading
 from holostream.store.units import HU, is_label_volume, value_units

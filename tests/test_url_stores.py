@@ -26,9 +26,13 @@ pytest.importorskip("moto.server", reason="moto[server] is in the test extras")
 
 from holostream.cli import main  # noqa: E402
 from holostream.errors import StoreError  # noqa: E402
-from holostream.hw.demo import synthetic_frames  # noqa: E402
-from holostream.raycast.derive import ClassifyParams, classify, require_classified  # noqa: E402
-from holostream.raycast.render import RenderParams, render  # noqa: E402
+from holostream.hw.print_demo import synthetic_frames  # noqa: E402
+from holostream.params import (
+    ClassifyParams,  # noqa: E402
+    RenderParams,  # noqa: E402
+)
+from holostream.raycast.derive import classify, require_classified  # noqa: E402
+from holostream.raycast.render import render  # noqa: E402
 from holostream.raycast.transfer import TransferFunction  # noqa: E402
 from holostream.store.frames import FrameWriter, open_frames  # noqa: E402
 from holostream.store.ingest import ingest  # noqa: E402
@@ -391,7 +395,7 @@ def test_expose_dry_run_reads_frames_from_s3(s3: str, tmp_path: Path,
     out = capsys.readouterr().out
     assert f"300 exposures of {url}" in out and "no device was touched" in out
     assert not list(tmp_path.iterdir())  # a dry run writes no journal
-    from holostream.hw.cli import default_journal
+    from holostream.hw.expose import default_journal
 
     assert default_journal(url, "rainbow") == tmp_path / "expose.zarr.rainbow.journal.jsonl"
     err = _one_line_error(["expose", url, "--dry-run", "--journal", f"s3://{BUCKET}/j.jsonl"],

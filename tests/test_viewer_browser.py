@@ -24,10 +24,10 @@ import pytest
 from PIL import Image
 
 from holostream.outputs import export, write_viewer
-from holostream.outputs.source import open_source
+from holostream.outputs.source import open_frame_source
 from holostream.outputs.viewer import BOOKKEEPING
-from holostream.raycast.camera import Camera, PrinterGeometry
-from holostream.raycast.render import camera_attrs
+from holostream.params import PrinterGeometry
+from holostream.raycast.camera import Camera, camera_attrs
 from holostream.store.frames import FrameWriter
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium"
@@ -88,7 +88,7 @@ def make_store(path: Path, h: int = H, w: int = W) -> Path:
 def site(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     root = tmp_path_factory.mktemp("viewer")
     store = make_store(root / "f.zarr")
-    frames, views = open_source(store)
+    frames, views = open_frame_source(store)
     index = write_viewer(frames, views, root / "viewer", progress=False)
     pngs = export(store, "png", root / "png", progress=False)
     return index, pngs, store
@@ -310,7 +310,7 @@ def test_a_large_render_is_shrunk_with_filtering(browser: Any, tmp_path: Path) -
 
     h, w = 3 * H, 3 * W
     store = make_store(tmp_path / "big.zarr", h, w)
-    frames, views = open_source(store)
+    frames, views = open_frame_source(store)
     index = write_viewer(frames, views, tmp_path / "viewer", progress=False)
     context = browser.new_context(viewport={"width": 390, "height": 844},
                                   device_scale_factor=1, is_mobile=True, has_touch=True)

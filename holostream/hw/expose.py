@@ -1,7 +1,7 @@
 """``holostream expose`` as a library call: plan, check, and run a plate's exposure job.
 
 :func:`run_expose` takes plain arguments (no argparse: the command line in
-:mod:`holostream.hw.cli` only parses them and calls it) and returns the exit code:
+:mod:`holostream.cli.hardware` only parses them and calls it) and returns the exit code:
 0 done, 2 bad input (files, parameters, a plan outside the devices' limits, a journal
 for another plan or held by another job, a port that does not exist or is held by
 another program, a plate that already has exposures under another journal), 3 a device
@@ -42,10 +42,10 @@ def printer_show(path: str | Path | None = None) -> str:
 def default_journal(frames: str | Path, mode: str) -> Path:
     """``<frames>.<mode>.journal.jsonl`` beside a local frame store; for a store at a URL
     in the current folder (a journal is a local file: it is locked while a job runs)."""
-    from holostream.store.location import Location, locate
+    from holostream.store.location import is_remote, locate
 
     p = locate(frames)
-    if isinstance(p, Location):
+    if is_remote(p):
         return Path.cwd() / f"{p.name}.{mode}.journal.jsonl"
     p = p.resolve()
     return p.parent / f"{p.name}.{mode}.journal.jsonl"
@@ -91,9 +91,9 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     ``plates``: the plate registry (default beside the printer description, see
     :func:`holostream.hw.plates.registry_path`). Returns the exit code (module doc).
     """
-    from holostream.hw.job import ExposureJob, Interrupted
+    from holostream.hw.exposure_plan import make_plan
+    from holostream.hw.job import ExposureInterrupted, ExposureJob
     from holostream.hw.journal import Journal, JournalError, JournalLocked
-    from holostream.hw.plan import make_plan
     from holostream.hw.plates import PlateRegistry, registry_path
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
@@ -106,7 +106,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                                  f"{mode} mode exposes every band's own separation)")
         printer = load_printer(printer_toml)
         cal = load_calibration(calibration, printer.calibration) if calibration else None
-        store = open_frames(frames)
+        store = open_complete_frames(frames)
         plan = make_plan(store, printer, cal, mode=mode, separation=separation or "red",
                          serpentine=serpentine)
         plan.check_travel()
@@ -162,7 +162,7 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     except HolostreamError as exc:
         report(exc)
         return exc.exit_code
-    except (KeyboardInterrupt, Interrupted):
+    except (KeyboardInterrupt, ExposureInterrupted):
         if job is not None and job.touched:
             what = ("interrupted while the job was stopping; CHECK THE SHUTTER BY HAND and "
                     f"the journal {job.journal_path}")
@@ -174,15 +174,15 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
         return 130
 
 
-def open_frames(path: str | Path) -> FrameStore:
+def open_complete_frames(path: str | Path) -> FrameStore:
     """The frame store at ``path`` (a folder or URL); an interrupted render is refused
     naming its missing views (rather than as "no such frames store")."""
     from holostream.store.frames import KIND, FrameStore, partial_frames_path
-    from holostream.store.location import Location, locate
+    from holostream.store.location import is_remote, locate
     from holostream.store.volume import interrupted
 
     final = locate(path)
-    if isinstance(final, Location):  # written in place there, marked complete last
+    if is_remote(final):  # written in place there, marked complete last
         unfinished = interrupted(final, KIND)
     else:
         unfinished = not final.exists() and partial_frames_path(final).exists()

@@ -12,7 +12,7 @@ from holostream.store.frames import view_ranges as format_ranges
 from holostream.store.location import Location, locate
 
 
-def open_source(path: str | Path | Location, allow_partial: bool = False
+def open_frame_source(path: str | Path | Location, allow_partial: bool = False
                 ) -> tuple[FrameStore, list[int]]:
     """Open a frame store; return it and the views that can be exported.
 

@@ -144,7 +144,7 @@ def view_zone(camera: Any, views: int, eyepoint_spacing: float | None = None
 def _printer(attrs: dict[str, Any]) -> Any:
     """The render's :class:`PrinterGeometry`, or None if the attributes hold none."""
     from holostream.errors import HolostreamError
-    from holostream.raycast.camera import PrinterGeometry
+    from holostream.params import PrinterGeometry
 
     printer = attrs.get("printer")
     if not isinstance(printer, dict):

@@ -10,31 +10,28 @@ of the stored float32 gradient.
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import logging
-import os
-from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import dask
 import numpy as np
-from dask.callbacks import Callback
-from dask.delayed import Delayed
 
 from holostream.errors import Interrupted, ParameterError, StoreError
+from holostream.execute import run_graph
+from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
-from holostream.raycast.gradient import METHODS, box_plane, gradient_plane, magnitude
+from holostream.raycast.gradient import magnitude
+from holostream.raycast.slab_plan import plan_slabs, slab_size
 from holostream.raycast.transfer import (
     TransferFunction,
     gmag_histogram,
     occupancy_rows,
-    opacity_plane,
     percentile_from_histogram,
 )
+from holostream.raycast.windows import gradient_window, opacity_window, window_halo
+from holostream.store.cached import open_cached_array
 from holostream.store.derived import (
     DerivedWriter,
     derive_key,
@@ -42,224 +39,17 @@ from holostream.store.derived import (
     interrupted_attrs,
     mark_done,
 )
-from holostream.store.limits import human_size
-from holostream.store.location import Location, locate
-from holostream.store.location import open_array as open_zarr_array
+from holostream.store.layout import chunk_layout
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
-OCC_CHUNK = 64
 
-
-@dataclass(frozen=True)
-class GradientParams:
-    """How the gradient volume is made (SPEC §2)."""
-
-    method: str = "central"
-    smooth: int | None = None
-    dtype: str = "float32"
-    #: storage layout: planes stored as one shard each, in chunks of this many rows, so a
-    #: render's row band decodes only its rows (None: one plane per chunk)
-    shard_rows: int | None = None
-
-    def __post_init__(self) -> None:
-        _check_shard_rows(self.shard_rows)
-        if self.method not in METHODS:
-            raise ParameterError(f"gradient method {self.method!r} is not one of {METHODS}")
-        if self.smooth not in (None, 3, 5):
-            raise ParameterError(f"gradient smoothing must be 3 or 5 voxels, not {self.smooth}")
-        if self.dtype not in ("float32", "float16"):
-            raise ParameterError(f"gradient dtype must be float32 or float16, not {self.dtype}")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> GradientParams:
-        return cls(**_known(cls, d, "gradient"))
-
-    def key_params(self) -> dict[str, Any]:
-        """What the gradient's key covers (the layout only when it is not the default)."""
-        d = asdict(self)
-        if d["shard_rows"] is None:
-            del d["shard_rows"]
-        return d
-
-
-@dataclass(frozen=True)
-class ClassifyParams:
-    """How opacities are made from values and gradient magnitudes (SPEC §3)."""
-
-    tf: TransferFunction = field(default_factory=lambda: TransferFunction.parse("ct-bone"))
-    #: "auto" (a percentile of |∇d| where α_tf > 0), "off", or g_ref itself
-    gradient_scale: str | float = "auto"
-    percentile: float = 99.5
-    smooth_opacity: int | None = None
-    #: storage layout of the opacity, as :attr:`GradientParams.shard_rows`
-    shard_rows: int | None = None
-
-    def __post_init__(self) -> None:
-        _check_shard_rows(self.shard_rows)
-        gs = self.gradient_scale
-        if isinstance(gs, bool):
-            raise ParameterError(f"gradient scale must be auto, off or a number, not {gs!r}")
-        if not (isinstance(gs, int | float) or gs in ("auto", "off")):
-            try:
-                gs = float(gs)  # a number given as text
-            except (TypeError, ValueError):
-                raise ParameterError(f"gradient scale must be auto, off or a number, not "
-                                     f"{gs!r}") from None
-        if not isinstance(gs, str):
-            gs = float(gs)
-            if not (np.isfinite(gs) and gs > 0):
-                raise ParameterError(f"gradient scale must be a positive finite number "
-                                     f"(value per mm), not {gs!r}")
-        object.__setattr__(self, "gradient_scale", gs)
-        if not 0 < self.percentile <= 100:
-            raise ParameterError("gradient percentile must be in (0, 100]")
-        if self.smooth_opacity not in (None, 3, 5):
-            raise ParameterError("opacity smoothing must be 3 or 5 voxels")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ClassifyParams:
-        d = dict(d)
-        if "labels" in d:  # a label volume: opacity per label (holostream.raycast.labels)
-            from holostream.raycast.labels import LabelTable
-            return cls(tf=LabelTable.from_value(d.pop("labels")),  # type: ignore[arg-type]
-                       **_known(cls, d, "classify"))
-        tf = d.pop("tf", d.pop("transfer_function", "ct-bone"))
-        colors = d.pop("colors", None)
-        return cls(tf=TransferFunction.from_value(tf, colors), **_known(cls, d, "classify"))
-
-    def key_params(self) -> dict[str, Any]:
-        d = {"tf": self.tf.to_attrs(), "gradient_scale": self.gradient_scale,
-             "percentile": self.percentile, "smooth_opacity": self.smooth_opacity}
-        if self.shard_rows is not None:
-            d["shard_rows"] = self.shard_rows
-        return d
-
-
-def _check_shard_rows(rows: int | None) -> None:
-    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, int) or rows < 1):
-        raise ParameterError(f"shard rows must be a positive whole number, not {rows!r}")
-
-
-def layout(shape: tuple[int, ...], shard_rows: int | None) -> dict[str, Any]:
-    """Chunking of a derived (Z, Y, ...) array: one plane per chunk, or with
-    ``shard_rows`` one plane per shard in chunks of that many rows (the shard rounded up
-    to whole chunks; zarr clips the last at the array's edge)."""
-    plane = (1, *shape[1:])
-    if shard_rows is None or shard_rows >= shape[1]:
-        return {"chunks": plane}
-    rows = -(-shape[1] // shard_rows) * shard_rows
-    return {"chunks": (1, shard_rows, *shape[2:]), "shards": (1, rows, *shape[2:])}
-
-
-def _known(cls: type, d: dict[str, Any], section: str) -> dict[str, Any]:
-    names = set(cls.__dataclass_fields__)
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ParameterError(f"[{section}] has unknown key(s): {', '.join(unknown)} "
-                             f"(known: {', '.join(sorted(names))})")
-    return d
-
-
-# ---------------------------------------------------------------- kernels on windows
 
 F16_MAX = float(np.finfo(np.float16).max)
-#: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
-SLAB_BYTES_PER_VOXEL = 28
-
-
-def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None = None,
-              threads: int = 2, halo: int = 1) -> int:
-    """Planes per slab task so one task's working set stays near ``budget`` bytes (and
-    ``threads`` of them, with their halos, within ``memory_limit``)."""
-    per_plane = max(plane_voxels * SLAB_BYTES_PER_VOXEL, 1)
-    if memory_limit is not None:
-        import psutil
-
-        from holostream.raycast.planner import BASE_OVERHEAD
-
-        base = max(BASE_OVERHEAD, psutil.Process().memory_info().rss + (64 << 20))
-        room = (memory_limit - base) // threads
-        if room < per_plane * (1 + 2 * halo):
-            need = base + threads * per_plane * (1 + 2 * halo)
-            raise ParameterError(f"memory limit {human_size(memory_limit)} is too small for "
-                                 f"one plane of this volume; the minimum is {human_size(need)}")
-        budget = min(budget, room - 2 * halo * per_plane)
-    return int(np.clip(budget // per_plane, 1, 32))
-
-
-def plan_slabs(nz: int, plane_voxels: int, budget: int = 8 << 20, *,
-               size: int | None = None) -> list[tuple[int, int]]:
-    """Split ``nz`` planes into slabs of consecutive planes, one task each (``size``
-    planes, or as many as fit ``budget`` at ~28 bytes a voxel)."""
-    size = size or slab_size(plane_voxels, budget)
-    return [(k0, min(k0 + size, nz)) for k0 in range(0, nz, size)]
-
-
-def _clamp(k: int, nz: int) -> int:
-    return min(max(k, 0), nz - 1)
-
-
-def gradient_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
-                    spacing: tuple[float, float, float], params: GradientParams) -> np.ndarray:
-    """Gradients of planes ``k0:k1`` from ``window`` = data planes ``a:a+len(window)``,
-    which must hold planes ``k0 - 1 - r .. k1 + r`` (clamped to the volume; ``r`` the
-    smoothing radius). ``(k1 - k0, Y, X, 3)`` float32."""
-    r = (params.smooth or 1) // 2
-    plane = lambda k: window[_clamp(k, nz) - a]  # noqa: E731
-    raw = {k: gradient_plane(plane(k - 1), plane(k), plane(k + 1), k, nz, spacing,
-                             params.method)
-           for k in range(max(k0 - r, 0), min(k1 + r, nz))}
-    if not params.smooth:
-        return np.stack([raw[k] for k in range(k0, k1)])
-    return np.stack([box_plane([raw[_clamp(j, nz)] for j in range(k - r, k + r + 1)],
-                               params.smooth) for k in range(k0, k1)])
-
-
-def opacity_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
-                   spacing: tuple[float, float, float], gparams: GradientParams,
-                   params: ClassifyParams, g_ref: float | None) -> np.ndarray:
-    """Opacities of planes ``k0:k1`` (smoothed if asked) from data planes ``a:...``."""
-    ro = (params.smooth_opacity or 1) // 2
-    lo, hi = max(k0 - ro, 0), min(k1 + ro, nz)
-    mags = magnitude(gradient_window(window, a, lo, hi, nz, spacing, gparams))
-    ops = {k: opacity_plane(window[k - a], mags[k - lo], params.tf, g_ref)
-           for k in range(lo, hi)}
-    if not params.smooth_opacity:
-        return np.stack([ops[k] for k in range(k0, k1)])
-    return np.stack([box_plane([ops[_clamp(j, nz)] for j in range(k - ro, k + ro + 1)],
-                               params.smooth_opacity) for k in range(k0, k1)])
-
-
-def _halo(gparams: GradientParams, cparams: ClassifyParams | None = None) -> int:
-    """Data planes needed on each side of a slab."""
-    return 1 + (gparams.smooth or 0) // 2 + ((cparams.smooth_opacity or 0) // 2 if cparams else 0)
-
-
-@functools.lru_cache(maxsize=64)
-def _open_cached(path: str, mode: str, stamp: object) -> Any:
-    return open_zarr_array(path, mode=mode)
-
-
-def open_array(path: str, mode: str = "r") -> Any:
-    """A zarr array, opened once per process while its metadata file is unchanged
-    (opening costs ~1 ms; slab tasks open arrays thousands of times). On an object store
-    the metadata object's ETag tells (one HEAD request instead of a GET)."""
-    meta = locate(f"{path}/zarr.json")
-    stamp: object
-    try:
-        if isinstance(meta, Location):
-            stamp = meta.stamp()
-        else:
-            st = os.stat(meta)
-            stamp = (st.st_mtime_ns, st.st_ino)
-    except OSError:
-        stamp = (0, 0)
-    return _open_cached(path, mode, stamp)
 
 
 def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
-    data = open_array(f"{store}/data", "r")
+    data = open_cached_array(f"{store}/data", "r")
     nz = data.shape[0]
     a, b = max(k0 - halo, 0), min(k1 + halo, nz)
     try:
@@ -274,12 +64,12 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
                    spacing: tuple[float, float, float], gparams: GradientParams,
                    tf: TransferFunction | None, marker: str) -> np.ndarray | None:
 
-    window, a = _read_window(store, k0, k1, _halo(gparams))
+    window, a = _read_window(store, k0, k1, window_halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
     if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
-    out = open_array(f"{store}/{target}", "r+")
+    out = open_cached_array(f"{store}/{target}", "r+")
     for i in range(k1 - k0):  # one chunk at a time: zarr holds a few copies of what it encodes
         out[k0 + i] = grads[i].astype(gparams.dtype, copy=False)
     hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
@@ -289,7 +79,7 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
 
 def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, float, float],
                gparams: GradientParams, tf: TransferFunction) -> np.ndarray:
-    window, a = _read_window(store, k0, k1, _halo(gparams))
+    window, a = _read_window(store, k0, k1, window_halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
     return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
 
@@ -298,14 +88,14 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
                   spacing: tuple[float, float, float], gparams: GradientParams,
                   params: ClassifyParams, g_ref: float | None, marker: str) -> None:
 
-    window, a = _read_window(store, k0, k1, _halo(gparams, params))
+    window, a = _read_window(store, k0, k1, window_halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
-    out = open_array(f"{store}/{targets['opacity']}", "r+")
+    out = open_cached_array(f"{store}/{targets['opacity']}", "r+")
     for i in range(k1 - k0):
         out[k0 + i] = ops[i]
-    open_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
+    open_cached_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
         [occupancy_rows(p) for p in ops])
-    open_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
+    open_cached_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
         ops.shape[0], -1).max(axis=1)
     mark_done(marker, str(k0))
 
@@ -318,85 +108,25 @@ def _tree_sum(parts: list[Any]) -> Any:
     return parts[0]
 
 
-# ---------------------------------------------------------------- progress
-
-class _DaskProgress(Callback):
-    """Feeds a :class:`Progress` from Dask's task-finished events."""
-
-    def __init__(self, progress: Progress, prefix: str) -> None:
-        super().__init__()
-        self.progress, self.prefix = progress, prefix
-
-    def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
-        name = key[0] if isinstance(key, tuple) else key
-        if str(name).startswith(self.prefix):
-            self.progress.update(1)
-
-
-@contextlib.contextmanager
-def local_pool(threads: int = 2) -> Iterator[ThreadPoolExecutor]:
-    """A thread pool for Dask's local scheduler that, on the way out (also on an error
-    or Ctrl-C), waits for the tasks still running: nothing writes after a stage ends."""
-    pool = ThreadPoolExecutor(threads)
-    try:
-        yield pool
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-@dataclass(frozen=True)
-class Execution:
-    """Where and within what a stage runs: the local threads (default), a local cluster
-    of ``workers`` processes, or the scheduler at ``scheduler``; ``memory_limit`` bytes
-    for the whole process (slab sizes are planned to fit)."""
-
-    workers: int | None = None
-    scheduler: str | None = None
-    memory_limit: int | None = None
-
+# ---------------------------------------------------------------- running
 
 def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, parts: list[Any],
-             progress: bool, execution: Execution | None = None, already: int = 0,
+             progress: bool, execution: Execution, already: int = 0,
              reduce: bool = False) -> Any:
-    """Run the slab tasks ``parts`` (named ``prefix-k0``), locally or on a cluster, with
+    """Run the slab tasks ``parts`` (named ``prefix-k0``) through the executor, with
     progress in planes; ``reduce`` sums their results (histograms)."""
     nz = sum(k1 - k0 for k0, k1 in slabs) + already
-    ex = execution or Execution()
+    sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
     try:
         with Progress(label, nz, enabled=progress) as bar:
             bar.update(already)
-            if ex.workers is None and ex.scheduler is None:
-                obj = _tree_sum(parts) if reduce else parts
-                with _Planes(bar, prefix, slabs), local_pool() as pool:
-                    return dask.compute(obj, scheduler="threads", pool=pool)[0]
-            from distributed import as_completed
-
-            from holostream.cluster import cluster_client
-
-            sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
-            with cluster_client(workers=ex.workers, scheduler=ex.scheduler) as client:
-                futures = client.compute([p for p in parts if isinstance(p, Delayed)])
-                for fut in as_completed(futures):
-                    bar.update(sizes.get(str(fut.key), 0))
-                results = client.gather(futures)
-            results += [p for p in parts if not isinstance(p, Delayed)]
+            if reduce and not execution.cluster:
+                parts = [_tree_sum(parts)]  # few partial histograms alive at once
+            results = run_graph(parts, execution, bar, units=sizes)
             return sum(results[1:], results[0]) if reduce else results
     except KeyboardInterrupt:
         raise Interrupted(f"{label} interrupted; finished slabs are kept: run the same "
                           "command again to resume") from None
-
-
-class _Planes(_DaskProgress):
-    """Counts planes (not tasks) for slab tasks named ``prefix-k0``."""
-
-    def __init__(self, progress: Progress, prefix: str, slabs: list[tuple[int, int]]) -> None:
-        super().__init__(progress, prefix)
-        self.sizes = {f"{prefix}-{k0}": k1 - k0 for k0, k1 in slabs}
-
-    def _posttask(self, key: Any, result: Any, dsk: Any, state: Any, id: Any) -> None:
-        n = self.sizes.get(str(key))
-        if n:
-            self.progress.update(n)
 
 
 # ---------------------------------------------------------------- stages
@@ -408,7 +138,8 @@ def gradient_key(store: VolumeStore, params: GradientParams) -> str:
 def _gradient_spec(store: VolumeStore, params: GradientParams, key: str) -> dict[str, Any]:
     nz, ny, nx = store.shape
     return {"gradient": {"shape": (nz, ny, nx, 3),
-                         **layout((nz, ny, nx, 3), params.shard_rows), "dtype": params.dtype,
+                         **chunk_layout((nz, ny, nx, 3), params.shard_rows),
+                         "dtype": params.dtype,
                          "key": key, "dims": ("z", "y", "x", "c"),
                          "inputs": {"data": store.content_key}, "params": asdict(params),
                          "attrs": {"components": ["x", "y", "z"], "units": "value per mm"}}}
@@ -431,8 +162,8 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
         log.info("gradient is current (key %s); not recomputed", key[:12])
         return False, None
     nz, ny, nx = store.shape
-    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.workers or 2,
-                     halo=_halo(params))
+    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.tasks_per_process,
+                     halo=window_halo(params))
     writer = DerivedWriter(store, _gradient_spec(store, params, key))
     with writer as arrays:
         target = writer.path_of("gradient")
@@ -472,7 +203,7 @@ def gradient_graph(data: Any, spacing: tuple[float, float, float],
     """The lazy gradient volume (Z, Y, X, 3) of an in-memory or Dask array, for tests and
     small volumes: the same window kernels as the store pass, one task per chunk."""
     nz = data.shape[0]
-    halo = _halo(params)
+    halo = window_halo(params)
 
     def block(b: np.ndarray, block_info: dict | None = None) -> np.ndarray:
         k0, k1 = block_info[None]["array-location"][0]
@@ -522,8 +253,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
                                        tf=params.tf if auto else None, execution=ex)
     store = open_volume(path, mode="r+")
     nz, ny, nx = store.shape
-    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.workers or 2,
-                     halo=_halo(gparams, params))
+    size = slab_size(ny * nx, memory_limit=ex.memory_limit, threads=ex.tasks_per_process,
+                     halo=window_halo(gparams, params))
     slabs = plan_slabs(nz, 0, size=size)
     spacing = tuple(store.spacing)
     if params.gradient_scale == "off":
@@ -545,7 +276,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     occ_chunk = _resumed_slab(store, key) or size
     slabs = plan_slabs(nz, 0, size=occ_chunk)
     spec = {
-        "opacity": {"shape": (nz, ny, nx), **layout((nz, ny, nx), params.shard_rows),
+        "opacity": {"shape": (nz, ny, nx),
+                    **chunk_layout((nz, ny, nx), params.shard_rows),
                     "dtype": "float32",
                     "key": key, "inputs": inputs, "params": params.key_params(),
                     "attrs": attrs, "dims": ("z", "y", "x")},

@@ -31,7 +31,14 @@ from zarr.core.sync import sync
 
 from holostream import __version__
 from holostream.errors import StoreError
-from holostream.store.location import Location, locate, open_group, rmtree
+from holostream.store.location import (
+    Location,
+    is_remote,
+    locate,
+    open_group,
+    partial_place,
+    rmtree,
+)
 from holostream.store.volume import (
     _marker,
     _open_checked,
@@ -124,15 +131,12 @@ def _done_markers(folder: Path | Location) -> set[str]:
 def partial_frames_path(final: str | Path | Location) -> Path | Location:
     """Where a render into ``final`` keeps its partial store: a hidden sibling, or on an
     object store ``final`` itself."""
-    final = locate(final)
-    if isinstance(final, Location):
-        return final
-    return final.parent / f".{final.name}.partial"
+    return partial_place(final, ".{name}.partial")
 
 
 def _is_partial(path: Path | Location) -> bool:
     """Whether the partial place of a render holds an interrupted render."""
-    return interrupted(path, KIND) if isinstance(path, Location) else path.exists()
+    return interrupted(path, KIND) if is_remote(path) else path.exists()
 
 
 class FrameWriter:
@@ -292,7 +296,7 @@ class FrameStore:
     def verify_complete(self, views: Iterable[int] | None = None) -> None:
         """Refuse (:class:`StoreError`, one line naming the views) a store whose finished
         views — or ``views`` — lack chunks: deleted or lost files, never rendered fill.
-        Exports, composites and the viewer call it (through ``open_source``) before
+        Exports, composites and the viewer call it (through ``open_frame_source``) before
         reading a view; an exposure must too."""
         missing = self.missing_chunks(views)
         if missing:

@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from holostream.errors import HolostreamError, InputError, Interrupted, ParameterError, StoreError
+from holostream.errors import HolostreamError, InputError, Interrupted, StoreError
+from holostream.execute import run_each
+from holostream.params import Execution
 from holostream.progress import Progress
 from holostream.store import ingest_tasks as tasks
 from holostream.store import ngff
@@ -29,8 +31,16 @@ from holostream.store.histogram import Histogram
 from holostream.store.ingest_tasks import READ_ERRORS as _READ_ERRORS
 from holostream.store.ingest_tasks import naming as _naming
 from holostream.store.limits import check_volume_size, human_size
-from holostream.store.location import Location, locate, rmtree
-from holostream.store.readers import ReaderOptions, exists, open_source
+from holostream.store.location import (
+    Location,
+    is_remote,
+    local_folder,
+    locate,
+    partial_place,
+    place_name,
+    rmtree,
+)
+from holostream.store.readers import ReaderOptions, exists, open_scan
 from holostream.store.source import PlaneSource
 from holostream.store.units import ATTR as UNITS_ATTR
 from holostream.store.units import value_attrs
@@ -53,7 +63,7 @@ def write_volume(source: PlaneSource, out: str | Path, *, overwrite: bool = Fals
     out = locate(out)
     check_output(out, overwrite)
     check_volume_size(source.shape, source.dtype, where or out,
-                      None if isinstance(out, Location) else out.absolute().parent)
+                      local_folder(out))
     with VolumeWriter(out, source.shape, source.dtype, source.geometry,
                       modality=source.modality, provenance=source.provenance,
                       description=source.description, overwrite=overwrite,
@@ -84,10 +94,7 @@ def partial_ingest_path(out: str | Path | Location) -> Path | Location:
     """Where an ingest into ``out`` keeps its partial store (fixed, so it can be resumed):
     ``.NAME.partial`` beside a local ``out``; on an object store ``out`` itself, marked
     ``complete: false`` until the ingest finishes (a rename there would copy every object)."""
-    target = locate(out)
-    if isinstance(target, Location):
-        return target
-    return target.absolute().parent / f".{target.name}.partial"
+    return partial_place(out, ".{name}.partial", absolute=True)
 
 
 def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = None,
@@ -109,7 +116,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     from holostream.store.preprocess import PreprocessParams, build_pipeline
 
     out = locate(out)
-    remote = isinstance(out, Location)
+    remote = is_remote(out)
     src = str(src)
     check_output(out, overwrite)
     if not exists(src) and not Path(src).parent.is_dir():  # else maybe a slice prefix
@@ -119,14 +126,12 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
         opts.out_dir = str(out.absolute().parent)
     params = preprocess if preprocess is not None else PreprocessParams()
     limit = memory_limit
-    if workers is not None and workers < 1:
-        raise ParameterError(f"--workers must be at least 1, not {workers}")
-    execution = (workers, scheduler) if workers or scheduler else None
+    execution = Execution(workers=workers, scheduler=scheduler, memory_limit=memory_limit)
     partial = partial_ingest_path(out)
     if limit is not None:
-        tasks.settle_allocator()
+        tasks.settle_ingest_allocator()
     try:
-        source = open_source(src, opts)
+        source = open_scan(src, opts)
     except HolostreamError:
         raise
     except _READ_ERRORS as exc:
@@ -137,7 +142,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
     try:
         # scratch (an out-of-core reorientation's transpose): in the partial store, where
         # every worker sees it; into an object store without a cluster, on the local disk
-        if remote and execution is None:
+        if remote and not execution.cluster:
             local_scratch = tempfile.mkdtemp(prefix="holostream-scratch-")
             scratch: Path | Location = Path(local_scratch)
         else:
@@ -158,7 +163,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
             resolved = {k: plan[k] for k in ("reorient_band", "reorient_stack") if k in plan}
             state = {"key": key, "record": record, "resolved": resolved,
                      "planned_peak": plan["planned_peak"]}
-            if isinstance(partial, Location):
+            if remote:
                 start_in_place(partial)
             else:
                 partial.mkdir()
@@ -201,7 +206,7 @@ def ingest(src: str | Path, out: str | Path, *, reader: ReaderOptions | None = N
 def _partial_exists(partial: Path | Location) -> bool:
     """Whether an interrupted ingest is there (on an object store: a volume store there
     marked incomplete; a complete one is an output, not a partial store)."""
-    return interrupted(partial) if isinstance(partial, Location) else partial.exists()
+    return interrupted(partial) if is_remote(partial) else partial.exists()
 
 
 def _discard(partial: Path | Location) -> None:
@@ -225,7 +230,7 @@ def _resume_state(partial: Path | Location, out: Path | Location, record: dict[s
         return None
     if state["key"] != key:
         what = tasks.first_difference(state.get("record", {}), record)
-        where = "at this URL" if isinstance(partial, Location) else f"in {partial.name}"
+        where = place_name(partial)
         raise StoreError(f"an interrupted ingest with other inputs is {where} "
                          f"({what} changed); use --restart to discard it", out)
     return state
@@ -253,10 +258,10 @@ def _settle(pipeline: PlaneSource, partial: Path | Location, state: dict[str, An
 def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location,
            state: dict[str, Any], src: str, opts: ReaderOptions, params: Any, scratch: str,
            *, overwrite: bool, compressor: str, progress: bool,
-           execution: tuple[int | None, str | None] | None) -> VolumeStore:
+           execution: Execution) -> VolumeStore:
     nz = pipeline.shape[0]
     check_volume_size(pipeline.shape, pipeline.dtype, src,
-                      None if isinstance(out, Location) else out.absolute().parent)
+                      local_folder(out))
     size = state.get("task_planes")
     todo_tasks = tasks.plan_tasks(nz, pipeline.plane_nbytes, size,
                                   multiple=ngff.task_multiple(pipeline.shape))
@@ -305,30 +310,11 @@ def _write(pipeline: PlaneSource, out: Path | Location, partial: Path | Location
 
 
 def _run(label: str, todo: list[tuple[int, int]], nz: int, progress: bool,
-         execution: tuple[int | None, str | None] | None, task: Callable[[int, int, Any], int],
+         execution: Execution, task: Callable[[int, int, Any], int],
          adopt: Callable[[], None] | None) -> None:
-    """Run ``task(k0, k1, on_plane)`` for each of ``todo``: here, in order, or on a Dask
-    cluster; progress in planes."""
+    """Run ``task(k0, k1, on_plane)`` for each of ``todo`` through the executor (here, in
+    order, or on a Dask cluster); progress in planes."""
     done = nz - sum(k1 - k0 for k0, k1 in todo)
     with Progress(label, nz, enabled=progress) as bar:
         bar.update(done)
-        if not todo:
-            return
-        if execution is None:
-            if adopt is not None:
-                adopt()
-            for k0, k1 in todo:
-                task(k0, k1, bar.update)
-            return
-        from distributed import as_completed
-
-        from holostream.cluster import cluster_client
-
-        with cluster_client(workers=execution[0], scheduler=execution[1]) as client:
-            futures = [client.submit(task, k0, k1, None, key=f"ingest-{label}-{k0}",
-                                     pure=False) for k0, k1 in todo]
-            sizes = {f.key: k1 - k0 for f, (k0, k1) in zip(futures, todo, strict=True)}
-            for fut in as_completed(futures):
-                fut.result()  # raises the task's error here
-                bar.update(sizes[fut.key])
-
+        run_each(task, todo, execution, bar, name=f"ingest-{label}", before_local=adopt)

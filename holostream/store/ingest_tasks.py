@@ -22,7 +22,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import struct
 import threading
 import zlib
@@ -33,12 +32,13 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import HolostreamError, InputError, ParameterError, StoreError
-from holostream.memstat import current_rss, set_malloc
+from holostream.memstat import process_base, set_malloc
 from holostream.store.histogram import Histogram
 from holostream.store.limits import WINDOW_PLANES, human_size
 from holostream.store.location import Location, locate, open_array, write_atomic
-from holostream.store.readers import ReaderOptions, open_source
+from holostream.store.readers import ReaderOptions, open_scan
 from holostream.store.source import PlaneSource
+from holostream.tasklog import log_task
 
 #: errors that libraries raise on corrupt files, turned into one-line input errors
 READ_ERRORS = (ValueError, OSError, EOFError, zlib.error, struct.error, KeyError, IndexError)
@@ -110,7 +110,7 @@ def _pipeline(recipe: Recipe) -> PlaneSource:
         for old in cache.values():
             old.close()
         try:
-            source = open_source(recipe.src, replace(recipe.reader))
+            source = open_scan(recipe.src, replace(recipe.reader))
         except HolostreamError:
             raise
         except READ_ERRORS as exc:
@@ -132,14 +132,6 @@ def release_pipelines() -> None:
 
 
 # ---------------------------------------------------------------- tasks
-
-def log_task(kind: str, k0: int) -> None:
-    """Append to ``$HOLOSTREAM_TASK_LOG`` (tests count recomputed tasks with it)."""
-    path = os.environ.get("HOLOSTREAM_TASK_LOG")
-    if path:
-        with open(path, "a") as f:
-            f.write(f"ingest {kind} {k0}\n")
-
 
 def _open_data(partial: str) -> Any:
     return open_array(locate(partial) / "data", mode="r+")
@@ -177,7 +169,7 @@ def plane_task(recipe: Recipe, k0: int, k1: int, on_plane: Any = None) -> int:
     _save_marker(recipe.partial, f"planes-{k0}", k1=np.array([k1]),
                  levels=np.array([levels.finish()]),
                  digests=np.frombuffer(b"".join(digests), np.uint8).reshape(-1, 32), **parts)
-    log_task("planes", k0)
+    log_task(f"ingest planes {k0}")
     return k1 - k0
 
 
@@ -190,7 +182,7 @@ def hist_task(partial: str, k0: int, k1: int, edges: np.ndarray, on_plane: Any =
         if on_plane is not None:
             on_plane()
     _save_marker(partial, f"hist-{k0}", counts=counts)
-    log_task("histogram", k0)
+    log_task(f"ingest histogram {k0}")
     return k1 - k0
 
 
@@ -278,7 +270,7 @@ def save_state(partial: Path | Location, state: dict[str, Any]) -> None:
 
 # ---------------------------------------------------------------- memory
 
-def settle_allocator() -> None:
+def settle_ingest_allocator() -> None:
     """glibc malloc for a capped ingest: two arenas, planes from mmap (returned on free)."""
     set_malloc(2, 1 << 20, 1 << 20)
 
@@ -392,7 +384,7 @@ def plan_memory(planning: PlaneSource, limit: int | None, user_band: int | None
     :class:`ParameterError` with the minimum. ``planning`` is the pipeline built without
     the crop (an upper bound of the real one)."""
     sizes = reorient_sizes(planning)
-    base = current_rss() + SLACK
+    base = process_base(SLACK)
     if sizes is None:
         need = base + working_set(planning, 1, 1)
         if limit is not None and need > limit:

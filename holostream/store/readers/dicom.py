@@ -39,8 +39,8 @@ from pydicom.uid import (
 from holostream.errors import InputError
 from holostream.store.limits import check_volume_size
 from holostream.store.positions import check_positions
-from holostream.store.readers import ReaderOptions
 from holostream.store.readers._common import check_spacing, library_messages
+from holostream.store.readers.options import ReaderOptions
 from holostream.store.source import Geometry, PlaneSource, Provenance, Vec3, file_digest
 from holostream.store.units import GY, HU
 

@@ -1,7 +1,7 @@
 """``holostream plan``: the split the memory planner would make for a render of a volume
 of a given shape, without a store (planning on paper: docs/perf-notes.md, README).
 
-The planner is the render's (:func:`holostream.raycast.planner.plan_render`); only the
+The planner is the render's (:func:`holostream.raycast.render_plan.plan_render`); only the
 base differs: a render measures its own process after a warm-up, the paper plan takes
 :data:`PAPER_BASE`. Bytes read are whole chunks decoded (one-plane chunks: every band
 decodes whole planes) and their compressed size at :data:`GRADIENT_RATIO` and
@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 
-from holostream.raycast.planner import (
+from holostream.params import PREFETCH, SLAB_PLANES
+from holostream.raycast.render_plan import (
     BASE_OVERHEAD,
     CHECKPOINT_EVERY,
     RUNTIME_OVERHEAD,
@@ -37,7 +38,7 @@ OPACITY_BYTES, GRADIENT_BYTES = 4, 12
 
 def paper_plan(shape: tuple[int, int, int], views: int, width: int, *,
                height: int | None = None, memory_limit: int | None = None,
-               workers: int | None = None, slab: int = 16, prefetch: int = 1,
+               workers: int | None = None, slab: int = SLAB_PLANES, prefetch: int = PREFETCH,
                threads: int = 2, cores: int = 2, chunk_rows: int | None = None) -> Plan:
     """The plan of a render of a ``shape`` (Z, Y, X) volume into ``views`` frames of
     ``height`` (default Y) x ``width``; with ``workers``, per worker process (one Dask
@@ -52,7 +53,7 @@ def paper_plan(shape: tuple[int, int, int], views: int, width: int, *,
                        base=PAPER_BASE + (WORKER_OVERHEAD if cluster else 0))
 
 
-def describe(plan: Plan, shape: tuple[int, int, int], width: int, *,
+def describe_plan(plan: Plan, shape: tuple[int, int, int], width: int, *,
              chunk_rows: int | None = None) -> list[str]:
     """Lines describing ``plan``: chains and tasks, bytes read per load, per chain and in
     all, the planned peak by part."""

@@ -1,33 +1,20 @@
-"""Command-line entry points of the hardware layer: ``printer show`` and ``expose``.
-
-Argument parsing only: the main CLI hooks these in with :func:`add_cli`; the functions
-behind them live in :mod:`holostream.hw.expose` (:func:`printer_show`,
-:func:`run_expose`), re-exported here for existing callers.
-"""
+"""The hardware commands: ``printer show`` and ``expose``; each parses its arguments and
+calls :mod:`holostream.api` (the exposure itself: :func:`holostream.hw.expose.run_expose`)."""
 
 from __future__ import annotations
 
 import argparse
 
-from holostream.hw.expose import default_journal, open_frames, printer_show, run_expose
+from holostream import api
 
-__all__ = ["add_cli", "default_journal", "open_frames", "printer_show", "run_expose"]
-
-
-# ---------------------------------------------------------------- argparse
 
 def _cmd_printer_show(args: argparse.Namespace) -> int:
-    if args.toml:
-        from holostream.hw.printer import load_printer, to_toml
-
-        print(to_toml(load_printer(args.printer).to_dict()))
-    else:
-        print(printer_show(args.printer))
+    print(api.printer_toml(args.printer) if args.toml else api.printer_show(args.printer))
     return 0
 
 
 def _cmd_expose(args: argparse.Namespace) -> int:
-    return run_expose(args.frames, args.printer, args.port or (), dry_run=args.dry_run,
+    return api.expose(args.frames, args.printer, args.port or (), dry_run=args.dry_run,
                       resume=args.resume, assume_exposed=args.assume_exposed,
                       redo_last=args.redo_last, journal=args.journal, mode=args.mode,
                       separation=args.separation, calibration=args.calibration,

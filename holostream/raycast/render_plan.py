@@ -43,8 +43,10 @@ from dataclasses import asdict, dataclass, field
 import psutil
 
 from holostream.errors import ParameterError
-from holostream.memstat import current_rss, set_malloc
+from holostream.memstat import process_base, set_malloc
+from holostream.params import SLAB_PLANES
 from holostream.raycast.kernel import COLOUR_CACHE_BYTES
+from holostream.store.checkpoint import BUFFER as CHECKPOINT_BUFFER
 from holostream.store.limits import human_size
 
 log = logging.getLogger("holostream")
@@ -85,8 +87,6 @@ TRIM_THRESHOLD = 32 << 20
 READ_BYTES = 8 << 20
 #: a finished chain's frames are written a few views at a time, this many bytes a call
 WRITE_BYTES = 4 << 20
-#: a checkpoint is written through buffers of this size
-CHECKPOINT_BUFFER = 1 << 20
 #: a chain skips a checkpoint while its last one ended less than this many times that
 #: one's duration ago, so checkpoints cost at most ~1/CHECKPOINT_RATIO of a chain's time
 #: beyond its first (a 100-view 512² state: 0.55 s each, 17 % of the render when every
@@ -284,7 +284,7 @@ def default_limit() -> int:
     return int(psutil.virtual_memory().available * DEFAULT_FRACTION)
 
 
-def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
+def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLAB_PLANES,
                 prefetch: int = 1, threads: int = 2, memory_limit: int | None = None,
                 with_data: bool = False, group: int | None = None,
                 band: int | None = None, nz: int | None = None,
@@ -304,7 +304,7 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = 16,
     view does not fit."""
     limit = memory_limit or default_limit()
     if base is None:
-        base = max(BASE_OVERHEAD, current_rss() + RUNTIME_OVERHEAD)
+        base = process_base(RUNTIME_OVERHEAD, BASE_OVERHEAD)
         if processes > 1:
             base += WORKER_OVERHEAD
     nz = nz or 2 * slab
