@@ -69,6 +69,7 @@ import numpy as np
 from numba import njit, prange
 
 from holostream.errors import ParameterError
+from holostream.params import A_MAX, SLAB_PLANES
 from holostream.raycast.camera import Camera
 from holostream.raycast.shading import (
     PackedShading,
@@ -79,9 +80,6 @@ from holostream.raycast.shading import (
     phong_terms,
     unit_normal,
 )
-
-DEFAULT_SLAB = 16
-"""Planes per :func:`sweep_slab` call in :func:`render_in_memory` (slabs overlap by one)."""
 
 COLOUR_CACHE_BYTES = 4 << 20
 """Bound on a worker's per-view colour cache; it limits how many views share one pass."""
@@ -568,7 +566,7 @@ def sweep_slab(
     shading: Shading,
     samples_per_voxel: int = 2,
     opacity_correction: bool = True,
-    a_max: float = 0.98,
+    a_max: float = A_MAX,
     sample_range: tuple[int, int] | None = None,
     data: np.ndarray | None = None,
 ) -> int:
@@ -708,11 +706,11 @@ def render_in_memory(
     shading: Shading,
     samples_per_voxel: int = 2,
     opacity_correction: bool = True,
-    a_max: float = 0.98,
+    a_max: float = A_MAX,
     init: tuple[np.ndarray, np.ndarray] | None = None,
     rows: tuple[int, int] | None = None,
     views: Sequence[int] | None = None,
-    slab: int | None = DEFAULT_SLAB,
+    slab: int | None = SLAB_PLANES,
     data: np.ndarray | None = None,
     sample_range: tuple[int, int] | None = None,
     stats: dict[str, int] | None = None,
