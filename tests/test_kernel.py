@@ -462,7 +462,7 @@ def _phong_reference(n_vec, p, v_vec, lights, head, k_d, k_s, n):
 
 @pytest.mark.parametrize("n", [7.0, 2.5, 0.0])
 def test_shading_functions_follow_the_phong_formula(n: float) -> None:
-    from holostream.raycast.shading import (
+    from holostream.raycast.phong import (
         PhongCoefficients,
         depth_cue,
         phong_colour,
@@ -506,7 +506,7 @@ def test_shading_functions_follow_the_phong_formula(n: float) -> None:
 
 
 def test_specular_power() -> None:
-    from holostream.raycast.shading import specular_power
+    from holostream.raycast.phong import specular_power
 
     xs = np.linspace(0.0, 1.0, 101)
     for n in (1, 2, 7, 20, 64):

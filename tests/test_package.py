@@ -102,3 +102,14 @@ def test_public_api_is_documented() -> None:
     r = subprocess.run([sys.executable, "-c", "import holostream as h; help(h.render)"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "classify_params" in r.stdout
+
+
+def test_reading_parameters_and_ingesting_do_not_load_numba() -> None:
+    """numba (and the compiled kernels) load only where a stage computes with them: the
+    parameter layer and the ingest stay light (the ingest planner measures the process's
+    base memory, which numba would raise by tens of MiB)."""
+    code = ("import sys, holostream.params, holostream.store.ingest, holostream.api; "
+            "print('numba' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "False"

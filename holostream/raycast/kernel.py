@@ -37,7 +37,7 @@ Parallelism: items are (row, group of views), dealt cyclically to blocks run by 
 view; run one call at a time per process (the call itself uses every numba thread).
 
 Structure: :func:`sweep_slab` checks and packs its arguments into small records
-(``_Slab``, ``_Rays``, ``_March`` and :class:`~holostream.raycast.shading.PackedShading`)
+(``_Slab``, ``_Rays``, ``_March`` and :class:`~holostream.raycast.phong.PackedShading`)
 for ``_sweep`` (the ``prange`` over blocks), whose ``_block`` loops over items, plane
 pairs, views and sample depths. Per plane pair: the occupied columns
 (``_occupied_columns``), the runs of non-empty voxels (``_nonempty_runs``) and, once per
@@ -71,15 +71,15 @@ from numba import njit, prange
 from holostream.errors import ParameterError
 from holostream.params import A_MAX, SLAB_PLANES
 from holostream.raycast.camera import Camera
-from holostream.raycast.shading import (
+from holostream.raycast.phong import (
     PackedShading,
     PhongCoefficients,
-    Shading,
     depth_cue,
     phong_colour,
     phong_terms,
     unit_normal,
 )
+from holostream.raycast.shading import Shading
 
 COLOUR_CACHE_BYTES = 4 << 20
 """Bound on a worker's per-view colour cache; it limits how many views share one pass."""
@@ -304,8 +304,8 @@ def _lit_colour(normal, diffuse, reflect, lrgb, sl, col, view, phong, ambient, c
     """One view's colour of a voxel with a normal, ``I = I_A·K_A + f_dc·I_lit`` (SPEC §4,
     thesis §3.5); a voxel without one gets ``I_A·K_A`` alone.
 
-    ``I_lit`` is :func:`~holostream.raycast.shading.phong_colour` of the voxel's terms in
-    slot ``sl``, column ``col``; ``f_dc`` is :func:`~holostream.raycast.shading.depth_cue`
+    ``I_lit`` is :func:`~holostream.raycast.phong.phong_colour` of the voxel's terms in
+    slot ``sl``, column ``col``; ``f_dc`` is :func:`~holostream.raycast.phong.depth_cue`
     of the eye distance ``d_eye = e0 + e1·x_rel + e2·z_rel`` when ``cue = (on, D + K, K)``
     is on, else 1. ``view`` is ``(vx, vy, vz, e0, e1, e2)``: the unit vector toward the
     eye and the view's eye-distance plane; ``x_rel, z_rel`` are the voxel's ``x − x_c``,
