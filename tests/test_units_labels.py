@@ -300,6 +300,38 @@ def test_classify_with_a_label_table(tmp_path: Path,
     assert params.key_params()["tf"]["kind"] == "labels"
 
 
+def test_a_label_volume_renders_in_its_tables_colours(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Rendered without tissue colours of its own, a store classified with a label table
+    shows each label in the table's colour: the same frames as giving those colours as
+    the shading's tissue colours, and others than the uncoloured lights alone."""
+    from holostream.params import RenderParams
+    from holostream.raycast.render import render
+
+    np.save(tmp_path / "seg.npy", label_volume())
+    assert main(["-q", "ingest", str(tmp_path / "seg.npy"), "--labels",
+                 "-o", str(tmp_path / "s.zarr")]) == 0
+    (tmp_path / "t.toml").write_text(TABLE)
+    assert main(["-q", "classify", str(tmp_path / "s.zarr"), "--labels",
+                 str(tmp_path / "t.toml"), "--gradient-scale", "off"]) == 0
+    table = LabelTable.from_toml(tmp_path / "t.toml")
+    base = {"printer": {"views": 6, "viewing_distance": 80.0}, "width": 24}
+    auto = render(tmp_path / "s.zarr", tmp_path / "auto.zarr", RenderParams.from_dict(base),
+                  progress=False)
+    given = RenderParams.from_dict(base)
+    given = given.__class__(**{**given.__dict__, "shading": Shading(
+        **{**given.shading.__dict__, "tissue_colours": table.tissue_colours()})})
+    explicit = render(tmp_path / "s.zarr", tmp_path / "given.zarr", given, progress=False)
+    assert auto.coverage[:].max() > 0.5
+    np.testing.assert_array_equal(auto.color[:], explicit.color[:])
+    assert auto.attrs["params"]["shading"]["tissue_colours"]
+    # white tissue colours (the lights alone) colour otherwise: the table's colours show
+    white = given.__class__(**{**given.__dict__, "shading": Shading(
+        **{**given.shading.__dict__, "tissue_colours": ((0.0, (1.0, 1.0, 1.0)),)})})
+    lights = render(tmp_path / "s.zarr", tmp_path / "white.zarr", white, progress=False)
+    assert not np.array_equal(auto.color[:], lights.color[:])
+
+
 def test_binary_seg_of_two_segments_is_one_label_map(tmp_path: Path,
                                                       capsys: pytest.CaptureFixture[str]
                                                       ) -> None:

@@ -212,3 +212,20 @@ def _colour(value: Any, where: str) -> RGB:
     if len(c) != 3 or not all(0.0 <= v <= 1.0 for v in c):
         raise ParameterError(f"{where}: colour {value!r} is not [r, g, b] in [0, 1]")
     return c  # type: ignore[return-value]
+
+
+def label_shading(shading: Any, opacity_attrs: Mapping[str, Any]) -> Any:
+    """``shading`` with the colours of the label table the opacity was classified with,
+    when it sets no tissue colours of its own (a label volume then shows each label in
+    its table's colour); otherwise ``shading`` unchanged.
+
+    ``shading`` is a :class:`~holostream.raycast.shading.Shading`; ``opacity_attrs`` the
+    attributes of a store's ``opacity`` array (its ``params.tf`` records the table)."""
+    import dataclasses
+
+    tf = (opacity_attrs.get("params") or {}).get("tf")
+    if shading.tissue_colours is not None or not isinstance(tf, Mapping) \
+            or tf.get("kind") != "labels":
+        return shading
+    table = LabelTable.from_attrs(tf)
+    return dataclasses.replace(shading, tissue_colours=table.tissue_colours())

@@ -29,6 +29,7 @@ from holostream.progress import Progress
 from holostream.raycast.camera import Camera, camera_attrs, make_camera
 from holostream.raycast.derive import classify, require_classified
 from holostream.raycast.kernel import sweep_slab
+from holostream.raycast.labels import label_shading
 from holostream.raycast.render_graph import build_graph, render_key
 from holostream.raycast.render_plan import CHECKPOINT_EVERY, Plan, plan_render
 from holostream.raycast.render_tasks import KERNEL_LOCK, load_slab, settle_process
@@ -62,6 +63,9 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     settle_process()  # before zarr's and Dask's threads start (memory planner)
     _ensure_classified(store_path, classify_params, progress)
     store = open_volume(store_path)
+    shading = label_shading(params.shading, store.array("opacity").attrs)
+    if shading is not params.shading:  # a label volume in its table's colours
+        params = dataclasses.replace(params, shading=shading)
     nz, ny, nx = store.shape
     if nz < 2:
         raise StoreError("a volume needs at least two planes to render", store_path)
