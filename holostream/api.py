@@ -8,8 +8,8 @@ thin layer over these. A stage run::
     import holostream as h
 
     h.ingest("head.nii.gz", "head.zarr")
-    h.classify("head.zarr", h.classify_params(preset="ct-bone"))
-    params, _ = h.render_params(preset="ct-bone", views=100)
+    h.classify("head.zarr", h.classify_params(preset="thesis-skull"))
+    params, _ = h.render_params(preset="thesis-skull", views=100)
     frames = h.render("head.zarr", "frames.zarr", params)
     h.export("frames.zarr", "gif", "head.gif")
     h.view("frames.zarr", "viewer")

@@ -52,6 +52,26 @@ def preset(name: str) -> dict[str, Any]:
     return tomllib.loads(_preset_text(name))
 
 
+def preset_units(name: str) -> str | None:
+    """A shipped preset's ``[classify] units`` (``None``: raw values or percentiles)."""
+    return preset(name).get("classify", {}).get("units")
+
+
+def preset_is_percentile(name: str) -> bool:
+    """Whether a shipped preset's breakpoints are percentiles of the store's histogram
+    (``"p60:0,p90:1"``)."""
+    tf = preset(name).get("classify", {}).get("tf")
+    return isinstance(tf, str) and tf.strip().lower().startswith("p")
+
+
+def fitting_presets(units: str | None) -> list[str]:
+    """The shipped presets that fit a store with values in ``units``: those written in
+    the same units (the CT presets for HU), the percentile presets (any store), and for
+    raw values (``None``) the presets in raw values (the thesis's)."""
+    return [name for name in PRESET_NAMES
+            if preset_is_percentile(name) or preset_units(name) == units]
+
+
 def preset_table(name: str, path: str) -> Any:
     """One table or value of a preset by dotted ``path`` (``"render.shading"``), refusing
     a preset that does not define it."""

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from holostream.config import fitting_presets
 from holostream.store.ngff import levels_info
 from holostream.store.units import describe_units, is_label_volume, value_units
 from holostream.store.volume import VolumeStore
@@ -56,6 +57,7 @@ def info_dict(store: VolumeStore) -> dict[str, Any]:
         "value_range": a.get("value_range"),
         "units": value_units(store),
         "labels": is_label_volume(store),
+        "presets": [] if is_label_volume(store) else fitting_presets(value_units(store)),
         "description": a.get("description"),
         "content_key": store.content_key,
         "compressor": a.get("compressor"),
@@ -82,6 +84,8 @@ def format_info(store: VolumeStore, width: int = 50, rows: int = 16) -> str:
         f"  values      {lo:g} .. {hi:g}",
         f"  units       {describe_units(d['units'])}"
         + ("; a label volume (segmentation)" if d["labels"] else ""),
+        f"  presets     {', '.join(d['presets']) or 'none (classify with --labels)'}"
+        " (the shipped mappings that fit these values)",
         f"  modality    {d['modality'] or 'unknown'}",
         f"  orientation {describe_orientation(store.geometry.axes)}",
         f"  origin      {_vec(d['origin_mm'])} mm (LPS)",

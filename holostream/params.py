@@ -47,7 +47,9 @@ LOCAL_THREADS = 2
 #: percentile of |∇d| (over voxels with α_tf > 0) that is the automatic g_ref
 GREF_PERCENTILE = 99.5
 #: the preset whose mapping and shading are the defaults (the thesis's CT bone case)
-DEFAULT_PRESET = "ct-bone"
+DEFAULT_PRESET = "thesis-skull"
+#: the value units a mapping may be written in (``[classify] units``)
+MAPPING_UNITS = ("HU", "Gy")
 
 
 def _names(cls: type) -> set[str]:
@@ -203,9 +205,15 @@ class ClassifyParams:
     smooth_opacity: int | None = None
     #: storage layout of the opacity, as :attr:`GradientParams.shard_rows`
     shard_rows: int | None = None
+    #: the value units the breakpoints are in ("HU"); None: raw values or percentiles.
+    #: A mapping in units is refused on a store whose values are not in them.
+    units: str | None = None
 
     def __post_init__(self) -> None:
         check_shard_rows(self.shard_rows)
+        if self.units is not None and self.units not in MAPPING_UNITS:
+            raise ParameterError(f"[classify] units must be one of {', '.join(MAPPING_UNITS)}"
+                                 f", not {self.units!r}")
         gs = self.gradient_scale
         if isinstance(gs, bool):
             raise ParameterError(f"gradient scale must be auto, off or a number, not {gs!r}")
@@ -243,6 +251,8 @@ class ClassifyParams:
              "percentile": self.percentile, "smooth_opacity": self.smooth_opacity}
         if self.shard_rows is not None:
             d["shard_rows"] = self.shard_rows
+        if self.units is not None:
+            d["units"] = self.units
         return d
 
 

@@ -3,7 +3,7 @@
 Loads ``shared/data/ct-head-quarter`` (93 slices of 64 × 64, 1.5 mm × 3.2 mm × 3.2 mm),
 resamples it to ~0.8 mm (174 × 256 × 256, linear), computes central-difference gradients
 and ``opacity = min(1, |∇d|/g_ref)·tf(d)`` with the CT-bone mapping, all in memory, then
-renders the thesis's 100 stereogram views, 256 columns wide, ``ct-bone`` shading, S = 2.
+renders the thesis's 100 stereogram views, 256 columns wide, ``thesis-skull`` shading, S = 2.
 
 Printed figures:
 - ``positions/s``: every ray's sample positions (views × rows × columns × (Z−1)·S+1),
@@ -246,7 +246,7 @@ def main() -> None:
 
     if args.threads:
         numba.set_num_threads(args.threads)
-    shading = Shading.preset("ct-bone")
+    shading = Shading.preset("thesis-skull")
     cam = Camera.stereogram(PrinterGeometry(views=args.views), vol.shape, spacing,
                             width=args.width)
     if args.against:

@@ -3,10 +3,10 @@
 The reference job: the CT head of ``shared/data/ct-head-quarter`` (93 raw slices of
 64 × 64 uint16, 1.5 × 3.2 × 3.2 mm) ingested with holostream's ingest API, resampled to
 0.8 mm isotropic voxels (173 × 253 × 253: resampling stops at the last input sample),
-classified with the ``ct-bone`` mapping (gradient, opacity, occupancy in the store), then
+classified with the ``thesis-skull`` mapping (gradient, opacity, occupancy in the store), then
 rendered by :func:`holostream.raycast.render.render` into a frame store: the thesis's
 100 stereogram views, 256 columns wide and as tall as the volume has rows (253), S = 2
-samples per voxel, ``ct-bone`` shading (one headlight).
+samples per voxel, ``thesis-skull`` shading (one headlight).
 
 What is timed, and how:
 
@@ -232,7 +232,7 @@ def classify_store(path: Path) -> tuple[float, Any]:
     from holostream.raycast.derive import classify
     from holostream.raycast.transfer import TransferFunction
 
-    tf = TransferFunction.parse("ct-bone")
+    tf = TransferFunction.parse("thesis-skull")
     assert [p[0] for p in tf.points] == TF_VALUES and [p[1] for p in tf.points] == TF_OPACITY
     t0 = time.perf_counter()
     result = classify(path, ClassifyParams(tf=tf), progress=False)
@@ -328,7 +328,7 @@ def main() -> None:
         print(f"CT head: ingest raw-slices 93×64×64 uint16 {HEAD_INPUT_SPACING} mm, isotropic "
               f"{ISOTROPIC} mm → {nz}×{ny}×{nx} {store.dtype}, spacing {store.spacing} mm "
               f"(ingest {t_ingest:.2f} s{'' if t_ingest else ', reused'})")
-        print(f"classify ct-bone (gradient + opacity + occupancy, not in the render time): "
+        print(f"classify thesis-skull (gradient + opacity + occupancy, not in the render time): "
               f"{t_class:.2f} s wall, g_ref {result.g_ref:.1f}/mm, opacity > 0 in "
               f"{np.mean(opacity > 0):.1%} of voxels")
         params = RenderParams(printer=printer(args.views), width=args.width,
@@ -336,7 +336,7 @@ def main() -> None:
         cam = make_camera(store, params)
         pos = positions(args.views, store.shape, cam.width)
         print(f"\nrender(): {args.views} views of {cam.width}×{ny} (height = the volume's {ny} "
-              f"rows), S={SPV}, ct-bone shading (1 headlight), store → frame store")
+              f"rows), S={SPV}, thesis-skull shading (1 headlight), store → frame store")
         head = run_child(path, workdir, args.views, args.width, args.repeat)
         describe(head, pos)
         if args.checkpoint_compare:

@@ -6,7 +6,7 @@ streaming measured in the same run.
         [--floor-fraction F]
 
 The volume: an N³ uint16 head phantom (``holostream.phantom``) written plane by plane,
-then classified (``ct-bone``): 2 GiB of data at N = 1024. Jobs, each in its own process
+then classified (``thesis-skull``): 2 GiB of data at N = 1024. Jobs, each in its own process
 (``python -m holostream.cli render ...`` for the renders), each reporting its own peak
 RSS, ``VmHWM`` of /proc/self/status as it exits (``ru_maxrss`` would count the process
 it was started from; see holostream/memstat.py):

@@ -3,9 +3,9 @@
     python scripts/make_figures.py [--work DIR]
 
 - docs/ct-head-opacity-mip.png: maximum-intensity projections along z, y and x of the
-  opacity volume of the CT head (raw slices, 0.8 mm isotropic, ``--preset ct-bone``);
+  opacity volume of the CT head (raw slices, 0.8 mm isotropic, ``--preset thesis-skull``);
 - docs/ct-head-views.png: leftmost, centre and rightmost of 100 views of the same head
-  turned to face the viewer (``--axes y,z,x``), ``ct-bone``, 260 columns;
+  turned to face the viewer (``--axes y,z,x``), ``thesis-skull``, 260 columns;
 - docs/demo-views.png: the views ``holostream demo`` writes;
 - docs/viewer-desktop.png, docs/viewer-phone.png: the demo's viewer page in Debian's
   chromium (Playwright) at 1440 x 900 and at 390 x 844 (twice the pixels, as a phone).
@@ -91,11 +91,11 @@ def main() -> None:
     docs = ROOT / "docs"
     head = work / "head.zarr"
     cli("ingest", str(HEAD), *INGEST, "-o", str(head))
-    cli("classify", str(head), "--preset", "ct-bone")
+    cli("classify", str(head), "--preset", "thesis-skull")
     mip_png(head, docs / "ct-head-opacity-mip.png")
     facing = work / "head-facing.zarr"
     cli("ingest", str(HEAD), *INGEST, "--axes", "y,z,x", "-o", str(facing))
-    cli("render", str(facing), "-o", str(work / "head-frames.zarr"), "--preset", "ct-bone",
+    cli("render", str(facing), "-o", str(work / "head-frames.zarr"), "--preset", "thesis-skull",
         "--width", "260")
     views_png(open_frames(work / "head-frames.zarr"), docs / "ct-head-views.png", scale=1)
     cli("demo", "--out", str(work / "demo"))

@@ -198,7 +198,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 def test_cli_bad_mapping_keeps_previous_opacity(tmp_path: Path, vol: np.ndarray) -> None:
     path = _store(tmp_path, vol)
-    assert _cli("classify", str(path), "--preset", "ct-bone").returncode == 0
+    assert _cli("classify", str(path), "--preset", "thesis-skull").returncode == 0
     before = open_volume(path).array("opacity")[:]
     key = open_volume(path).key_of("opacity")
     r = _cli("classify", str(path), "--tf", "0:0,1300:1,1200:0")
@@ -214,7 +214,7 @@ def test_cli_store_without_data(tmp_path: Path, vol: np.ndarray) -> None:
 
     path = _store(tmp_path, vol)
     shutil.rmtree(path / "data")
-    r = _cli("classify", str(path), "--preset", "ct-bone")
+    r = _cli("classify", str(path), "--preset", "thesis-skull")
     assert r.returncode == 2 and "no 'data' array" in r.stderr
     r = _cli("gradient", str(tmp_path / "absent.zarr"))
     assert r.returncode == 2 and "no such volume store" in r.stderr
@@ -296,7 +296,7 @@ def test_opacity_of_the_real_ct_head_matches_numpy(tmp_path: Path, shared_data: 
                    .reshape(64, 64) for i in range(1, 94)])
     spacing = (1.5, 3.2, 3.2)
     path = _store(tmp_path, ct, spacing=spacing)
-    tf = TransferFunction.parse("ct-bone")
+    tf = TransferFunction.parse("thesis-skull")
     r = classify(path, ClassifyParams(tf=tf), progress=False)
     got = open_volume(path).array("opacity")[:]
     np.testing.assert_allclose(got, _numpy_opacity(ct, tf, r.g_ref, spacing), atol=2e-6)
@@ -338,7 +338,7 @@ def test_corrupt_chunk_and_damaged_store_are_one_line_errors(tmp_path: Path,
     path = _store(tmp_path, vol)
     chunk = path / "data" / "c" / "3" / "0" / "0"
     chunk.write_bytes(b"garbage" * 10)
-    r = _cli("classify", str(path), "--preset", "ct-bone")
+    r = _cli("classify", str(path), "--preset", "thesis-skull")
     assert r.returncode == 2 and "cannot read data planes" in r.stderr
     assert "Traceback" not in r.stderr
     meta = json.loads((path / "zarr.json").read_text())

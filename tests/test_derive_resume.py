@@ -44,7 +44,7 @@ def test_killed_classify_resumes_without_redoing_finished_slabs(reference: Path,
                                                                 tmp_path: Path) -> None:
     path = _fresh(tmp_path)
     cmd = [sys.executable, "-m", "holostream.cli", "classify", str(path), "--preset",
-           "ct-bone"]  # 6 slabs of 32 planes
+           "thesis-skull"]  # 6 slabs of 32 planes
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     t0 = time.monotonic()
 
@@ -69,7 +69,7 @@ def test_killed_classify_resumes_without_redoing_finished_slabs(reference: Path,
 def test_ctrl_c_keeps_finished_slabs(reference: Path, tmp_path: Path) -> None:
     path = _fresh(tmp_path)
     cmd = [sys.executable, "-m", "holostream.cli", "classify", str(path), "--preset",
-           "ct-bone"]
+           "thesis-skull"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while not list(path.glob("_partial_gradient_*/_done/*")) and proc.poll() is None and \
@@ -87,7 +87,7 @@ def test_ctrl_c_keeps_finished_slabs(reference: Path, tmp_path: Path) -> None:
 def test_classify_on_a_local_cluster_matches_threads(reference: Path, tmp_path: Path) -> None:
     path = _fresh(tmp_path)
     r = subprocess.run([sys.executable, "-m", "holostream.cli", "classify", str(path),
-                        "--preset", "ct-bone", "--workers", "2"], capture_output=True,
+                        "--preset", "thesis-skull", "--workers", "2"], capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "Dask dashboard: http" in r.stdout

@@ -66,22 +66,22 @@ RICH = Shading(
 )
 SHADINGS = {
     "rich": RICH,
-    "ct-bone": Shading.preset("ct-bone"),
-    "opaque-heart": Shading.preset("mri-opaque-heart"),
-    "transparent-heart": Shading.preset("mri-transparent-heart"),
+    "thesis-skull": Shading.preset("thesis-skull"),
+    "opaque-heart": Shading.preset("thesis-mri-opaque-heart"),
+    "transparent-heart": Shading.preset("thesis-mri-transparent-heart"),
     "fractional-n": Shading(material=Material(0.05, 0.4, 0.5, 2.5),
                             lights=(Light("point", (1, 1, 1), (10.0, -5.0, -40.0)),)),
 }
 
 # (shape, spacing, camera kind, S, opacity correction, init, shading)
 CASES = [
-    ((9, 7, 11), (1.0, 1.0, 1.0), "shear", 1, True, False, "ct-bone"),
+    ((9, 7, 11), (1.0, 1.0, 1.0), "shear", 1, True, False, "thesis-skull"),
     ((9, 7, 11), (1.3, 0.9, 1.1), "shear", 2, True, True, "rich"),
     ((9, 7, 11), (1.3, 0.9, 1.1), "angle", 3, False, False, "opaque-heart"),
     ((9, 7, 11), (0.8, 1.2, 1.0), "angle", 1, False, True, "rich"),
     ((16, 12, 20), (1.0, 1.0, 1.0), "shear", 3, False, True, "transparent-heart"),
     ((16, 12, 20), (1.5, 0.8, 0.8), "shear", 2, False, False, "fractional-n"),
-    ((16, 12, 20), (1.5, 0.8, 0.8), "angle", 2, True, True, "ct-bone"),
+    ((16, 12, 20), (1.5, 0.8, 0.8), "angle", 2, True, True, "thesis-skull"),
     ((16, 12, 20), (0.7, 1.0, 1.3), "angle", 3, True, False, "rich"),
 ]
 
@@ -223,7 +223,7 @@ def test_mirror_views_of_a_symmetric_volume(kind: str) -> None:
     else:
         cam = Camera.turntable([-50.0, -10.0, 10.0, 50.0], shape, spacing, width=23)
         pairs = [(0, 3), (1, 2)]
-    for shading in (Shading.preset("ct-bone"), Shading.preset("mri-transparent-heart")):
+    for shading in (Shading.preset("thesis-skull"), Shading.preset("thesis-mri-transparent-heart")):
         color, coverage = render_in_memory(op, grad, None, spacing, cam, shading)
         assert coverage.max() > 0.3
         for a, b in pairs:
@@ -242,7 +242,7 @@ def test_binary_cube_shows_two_faces_and_a_transparent_interior() -> None:
     op = (0.08 * np.minimum(1, mag / 127.5) * (d == 255)).astype(np.float32)
     assert op[4:12, 6:10, 6:10].any() and not op[5:11, 5:11, 5:11].any()
     cam = Camera.turntable(0.0, shape, spacing, width=16)  # head-on, headlight at the eye
-    shading = Shading.preset("ct-bone")
+    shading = Shading.preset("thesis-skull")
     color, coverage = render_in_memory(op, grad, None, spacing, cam, shading, a_max=1.0)
     # the central ray (x = 7.5 between columns 7 and 8, rows 5…10): samples at t = 3.5,
     # 4, 4.5 see 0.04, 0.08, 0.04 (and again at 10.5, 11, 11.5); exponent 1/2 each
@@ -403,18 +403,18 @@ def test_parameter_errors() -> None:
 
 
 def test_shading_parameters() -> None:
-    bone = Shading.preset("ct-bone")
+    bone = Shading.preset("thesis-skull")
     assert bone.material == Material(0.0025, 0.15, 0.9, 20.0)
     assert bone.lights == (Light("headlight", (1.0, 0.95, 0.7)),)
     assert bone.background == (0.78, 0.3, 0.68)
-    heart = Shading.preset("mri-opaque-heart")
+    heart = Shading.preset("thesis-mri-opaque-heart")
     assert [light.vector for light in heart.lights] == [(-50, 0, -100), (50, 0, -100),
                                                          (0, 0, -100)]
     assert heart.material.k_s == 0.95 and heart.background == (0.66, 0.66, 0.66)
-    clear = Shading.preset("mri-transparent-heart")
+    clear = Shading.preset("thesis-mri-transparent-heart")
     assert clear.lights[2].vector == (0.0, 0.0, -50.0) and clear.material.k_s == 0.9
     sh = Shading.from_dict({
-        "preset": "ct-bone", "depth_cue_k": 20, "ambient": [0.5, 0.5, 0.5],
+        "preset": "thesis-skull", "depth_cue_k": 20, "ambient": [0.5, 0.5, 0.5],
         "material": {"K_A": 0.1, "k_d": 0.2, "k_s": 0.3, "n": 4},
         "lights": [{"kind": "point", "color": [1, 0, 0], "position": [0, 0, -10]},
                    {"kind": "directional", "direction": [0, 0, -1]}, {"kind": "headlight"}],

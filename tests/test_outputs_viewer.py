@@ -94,7 +94,7 @@ def test_summary_of_a_real_render(rendered: Path, tmp_path: Path) -> None:
     assert data["subtitle"] == "Holographic stereogram · 9 views"
     assert summary["Scan"] == "procedural CT head phantom (32, 40, 48)"
     assert summary["Volume"] == "48 × 40 × 32 voxels of 4.17 × 5 × 6.25 mm"
-    assert summary["Preset"] == "ct-bone"  # the defaults are the CT bone preset's look
+    assert summary["Preset"] == "thesis-skull"  # the defaults are the CT bone preset's look
     assert summary["Views"] == f"9 · 24 × {h} px each"
     # the zone N·p wide at D, seen from the plate centre; the eyepoints ±(N−1)/2·p
     zone = math.degrees(2 * math.atan(9 * p / (2 * d)))
@@ -192,13 +192,13 @@ def test_matching_preset_names_each_shipped_preset() -> None:
         assert matching_preset(shading, opacity) == name
         assert matching_preset(Shading(), opacity) is None  # another shading
     other = {"params": {"tf": ClassifyParams.from_dict({"tf": "0:0,1:1"}).tf.to_attrs()}}
-    assert matching_preset(Shading.preset("ct-bone"), other) is None  # another mapping
-    assert matching_preset(Shading.preset("ct-bone"), {}) is None  # nothing recorded
+    assert matching_preset(Shading.preset("thesis-skull"), other) is None  # another mapping
+    assert matching_preset(Shading.preset("thesis-skull"), {}) is None  # nothing recorded
 
 
 def test_a_custom_look_is_not_called_a_preset(rendered: Path, tmp_path: Path) -> None:
     frames = open_frames(rendered)
-    assert frames.attrs["preset"] == "ct-bone"
+    assert frames.attrs["preset"] == "thesis-skull"
     path = make_frames(tmp_path / "c.zarr", views=3, height=4, width=5,
                        extra={"preset": None})
     frames, views = open_frame_source(path)

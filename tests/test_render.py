@@ -107,9 +107,9 @@ def test_real_ct_head_equals_reference(tmp_path: Path, shared_data: Path) -> Non
                    .reshape(64, 64) for i in range(1, 94)])
     path = tmp_path / "ct.zarr"
     write_volume(ArraySource(ct, Geometry(spacing=(1.5, 3.2, 3.2))), path, progress=False)
-    classify(path, ClassifyParams(tf=TransferFunction.parse("ct-bone")), progress=False)
+    classify(path, ClassifyParams(tf=TransferFunction.parse("thesis-skull")), progress=False)
     params = RenderParams.from_dict({"printer": {"views": 5}, "width": 64,
-                                     "shading": {"preset": "ct-bone"}})
+                                     "shading": {"preset": "thesis-skull"}})
     frames = render(path, tmp_path / "f.zarr", params, progress=False)
     op, grad, _, s = _arrays(path)
     cam = make_camera(s, params)

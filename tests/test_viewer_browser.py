@@ -72,7 +72,7 @@ def make_store(path: Path, h: int = H, w: int = W) -> Path:
     tasks = [{"name": f"v{v}", "v0": v, "v1": v + 1, "y0": 0, "y1": h} for v in range(V)]
     attrs = {"render_key": "browser-test", "camera": camera_attrs(camera),
              "printer": GEOMETRY.to_dict(), "background": [0.0, 0.0, 0.0], "tasks": tasks,
-             "preset": "ct-bone", "software": "test",
+             "preset": "thesis-skull", "software": "test",
              "volume": {"path": str(path.parent / "absent.zarr"), "shape": [16, h, w],
                         "spacing": [ROW_MM] * 3}}
     writer = FrameWriter(path, V, h, w, h, attrs=attrs)
@@ -211,7 +211,7 @@ def test_summary_shows_the_geometry_with_units(page: Any) -> None:
     zone = math.degrees(2 * math.atan(V * p / (2 * d)))
     outer = math.degrees(math.atan((V - 1) / 2 * p / d))
     plate = math.degrees(2 * math.atan(GEOMETRY.h2_width / (2 * d)))
-    for label, value in (("Preset", "ct-bone"), ("Views", f"{V} · {W} × {H} px each"),
+    for label, value in (("Preset", "thesis-skull"), ("Views", f"{V} · {W} × {H} px each"),
                          ("View zone", f"{zone:.1f}° · 240 mm wide"),
                          ("View angles", f"{MINUS}{outer:.1f}° … +{outer:.1f}° · "
                                          "eyepoints 20 mm apart"),

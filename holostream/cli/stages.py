@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from typing import Any
 
 from holostream import api
@@ -196,7 +197,8 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("store")
     p.add_argument("--config", help="TOML parameter file; its [classify] table")
     p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
-    p.add_argument("--preset", choices=PRESET_NAMES, help="a mapping from the thesis")
+    p.add_argument("--preset", choices=PRESET_NAMES, help="a shipped mapping (`holostream "
+                   "info STORE` lists those that fit the store)")
     p.add_argument("--labels", metavar="TABLE.toml",
                    help="a label volume: opacity and colour per label from this table")
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
@@ -223,6 +225,8 @@ def _cmd_classify(args: argparse.Namespace) -> int:
     state = "computed" if result.opacity_computed else "current; nothing to do"
     if not args.quiet:
         print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")
+    if result.finding:
+        print(f"warning: {result.finding}", file=sys.stderr)
     return 0
 
 

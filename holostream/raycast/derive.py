@@ -229,6 +229,10 @@ class ClassifyResult:
     gradient_computed: bool
     opacity_computed: bool
     key: str
+    #: a one-line finding about the mapping (nearly nothing or everything opaque)
+    finding: str | None = None
+    #: the share of voxels the mapping gives opacity (from the stored histogram)
+    mapped: float | None = None
 
 
 def classify(path: str | Path, params: ClassifyParams | None = None,
@@ -236,18 +240,27 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
              progress: bool = True, execution: Execution | None = None) -> ClassifyResult:
     """Write ``opacity``, ``occupancy`` and ``plane_max`` for a transfer function,
     computing the gradient first if it is missing or stale (in the same pass as the
-    g_ref histogram)."""
+    g_ref histogram). A mapping that does not fit the store is refused or reported first
+    (:func:`holostream.raycast.fit.fit_mapping`; percentile breakpoints are resolved
+    there)."""
+    from holostream.raycast.fit import fit_mapping
+
     params = params or ClassifyParams()
     ex = execution or Execution()
     gparams = gradient or stored_gradient_params(path)
     store = open_volume(path, mode="r+")
+    fit = fit_mapping(params, store)
+    params = fit.params
+    if fit.finding:
+        log.info("%s", fit.finding)
     gkey = gradient_key(store, gparams)
     key = derive_key("opacity", {"data": store.content_key, "gradient": gkey},
                      params.key_params())
     if not force and store.key_of("opacity") == key and _current(store, "opacity"):
         compute_gradient(path, gparams, progress=progress)
         log.info("opacity is current (key %s); not recomputed", key[:12])
-        return ClassifyResult(store.array("opacity").attrs.get("g_ref"), False, False, key)
+        return ClassifyResult(store.array("opacity").attrs.get("g_ref"), False, False, key,
+                              fit.finding, fit.mapped)
     auto = params.gradient_scale == "auto"
     grad_done, hist = compute_gradient(path, gparams, progress=progress,
                                        tf=params.tf if auto else None, execution=ex)
@@ -273,6 +286,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
             log.warning("no voxel has a non-zero mapped opacity; the opacity volume is empty")
     inputs = {"data": store.content_key, "gradient": gkey}
     attrs = {"g_ref": g_ref, "tf": params.tf.text(), "colors": params.tf.to_attrs()["colors"]}
+    if fit.percentiles:
+        attrs["tf_percentiles"] = fit.percentiles
     occ_chunk = _resumed_slab(store, key) or size
     slabs = plan_slabs(nz, 0, size=occ_chunk)
     spec = {
@@ -302,7 +317,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         already = sum(k1 - k0 for k0, k1 in slabs if str(k0) in done)
         if parts:
             _compute("classify", todo, "opacity", parts, progress, ex, already)
-    return ClassifyResult(g_ref, grad_done, True, key)
+    return ClassifyResult(g_ref, grad_done, True, key, fit.finding, fit.mapped)
 
 
 def _resumed_slab(store: VolumeStore, key: str) -> int | None:

@@ -417,7 +417,7 @@ class Shading:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> Shading:
-        """From a TOML table. ``preset = "ct-bone"`` starts from a preset; other keys
+        """From a TOML table. ``preset = "thesis-skull"`` starts from a preset; other keys
         (``material``, ``lights``, ``ambient``, ``depth_cue_k``, ``background``,
         ``tissue_colours`` as ``[{value, colour}]`` or ``[[value, [r, g, b]]]``) override."""
         allowed = {"preset", "material", "lights", "ambient", "depth_cue_k", "background",

@@ -29,10 +29,16 @@ from holostream.errors import ParameterError
 class TransferFunction:
     """Piecewise-linear ``value → opacity`` through increasing breakpoints, 0 outside
     their range. ``colors`` optionally gives a tissue colour per value range
-    ``(lo, hi, (r, g, b))`` for the shader."""
+    ``(lo, hi, (r, g, b))`` for the shader.
+
+    With ``percentiles`` the breakpoints' positions are percentiles (0 … 100) of a store's
+    value histogram (``"p60:0,p90:1"``), for data without an absolute scale (MR); such a
+    mapping is resolved to values by :func:`holostream.raycast.fit.fit_mapping` before it
+    is evaluated."""
 
     points: tuple[tuple[float, float], ...]
     colors: tuple[tuple[float, float, tuple[float, float, float]], ...] = field(default=())
+    percentiles: bool = False
 
     def __post_init__(self) -> None:
         if not self.points:
@@ -46,6 +52,9 @@ class TransferFunction:
             if not (np.isfinite(v) and 0.0 <= a <= 1.0):
                 raise ParameterError(f"transfer function opacity {a:g} at value {v:g} is "
                                      "outside [0, 1]")
+            if self.percentiles and not 0.0 <= v <= 100.0:
+                raise ParameterError(f"transfer function percentile p{v:g} is outside "
+                                     "0 … 100")
         for lo, hi, rgb in self.colors:
             if not hi > lo or len(rgb) != 3 or not all(0.0 <= c <= 1.0 for c in rgb):
                 raise ParameterError(f"tissue colour range {lo:g}..{hi:g} {rgb} is invalid "
@@ -53,19 +62,24 @@ class TransferFunction:
 
     @classmethod
     def parse(cls, text: str) -> TransferFunction:
-        """``"0:0,1200:0,1300:1,3000:1,4000:0"``, or the name of a shipped preset (its
+        """``"0:0,1200:0,1300:1,3000:1,4000:0"``, percentiles of the store's histogram
+        ``"p60:0,p90:1"`` (all breakpoints or none), or the name of a shipped preset (its
         ``[classify] tf``)."""
         if text.strip() in PRESET_NAMES:
             return cls.from_value(preset_table(text.strip(), "classify.tf"))
-        pts = []
+        pts, kinds = [], set()
         for part in filter(None, (p.strip() for p in text.split(","))):
             try:
                 v, a = part.split(":")
-                pts.append((float(v), float(a)))
+                kinds.add(v.strip().lower().startswith("p"))
+                pts.append((float(v.strip().lstrip("pP")), float(a)))
             except ValueError:
                 raise ParameterError(f"transfer function: cannot read {part!r} as "
-                                     "value:opacity") from None
-        return cls(tuple(pts))
+                                     "value:opacity or pPERCENTILE:opacity") from None
+        if len(kinds) > 1:
+            raise ParameterError(f"transfer function {text!r} mixes values and percentiles "
+                                 "(pQ): give all breakpoints one way")
+        return cls(tuple(pts), percentiles=kinds == {True})
 
     @classmethod
     def from_value(cls, value: Any, colors: Any = None) -> TransferFunction:
@@ -78,7 +92,7 @@ class TransferFunction:
                              for lo, hi, rgb in colors)
             except (TypeError, ValueError):
                 raise ParameterError("tissue colours must be [lo, hi, [r, g, b]] triples") from None
-            tf = cls(tf.points, cols)  # type: ignore[arg-type]
+            tf = cls(tf.points, cols, tf.percentiles)  # type: ignore[arg-type]
         return tf
 
     def __call__(self, values: np.ndarray) -> np.ndarray:
@@ -96,6 +110,9 @@ class TransferFunction:
         >>> TransferFunction.parse("0:0,100:1")(np.array([50.0, 100.0, 150.0]))
         array([0.5, 1. , 0. ], dtype=float32)
         """
+        if self.percentiles:
+            raise ParameterError(f"the mapping {self.text()} is in percentiles: resolve it "
+                                 "against a store's histogram first")
         v = np.asarray(values)
         if v.dtype.kind in "ui" and v.dtype.itemsize <= 2:
             lut = self._lut(v.dtype)
@@ -119,11 +136,15 @@ class TransferFunction:
         return out.astype(np.float32)
 
     def to_attrs(self) -> dict[str, Any]:
-        return {"points": [list(p) for p in self.points],
-                "colors": [[lo, hi, list(rgb)] for lo, hi, rgb in self.colors]}
+        out: dict[str, Any] = {"points": [list(p) for p in self.points],
+                               "colors": [[lo, hi, list(rgb)] for lo, hi, rgb in self.colors]}
+        if self.percentiles:
+            out["percentiles"] = True
+        return out
 
     def text(self) -> str:
-        return ",".join(f"{v:g}:{a:g}" for v, a in self.points)
+        p = "p" if self.percentiles else ""
+        return ",".join(f"{p}{v:g}:{a:g}" for v, a in self.points)
 
 
 def _pairs(value: Any) -> Sequence[Sequence[float]]:

@@ -89,3 +89,29 @@ class Histogram:
         if self.binned is None:
             self.start_fixed()
         return {"edges": [float(e) for e in self.edges], "counts": [int(c) for c in self.binned]}
+
+
+def stored_counts(attrs: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(edges, counts)`` of a stored histogram attribute (:meth:`Histogram.to_attrs`), or
+    ``None`` when there is none or it holds no counts."""
+    if not isinstance(attrs, dict):
+        return None
+    try:
+        edges = np.asarray(attrs["edges"], np.float64)
+        counts = np.asarray(attrs["counts"], np.float64)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if edges.ndim != 1 or counts.shape != (edges.size - 1,) or not np.isfinite(edges).all():
+        return None
+    counts = np.clip(np.nan_to_num(counts), 0.0, None)
+    return (edges, counts) if counts.sum() > 0 else None
+
+
+def percentile_values(edges: np.ndarray, counts: np.ndarray, qs: np.ndarray) -> np.ndarray:
+    """The values at percentiles ``qs`` (0 … 100) of a binned histogram: the cumulative
+    distribution, linear within each bin, inverted (``np.interp`` of the fraction
+    ``q/100`` on the cumulative fractions at the bin edges)."""
+    cdf = np.concatenate([[0.0], np.cumsum(counts)]) / counts.sum()
+    # bins without counts make flat runs of the cdf: interp takes their left edge
+    keep = np.concatenate([[True], np.diff(cdf) > 0])
+    return np.interp(np.asarray(qs, np.float64) / 100.0, cdf[keep], edges[keep])
