@@ -465,7 +465,10 @@ def matching_preset(shading: Shading, opacity_attrs: Any) -> str | None:
     used = dict(opacity_attrs.get("params") or {}).get("tf")
     for name in PRESET_NAMES:
         doc = preset_document(name)
-        tf = ClassifyParams.from_dict(section(doc, "classify")).tf.to_attrs()
-        if tf == used and RenderParams.from_dict(section(doc, "render")).shading == shading:
+        tf = ClassifyParams.from_dict(section(doc, "classify")).tf
+        # a percentile mapping is recorded resolved, with the percentiles it came from
+        same = tf.to_attrs() == used or (
+            tf.percentiles and tf.text() == opacity_attrs.get("tf_percentiles"))
+        if same and RenderParams.from_dict(section(doc, "render")).shading == shading:
             return name
     return None

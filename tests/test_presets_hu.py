@@ -19,7 +19,7 @@ from scipy import ndimage
 
 from holostream.cli import main
 from holostream.config import PRESET_NAMES, fitting_presets, preset
-from holostream.params import ClassifyParams, RenderParams
+from holostream.params import ClassifyParams, RenderParams, matching_preset
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.frames import FrameStore
 from holostream.store.histogram import percentile_values, stored_counts
@@ -282,6 +282,11 @@ def test_percentile_preset_resolves_against_the_histogram(
     op, attrs = opacity(store)
     assert attrs["tf_percentiles"] == "p60:0,p90:1,p100:1"
     got = [v for v, _ in attrs["params"]["tf"]["points"]]
+    assert f"transfer function p60:0,p90:1,p100:1 = {got[0]:g}:0," in out
+    # frames rendered from it are named after the preset (the viewer's summary)
+    shading = RenderParams.from_dict(preset("mr-surface")["render"]).shading
+    assert matching_preset(shading, attrs) == "mr-surface"
+    assert matching_preset(shading, {**attrs, "tf_percentiles": "p50:0,p90:1"}) is None
     assert "percentiles" not in attrs["params"]["tf"]
     # the same as numpy's percentiles of the data, within one value (the bin width)
     want = np.percentile(mr, [60, 90, 100])

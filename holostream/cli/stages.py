@@ -224,7 +224,10 @@ def _cmd_classify(args: argparse.Namespace) -> int:
         g = f"{result.g_ref:.6g} per mm"
     state = "computed" if result.opacity_computed else "current; nothing to do"
     if not args.quiet:
-        print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")
+        tf = params.tf.text()
+        if result.tf and result.tf != tf:  # percentiles, resolved against the histogram
+            tf = f"{tf} = {result.tf}"
+        print(f"opacity {state} (transfer function {tf}, g_ref {g})")
     if result.finding:
         print(f"warning: {result.finding}", file=sys.stderr)
     return 0

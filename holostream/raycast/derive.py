@@ -233,6 +233,8 @@ class ClassifyResult:
     finding: str | None = None
     #: the share of voxels the mapping gives opacity (from the stored histogram)
     mapped: float | None = None
+    #: the breakpoints classified with (percentiles resolved to values)
+    tf: str | None = None
 
 
 def classify(path: str | Path, params: ClassifyParams | None = None,
@@ -260,7 +262,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         compute_gradient(path, gparams, progress=progress)
         log.info("opacity is current (key %s); not recomputed", key[:12])
         return ClassifyResult(store.array("opacity").attrs.get("g_ref"), False, False, key,
-                              fit.finding, fit.mapped)
+                              fit.finding, fit.mapped, params.tf.text())
     auto = params.gradient_scale == "auto"
     grad_done, hist = compute_gradient(path, gparams, progress=progress,
                                        tf=params.tf if auto else None, execution=ex)
@@ -317,7 +319,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         already = sum(k1 - k0 for k0, k1 in slabs if str(k0) in done)
         if parts:
             _compute("classify", todo, "opacity", parts, progress, ex, already)
-    return ClassifyResult(g_ref, grad_done, True, key, fit.finding, fit.mapped)
+    return ClassifyResult(g_ref, grad_done, True, key, fit.finding, fit.mapped,
+                          params.tf.text())
 
 
 def _resumed_slab(store: VolumeStore, key: str) -> int | None:
