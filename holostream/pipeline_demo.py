@@ -1,7 +1,7 @@
 """``holostream demo``: the whole pipeline on the built-in head phantom.
 
-phantom volume store → gradient + opacity (the thesis's CT bone mapping) → 100 sheared
-views in one streaming sweep → a PNG of the leftmost, centre and rightmost views.
+phantom volume store → gradient + opacity (the thesis's skull mapping, ``thesis-skull``) →
+100 sheared views in one streaming sweep → a PNG of the leftmost, centre and rightmost views.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def run_demo(out: Path, size: int = 128, views: int = 100, progress: bool = True
                          progress=progress)
     print(format_info(store))
     result = classify(store_path, ClassifyParams(), progress=progress)
-    print(f"classified with the CT bone mapping (g_ref {result.g_ref:.4g} per mm)")
+    print(f"classified with the thesis's skull mapping (g_ref {result.g_ref:.4g} per mm)")
     params = RenderParams.from_dict({"printer": {"views": views}})
     frames = render(store_path, out / "frames.zarr", params, overwrite=True,
                     progress=progress)
