@@ -203,7 +203,7 @@ def test_ct_bone_on_a_hu_series_shows_the_shell(ct_store: Path, tmp_path: Path,
     frames = FrameStore(tmp_path / "f.zarr")
     for v in range(3):
         _, cov = frames.read_view(v)
-        assert (cov > 0.5).mean() > 0.01, v  # a visible skull, not a blank frame
+        assert (cov > 0.5).mean() > 0.05, v  # a visible skull, not a blank frame
 
 
 def test_thesis_mapping_on_hu_is_reported_as_empty(ct_store: Path,
