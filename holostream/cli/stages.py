@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from typing import Any
 
 from holostream import api
@@ -228,8 +227,6 @@ def _cmd_classify(args: argparse.Namespace) -> int:
         if result.tf and result.tf != tf:  # percentiles, resolved against the histogram
             tf = f"{tf} = {result.tf}"
         print(f"opacity {state} (transfer function {tf}, g_ref {g})")
-    if result.finding:
-        print(f"warning: {result.finding}", file=sys.stderr)
     return 0
 
 

@@ -253,8 +253,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     store = open_volume(path, mode="r+")
     fit = fit_mapping(params, store)
     params = fit.params
-    if fit.finding:
-        log.info("%s", fit.finding)
+    if fit.finding:  # a user-facing finding: one line on the terminal (also under --quiet)
+        log.warning("warning: %s", fit.finding)
     gkey = gradient_key(store, gparams)
     key = derive_key("opacity", {"data": store.content_key, "gradient": gkey},
                      params.key_params())
