@@ -240,6 +240,11 @@ def test_hu_preset_on_a_raw_store_is_refused(raw_store: Path, tmp_path: Path,
     assert str(raw_store) in lines[0] and "raw / unknown" in lines[0]
     assert "holostream ingest" in lines[0] and "--rescale 1,-1024" in lines[0]
     assert not open_volume(raw_store).has("opacity")  # nothing half-written
+    # a render that would classify first is refused the same way, writing no frames
+    rc, _, err = run_cli(capsys, "render", raw_store, "-o", tmp_path / "f.zarr", "--preset",
+                         "ct-bone", "--views", "3")
+    assert rc == 2 and "--rescale 1,-1024" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "f.zarr").exists()
     # the conversion it names makes the same head fit
     rc, _, err = run_cli(capsys, "ingest", raw_store, "--rescale", "1,-1024", "-o",
                          tmp_path / "hu.zarr")

@@ -195,7 +195,8 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
                        "renderer. Computes the gradient first if missing or stale.")
     p.add_argument("store")
     p.add_argument("--config", help="TOML parameter file; its [classify] table")
-    p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
+    p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1", '
+                   'or percentiles of the store\'s histogram, e.g. "p60:0,p90:1"')
     p.add_argument("--preset", choices=PRESET_NAMES, help="a shipped mapping (`holostream "
                    "info STORE` lists those that fit the store)")
     p.add_argument("--labels", metavar="TABLE.toml",
