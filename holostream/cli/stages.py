@@ -195,8 +195,10 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
                        "renderer. Computes the gradient first if missing or stale.")
     p.add_argument("store")
     p.add_argument("--config", help="TOML parameter file; its [classify] table")
-    p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1"')
-    p.add_argument("--preset", choices=PRESET_NAMES, help="a mapping from the thesis")
+    p.add_argument("--tf", help='breakpoints "value:opacity,...", e.g. "0:0,1200:0,1300:1", '
+                   'or percentiles of the store\'s histogram, e.g. "p60:0,p90:1"')
+    p.add_argument("--preset", choices=PRESET_NAMES, help="a shipped mapping (`holostream "
+                   "info STORE` lists those that fit the store)")
     p.add_argument("--labels", metavar="TABLE.toml",
                    help="a label volume: opacity and colour per label from this table")
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
@@ -222,7 +224,10 @@ def _cmd_classify(args: argparse.Namespace) -> int:
         g = f"{result.g_ref:.6g} per mm"
     state = "computed" if result.opacity_computed else "current; nothing to do"
     if not args.quiet:
-        print(f"opacity {state} (transfer function {params.tf.text()}, g_ref {g})")
+        tf = params.tf.text()
+        if result.tf and result.tf != tf:  # percentiles, resolved against the histogram
+            tf = f"{tf} = {result.tf}"
+        print(f"opacity {state} (transfer function {tf}, g_ref {g})")
     return 0
 
 
