@@ -4,7 +4,6 @@ ANALYZE and NIfTI, pydicom builds DICOM datasets)."""
 
 from __future__ import annotations
 
-import logging
 import subprocess
 import sys
 import zlib
@@ -15,6 +14,7 @@ import numpy as np
 import pydicom
 import pytest
 import zarr
+from clitools import run_cli
 from pydicom.dataset import FileMetaDataset
 from pydicom.encaps import encapsulate
 from pydicom.uid import (
@@ -25,28 +25,8 @@ from pydicom.uid import (
     generate_uid,
 )
 
-from holostream.cli import main
 from holostream.errors import InputError
 from holostream.store.readers import open_scan
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
-    """``holostream ARGS`` in-process, the ``holostream`` log on stderr as the CLI does."""
-    capsys.readouterr()
-    log = logging.getLogger("holostream")
-    handler = logging.StreamHandler(sys.stderr)
-    old = log.level
-    log.setLevel(logging.INFO)
-    log.addHandler(handler)
-    try:
-        rc = main([str(a) for a in args])
-    except SystemExit as exc:
-        rc = int(exc.code or 0)
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(old)
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def run_subprocess(*args: object) -> subprocess.CompletedProcess[str]:

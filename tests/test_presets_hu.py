@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 
+import clitools
 import numpy as np
 import pytest
 import zarr
@@ -17,7 +17,6 @@ from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 from scipy import ndimage
 
-from holostream.cli import main
 from holostream.config import PRESET_NAMES, fitting_presets, preset
 from holostream.params import ClassifyParams, RenderParams, matching_preset
 from holostream.raycast.transfer import TransferFunction
@@ -32,21 +31,8 @@ SHAPE = (48, 64, 64)  # planes, rows, columns; 1 mm voxels
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
-    capsys.readouterr()
-    log = logging.getLogger("holostream")
-    handler = logging.StreamHandler(sys.stderr)
-    old = log.level
-    log.setLevel(logging.WARNING)  # what a user's terminal shows without -v
-    log.addHandler(handler)
-    try:
-        rc = main([str(a) for a in args])
-    except SystemExit as exc:
-        rc = int(exc.code or 0)
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(old)
-    out, err = capsys.readouterr()
-    return rc, out, err
+    """The CLI with what a user's terminal shows without -v (warnings and up)."""
+    return clitools.run_cli(capsys, *args, level=logging.WARNING)
 
 
 def info(capsys: pytest.CaptureFixture[str], store: Path) -> dict:

@@ -4,13 +4,12 @@ resampling, the store's mark, label tables in classification)."""
 from __future__ import annotations
 
 import json
-import logging
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zarr
+from clitools import run_cli
 from pydicom.dataset import Dataset, FileMetaDataset
 from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
@@ -25,22 +24,6 @@ from holostream.store.volume import open_volume
 SEGMENTATION = "1.2.840.10008.5.1.4.1.1.66.4"
 
 
-def run_cli(capsys: pytest.CaptureFixture[str], *args: object) -> tuple[int, str, str]:
-    capsys.readouterr()
-    log = logging.getLogger("holostream")
-    handler = logging.StreamHandler(sys.stderr)
-    old = log.level
-    log.setLevel(logging.INFO)
-    log.addHandler(handler)
-    try:
-        rc = main([str(a) for a in args])
-    except SystemExit as exc:
-        rc = int(exc.code or 0)
-    finally:
-        log.removeHandler(handler)
-        log.setLevel(old)
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def refused(rc: int, err: str, *needles: str) -> None:
