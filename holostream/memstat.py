@@ -12,6 +12,7 @@ process's current address space, which exec starts afresh.
 from __future__ import annotations
 
 import ctypes
+import os
 
 
 def vmhwm(pid: int | str = "self") -> int:
@@ -31,6 +32,20 @@ def current_rss() -> int:
     import psutil
 
     return int(psutil.Process().memory_info().rss)
+
+
+def process_age() -> float:
+    """Seconds since this process started, to the clock tick (10 ms): ``/proc/uptime``
+    less the start time in ``/proc/self/stat`` (field 22, ticks after boot); 0 if not on
+    Linux. In a new process, its interpreter start-up and imports so far."""
+    try:
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()  # after the command's name
+        return max(0.0, uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0
 
 
 def process_base(allowance: int, floor: int = 0) -> int:

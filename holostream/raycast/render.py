@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ import numpy as np
 from holostream import __version__
 from holostream.errors import Interrupted, ParameterError, ReadOnlyStoreError, StoreError
 from holostream.execute import process_count, run_graph, worker_threads
+from holostream.memstat import process_age
 from holostream.params import ClassifyParams, Execution, RenderParams, matching_preset
 from holostream.progress import Progress
 from holostream.raycast.camera import Camera, camera_attrs, make_camera
@@ -57,6 +59,8 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     ``restart``. ``workers`` starts a local cluster of that many processes;
     ``scheduler`` is the address of a running Dask scheduler.
     """
+    _phase("started", process_age())  # a new process: interpreter start-up and imports
+    start = time.perf_counter()
     params = params or RenderParams()
     out = locate(out)
     settle_process()  # before zarr's and Dask's threads start (memory planner)
@@ -73,9 +77,10 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
                           memory_limit=memory_limit)
     cluster = execution.cluster
     # on a cluster the limit and the plan are per worker process (one Dask thread each)
-    plan = _plan(store, camera, params, memory_limit=memory_limit,
-                 threads=execution.tasks_per_process, processes=process_count(execution),
-                 group=group, band=band, cluster=cluster)
+    plan, kernel = _plan(store, camera, params, memory_limit=memory_limit,
+                         threads=execution.tasks_per_process,
+                         processes=process_count(execution), group=group, band=band,
+                         cluster=cluster)
     key = render_key(store, camera, params, init)
     attrs = {"render_key": key, "camera": camera_attrs(camera),
              "printer": params.printer.to_dict(), "params": params.to_attrs(),
@@ -100,41 +105,63 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
         log.info("resuming %s: %d of %d chains already finished", out, len(done), len(tasks))
     else:
         writer.group.attrs["tasks"] = tasks
+    _phase("kernel", kernel)
+    _phase("planning", time.perf_counter() - start - kernel)
+    start = time.perf_counter()
     try:
-        _run_graph(writes, units, plan, progress, execution)
+        written = _run_graph(writes, units, plan, progress, execution)
     except KeyboardInterrupt:
         finished = len(writer.done)
         raise Interrupted(f"render interrupted with {finished} of {len(tasks)} chains "
                           "finished; run the same command again to resume (or add "
                           "--restart to start over)", out) from None
-    return writer.publish()
+    graph = time.perf_counter() - start
+    write = sum(seconds for _, seconds in written)
+    start = time.perf_counter()
+    frames = writer.publish()
+    _phase("sweep", graph - write)
+    _phase("write", write + time.perf_counter() - start)
+    return frames
+
+
+def _phase(name: str, seconds: float) -> None:
+    """The debug log line of one phase of a render (``-v``; ``scripts/bench_startup.py``
+    reads them): ``started`` (the process's age as the render starts: in a new process its
+    interpreter start-up and imports), ``kernel``
+    (the sweep kernel compiled or loaded from numba's cache), ``planning`` (the store's
+    checks, the camera, the memory plan and the graph), ``sweep`` (the graph, less its
+    frame writes), ``write`` (frame writes and publishing the store)."""
+    log.debug("render phase %s: %.3f s", name, seconds)
 
 
 def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
           memory_limit: int | None, threads: int, group: int | None, band: int | None,
-          cluster: bool, processes: int = 1) -> Plan:
+          cluster: bool, processes: int = 1) -> tuple[Plan, float]:
     """The planner's split, after warming up what a render holds whatever its split (the
     allocator's setting, zarr's codecs and event loop, the compiled sweep kernel: ~50 MiB
-    once loaded), so that the process it measures is the one that renders."""
+    once loaded), so that the process it measures is the one that renders; and the
+    seconds the warm-up took."""
     settle_process()
-    _warm_up(store, camera, params)
+    warm = _warm_up(store, camera, params)
     nz, ny, nx = store.shape
     chunk_rows = int(store.array("gradient").chunks[1])  # inner chunks, if sharded
     import numba
 
-    return plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
+    plan = plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
                        prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
                        with_data=bool(params.shading.tissue_colours), group=group, band=band,
                        nz=nz, chunk_rows=chunk_rows, processes=processes,
                        numba_threads=worker_threads(processes) if cluster
                        else numba.get_num_threads())
+    return plan, warm
 
 
-def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> None:
+def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> float:
     """Load two planes of one row and sweep them for one view (compiles the kernel, or
-    loads numba's cache); the frames are not touched."""
+    loads numba's cache); the frames are not touched. Returns the sweep's seconds."""
     slab = load_slab(str(store.path), 0, 2, 0, 1, bool(params.shading.tissue_colours))
     spv = int(params.samples_per_voxel)
+    start = time.perf_counter()
     with KERNEL_LOCK:
         sweep_slab(np.zeros((1, 1, camera.width, 3), np.float32),
                    np.zeros((1, 1, camera.width), np.float32), slab["opacity"],
@@ -143,10 +170,11 @@ def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> None:
                    camera=camera.select([0]), shading=params.shading, samples_per_voxel=spv,
                    opacity_correction=bool(params.opacity_correction),
                    a_max=float(params.a_max), sample_range=(0, spv), data=slab.get("data"))
+    return time.perf_counter() - start
 
 
 def _run_graph(writes: list[Any], units: dict[str, int], plan: Plan, progress: bool,
-               execution: Execution) -> None:
+               execution: Execution) -> list[Any]:
     """Compute the graph with a progress bar in view-planes per row band (ETA): by step
     on the local scheduler (``plan.threads`` threads), by finished chain on a cluster."""
     total = units.get("total", 0)
@@ -154,8 +182,8 @@ def _run_graph(writes: list[Any], units: dict[str, int], plan: Plan, progress: b
     chains = {k: v for k, v in units.items() if k.startswith("write-")}
     with Progress("render", total, unit="view-planes", enabled=progress) as bar:
         bar.update(max(total - sum(steps.values()), 0))  # finished before a resume
-        run_graph(writes, dataclasses.replace(execution, threads=plan.threads), bar,
-                  units=steps, cluster_units=chains)
+        return run_graph(writes, dataclasses.replace(execution, threads=plan.threads), bar,
+                         units=steps, cluster_units=chains)
 
 
 def _ensure_classified(path: str | Path, params: ClassifyParams | None, progress: bool) -> None:

@@ -131,11 +131,13 @@ def sweep_step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray]
 
 
 def write_chain(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: int, v1: int,
-           y0: int, y1: int) -> str:
+           y0: int, y1: int) -> tuple[str, float]:
     """Store a finished chain's state and mark the chain done, a few views per zarr call
     (``WRITE_BYTES``): zarr encodes a call's chunks concurrently, and 100 views of
     128 × 1024 written at once held ~20 MiB of buffers, one view ~1 MiB; but one call per
-    view of a short band costs ~3 ms a view."""
+    view of a short band costs ~3 ms a view. Returns the chain's name and the seconds the
+    write took (the render's frame-write phase)."""
+    start = time.perf_counter()
     color, coverage = state
     c_arr, a_arr = frame_arrays(frames)  # every chunk written, none left to the fill value
     n = max(1, WRITE_BYTES // max(coverage[0].nbytes * 4, 1))
@@ -146,7 +148,7 @@ def write_chain(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
     mark_task_done(frames, name)
     remove_checkpoints(frames, name)
     log_task(f"write {name} 0")
-    return name
+    return name, time.perf_counter() - start
 
 
 def checkpoint_state(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
