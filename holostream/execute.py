@@ -134,8 +134,13 @@ def run_graph(tasks: Sequence[Any], execution: Execution, bar: Progress, *,
     from dask.delayed import Delayed
 
     if not execution.cluster:
+        import dask.threaded
+
+        # the threaded scheduler itself, not its name: dask looks for a distributed
+        # Client for a named scheduler, importing distributed (~0.25 s; perf notes)
         with _counter(bar, units), local_pool(execution.threads) as pool:
-            return list(dask.compute(list(tasks), scheduler="threads", pool=pool)[0])
+            return list(dask.compute(list(tasks), scheduler=dask.threaded.get,
+                                     pool=pool)[0])
     from distributed import as_completed
 
     per_future = units if cluster_units is None else cluster_units
