@@ -10,7 +10,8 @@ render's ``-v`` log lines ``render phase NAME: S s``:
 - ``planning``: the store's checks, camera, warm-up slab, memory plan, graph,
 - ``sweep``: the graph less its frame writes,
 - ``write``: frame writes and publishing the frame store,
-- ``exit``: the rest of the wall time (the interpreter's shutdown, thread joins).
+- ``exit``: from the ``write`` line's arrival here to the process's end (the
+  interpreter's shutdown).
 
 ``--compare TREE`` runs another checkout's holostream (its root on ``PYTHONPATH``) in
 alternating runs, A = this tree, B = ``TREE``, and prints B / A per phase. The store is
@@ -63,20 +64,31 @@ def make_store(tree: Path, scratch: Path, data: Path) -> Path:
 
 
 def run(tree: Path, store: Path, out: Path, views: int, width: int) -> dict[str, float]:
-    """One cold render process: its phases (s) and wall time."""
+    """One cold render process: its phases (s) and wall time. ``exit`` is timed from here:
+    from the arrival of the last phase line (``write``) to the process's end."""
     shutil.rmtree(out, ignore_errors=True)
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     t0 = time.perf_counter()
-    done = holostream(tree, "render", str(store), "-o", str(out), "--preset", "ct-bone",
-                      "--views", str(views), "--width", str(width), "-v")
-    wall = time.perf_counter() - t0
-    if done.returncode:
-        sys.exit(f"render failed ({tree}): {done.stderr.strip().splitlines()[-1]}")
-    phases = {name: float(s) for name, s in LINE.findall(done.stderr)}
+    proc = subprocess.Popen([sys.executable, "-m", "holostream.cli", "render", str(store),
+                             "-o", str(out), "--preset", "ct-bone", "--views", str(views),
+                             "--width", str(width), "-v"], env=env, text=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    assert proc.stderr is not None
+    lines, last = [], t0
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("render phase write"):
+            last = time.perf_counter()
+    proc.wait()
+    end = time.perf_counter()
+    if proc.returncode:
+        sys.exit(f"render failed ({tree}): {lines[-1].strip() if lines else ''}")
+    phases = {name: float(s) for name, s in LINE.findall("".join(lines))}
     missing = [p for p in PHASES[:-1] if p not in phases]
     if missing:
         sys.exit(f"{tree}: no 'render phase' log line for {', '.join(missing)}")
-    phases["exit"] = wall - sum(phases.values())
-    phases["wall"] = wall
+    phases["exit"] = end - last
+    phases["wall"] = end - t0
     shutil.rmtree(out, ignore_errors=True)
     return phases
 

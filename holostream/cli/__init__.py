@@ -10,6 +10,7 @@ traceback; the exit code is non-zero (2 for bad input or parameters).
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import re
 import signal
@@ -112,3 +113,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("holostream: interrupted; nothing incomplete was left behind", file=sys.stderr)
         return 130
+
+
+def run() -> NoReturn:
+    """The ``holostream`` process: :func:`main`, then exit with its code. The objects
+    left at exit are frozen out of the interpreter's last garbage collection
+    (``gc.freeze``): numba's compiler state and the imported modules made it take
+    ~0.4-0.6 s of a render's process (docs/perf-notes.md, issue 16); atexit handlers
+    and the objects freed by reference counting are finalised as before."""
+    code = main()
+    gc.freeze()
+    sys.exit(code)

@@ -1,7 +1,5 @@
 """``python -m holostream.cli``: the ``holostream`` command."""
 
-import sys
+from holostream.cli import run
 
-from holostream.cli import main
-
-sys.exit(main())
+run()
