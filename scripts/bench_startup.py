@@ -43,7 +43,8 @@ LINE = re.compile(r"render phase (\w+): ([0-9.]+) s")
 
 def holostream(tree: Path, *args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    return subprocess.run([sys.executable, "-m", "holostream.cli", *args], env=env,
+    # -P: not the working directory's holostream, the one on PYTHONPATH
+    return subprocess.run([sys.executable, "-P", "-m", "holostream.cli", *args], env=env,
                           capture_output=True, text=True, check=False)
 
 
@@ -69,7 +70,8 @@ def run(tree: Path, store: Path, out: Path, views: int, width: int) -> dict[str,
     shutil.rmtree(out, ignore_errors=True)
     env = {**os.environ, "PYTHONPATH": str(tree)}
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "holostream.cli", "render", str(store),
+    # -P: not the working directory's holostream, the one on PYTHONPATH
+    proc = subprocess.Popen([sys.executable, "-P", "-m", "holostream.cli", "render", str(store),
                              "-o", str(out), "--preset", "ct-bone", "--views", str(views),
                              "--width", str(width), "-v"], env=env, text=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

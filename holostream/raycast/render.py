@@ -127,10 +127,10 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
 def _phase(name: str, seconds: float) -> None:
     """The debug log line of one phase of a render (``-v``; ``scripts/bench_startup.py``
     reads them): ``started`` (the process's age as the render starts: in a new process its
-    interpreter start-up and imports), ``kernel``
-    (the sweep kernel compiled or loaded from numba's cache), ``planning`` (the store's
-    checks, the camera, the memory plan and the graph), ``sweep`` (the graph, less its
-    frame writes), ``write`` (frame writes and publishing the store)."""
+    interpreter start-up and imports), ``kernel`` (the sweep kernel compiled or loaded
+    from numba's cache), ``planning`` (the store's checks, the camera, the memory plan
+    and the graph), ``sweep`` (the graph, less its frame writes), ``write`` (frame writes
+    and publishing the store)."""
     log.debug("render phase %s: %.3f s", name, seconds)
 
 
