@@ -15,14 +15,13 @@ import pydicom
 import pytest
 import zarr
 from clitools import run_cli
-from pydicom.dataset import FileMetaDataset
+from dicomtools import new_dataset
 from pydicom.encaps import encapsulate
 from pydicom.uid import (
     CTImageStorage,
     ExplicitVRLittleEndian,
     JPEGExtended12Bit,
     RTDoseStorage,
-    generate_uid,
 )
 
 from holostream.errors import InputError
@@ -187,14 +186,7 @@ def test_second_pass_reports_its_planes(tmp_path: Path, dtype: str,
 
 def dicom_dataset(sop_class: str, transfer_syntax: str, modality: str) -> pydicom.Dataset:
     """A minimal valid DICOM dataset (pydicom writes it), without pixel data."""
-    meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = sop_class
-    meta.MediaStorageSOPInstanceUID = generate_uid()
-    meta.TransferSyntaxUID = transfer_syntax
-    ds = pydicom.Dataset()
-    ds.file_meta = meta
-    ds.SOPClassUID = sop_class
-    ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+    ds = new_dataset(sop_class, transfer_syntax)
     ds.SeriesInstanceUID = "1.2.826.0.1.3680043.8.498.77"
     ds.Modality = modality
     ds.ImageOrientationPatient = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]

@@ -13,8 +13,8 @@ import clitools
 import numpy as np
 import pytest
 import zarr
-from pydicom.dataset import Dataset, FileMetaDataset
-from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+from dicomtools import new_dataset
+from pydicom.uid import CTImageStorage, generate_uid
 from scipy import ndimage
 
 from holostream.config import PRESET_NAMES, fitting_presets, preset
@@ -62,13 +62,7 @@ def write_ct_series(folder: Path, hu: np.ndarray) -> None:
     folder.mkdir()
     series = generate_uid()
     for k, plane in enumerate(hu):
-        meta = FileMetaDataset()
-        meta.MediaStorageSOPClassUID = CTImageStorage
-        meta.MediaStorageSOPInstanceUID = generate_uid()
-        meta.TransferSyntaxUID = ExplicitVRLittleEndian
-        ds = Dataset()
-        ds.file_meta = meta
-        ds.SOPClassUID, ds.SOPInstanceUID = CTImageStorage, meta.MediaStorageSOPInstanceUID
+        ds = new_dataset(CTImageStorage)
         ds.SeriesInstanceUID = series
         ds.Modality = "CT"
         ds.ImagePositionPatient = [0.0, 0.0, float(k)]

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import zarr
 from clitools import run_cli
-from pydicom.dataset import Dataset, FileMetaDataset
-from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+from dicomtools import new_dataset
+from pydicom.dataset import Dataset
+from pydicom.uid import CTImageStorage
 
 from holostream.cli import main
 from holostream.errors import ParameterError
@@ -85,13 +86,7 @@ def test_rescale_makes_hu_and_info_shows_it(tmp_path: Path,
 def _dicom_ct(folder: Path, intercept: float | None, modality: str = "CT") -> None:
     folder.mkdir()
     for k in range(4):
-        meta = FileMetaDataset()
-        meta.MediaStorageSOPClassUID = CTImageStorage
-        meta.MediaStorageSOPInstanceUID = generate_uid()
-        meta.TransferSyntaxUID = ExplicitVRLittleEndian
-        ds = Dataset()
-        ds.file_meta = meta
-        ds.SOPClassUID, ds.SOPInstanceUID = CTImageStorage, meta.MediaStorageSOPInstanceUID
+        ds = new_dataset(CTImageStorage)
         ds.SeriesInstanceUID = "1.2.826.0.1.3680043.8.498.5"
         ds.Modality = modality
         ds.ImagePositionPatient = [0.0, 0.0, 2.0 * k]
@@ -187,13 +182,7 @@ def test_ome_zarr_levels_of_a_label_volume_are_labels(
 
 def _segmentation(path: Path, lab: np.ndarray) -> None:
     """A DICOM SEG (one binary-valued segment per frame position) as pydicom writes it."""
-    meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = SEGMENTATION
-    meta.MediaStorageSOPInstanceUID = generate_uid()
-    meta.TransferSyntaxUID = ExplicitVRLittleEndian
-    ds = Dataset()
-    ds.file_meta = meta
-    ds.SOPClassUID, ds.SOPInstanceUID = SEGMENTATION, meta.MediaStorageSOPInstanceUID
+    ds = new_dataset(SEGMENTATION)
     ds.SeriesInstanceUID = "1.2.826.0.1.3680043.8.498.9"
     ds.Modality = "SEG"
     ds.SegmentationType = "FRACTIONAL"
@@ -329,13 +318,7 @@ def test_binary_seg_of_two_segments_is_one_label_map(tmp_path: Path,
         for z in zs:
             frames.append(rng.random((12, 16)) > 0.6)
             where.append((seg, z))
-    meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = SEGMENTATION
-    meta.MediaStorageSOPInstanceUID = generate_uid()
-    meta.TransferSyntaxUID = ExplicitVRLittleEndian
-    ds = Dataset()
-    ds.file_meta = meta
-    ds.SOPClassUID, ds.SOPInstanceUID = SEGMENTATION, meta.MediaStorageSOPInstanceUID
+    ds = new_dataset(SEGMENTATION)
     ds.SeriesInstanceUID = "1.2.826.0.1.3680043.8.498.10"
     ds.Modality, ds.SegmentationType = "SEG", "BINARY"
     ds.NumberOfFrames, ds.Rows, ds.Columns = len(frames), 12, 16
