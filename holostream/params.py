@@ -3,6 +3,8 @@ the one path that merges preset → config file → flags.
 
 - :class:`PrinterGeometry`: the stereogram printer (SPEC §6), read by the cameras
   (``raycast/camera.py``), the exposure plan (``hw/``) and the viewer (``outputs/``);
+- :class:`HogelGeometry`: a one-step printer's hogel grid (the hogel camera and the
+  one-step exposure plan);
 - :class:`Execution`: where and within what a stage runs (threads, a local cluster, a
   scheduler, a memory limit), read by :mod:`holostream.execute` and the planners;
 - :class:`GradientParams`, :class:`ClassifyParams` (SPEC §2-3), :class:`RenderParams`
@@ -128,6 +130,87 @@ class PrinterGeometry:
     def shears(self) -> np.ndarray:
         """Per-view shears ``s_i = e_i / D``."""
         return self.eyepoints() / self.viewing_distance
+
+
+@dataclass(frozen=True)
+class HogelGeometry:
+    """A one-step (direct-write) printer's hogel grid (Halle & Kropp, SPIE 3011, 1997);
+    lengths in mm, angles in degrees. The ``[hogels]`` table of a one-step printer
+    description.
+
+    ``columns × rows`` hogels of pitch ``pitch`` tile the plate; hogel ``(r, c)`` (row 0 at
+    the top, column 0 at the left) is centred at
+    ``(x, y) = ((c − (columns − 1)/2)·pitch, (r − (rows − 1)/2)·pitch)`` relative to the
+    plate's centre, on the hologram plane. Each hogel records ``directions = (n_h, n_v)``
+    ray directions across its full field of view ``field_of_view = (φ_h, φ_v)``: direction
+    ``(a, b)`` is the one seen from an eye whose tangents from the hogel are
+    ``t_x(a) = tan(φ_h/2)·((2a + 1)/n_h − 1)`` and likewise ``t_y(b)`` (pixel centres
+    uniform in tangent, like a pinhole image; ``a = 0`` the leftmost eye, ``b = 0`` the
+    topmost), so the hogel image is a view index the way frames of a view grid are.
+    """
+
+    columns: int = 64
+    rows: int = 64
+    pitch: float = 1.0
+    directions: tuple[int, int] = (64, 64)
+    field_of_view: tuple[float, float] = (40.0, 40.0)
+
+    def __post_init__(self) -> None:
+        for name in ("columns", "rows"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ParameterError(f"hogels.{name} must be a whole number ≥ 1, not {value!r}")
+            object.__setattr__(self, name, int(value))
+        object.__setattr__(self, "pitch", positive("hogels.pitch", self.pitch))
+        directions = tuple(self.directions)
+        if len(directions) != 2 or any(
+                isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1
+                for v in directions):
+            raise ParameterError("hogels.directions must be [horizontal, vertical] whole "
+                                 f"numbers ≥ 1, not {self.directions!r}")
+        object.__setattr__(self, "directions", (int(directions[0]), int(directions[1])))
+        fov = tuple(self.field_of_view)
+        if len(fov) != 2:
+            raise ParameterError("hogels.field_of_view must be [horizontal, vertical] "
+                                 f"degrees, not {self.field_of_view!r}")
+        fov = tuple(positive("hogels.field_of_view", v) for v in fov)
+        if max(fov) >= 180.0:
+            raise ParameterError(f"hogels.field_of_view must be under 180°, not {fov!r}")
+        object.__setattr__(self, "field_of_view", fov)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> HogelGeometry:
+        """Build from a mapping (the ``[hogels]`` table); unknown keys are refused."""
+        return cls(**check_keys(values, _names(cls), "hogels"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a plain mapping (TOML-ready)."""
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in dataclasses.fields(self)}
+
+    @property
+    def count(self) -> int:
+        """Number of hogels, ``rows × columns``."""
+        return self.rows * self.columns
+
+    @property
+    def plate_size(self) -> tuple[float, float]:
+        """The hogel grid's ``(width, height)`` on the plate (mm)."""
+        return self.columns * self.pitch, self.rows * self.pitch
+
+    def centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Hogel centres ``(x of each column, y of each row)`` in mm from the plate centre."""
+        x = (np.arange(self.columns) - (self.columns - 1) / 2.0) * self.pitch
+        y = (np.arange(self.rows) - (self.rows - 1) / 2.0) * self.pitch
+        return x, y
+
+    def tangents(self) -> tuple[np.ndarray, np.ndarray]:
+        """The eye tangents ``(t_x(a), t_y(b))`` of each direction (see the class)."""
+        out = []
+        for n, fov in zip(self.directions, self.field_of_view, strict=True):
+            k = np.arange(n, dtype=np.float64)
+            out.append(math.tan(math.radians(fov) / 2.0) * ((2.0 * k + 1.0) / n - 1.0))
+        return out[0], out[1]
 
 
 @dataclass(frozen=True)
