@@ -102,7 +102,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     formats = api.export_formats()
     p = _add_frames_command(sub, "export", cmd_export,
                             help="write views as images, separations, previews, a quilt, "
-                            "hogels or a contact sheet",
+                            "hogels or contact sheets",
                             description="Export a frame store, one view at a time. "
                             "Formats: " + ", ".join(formats) + ".")
     p.add_argument("--format", required=True, metavar="FORMAT",
@@ -112,12 +112,14 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--no-swing", action="store_true",
                    help="gif/mp4: play 0…V−1 only, not back again")
     f.add_argument("--columns", type=int, help="quilt/sheet columns")
-    f.add_argument("--rows", type=int, help="quilt rows")
+    f.add_argument("--rows", type=int, help="quilt rows (of tiles)")
+    f.add_argument("--row", type=int, metavar="R",
+                   help="quilt of a view grid: its row of views R (default the middle row)")
     f.add_argument("--display", choices=list(api.quilt_displays()),
                    help="quilt: that Looking Glass display's preset quilt (layout and size)")
-    f.add_argument("--tile-width", type=int, help="sheet thumbnail width")
+    f.add_argument("--tile-width", type=int, help="sheet/contact-sheet thumbnail width")
     f.add_argument("--image-format", choices=["png", "tiff"], default="png",
-                   help="separations/hogel file type")
+                   help="separations/hogel/hogels file type")
     f.add_argument("--memory", type=float, default=256.0, metavar="MB",
                    help="hogel: memory for the transpose (MiB)")
 
@@ -130,7 +132,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                          progress=_progress(args), fps=args.fps, swing=not args.no_swing,
                          columns=args.columns, rows=args.rows, tile_width=args.tile_width,
                          image_format=args.image_format, memory_mib=args.memory,
-                         display=args.display)
+                         display=args.display, row=args.row)
     if args.format == "quilt":
         return _done(args, f"{api.quilt_summary(written)}; written to {written}")
     return _done(args, f"{args.format} written to {written}")

@@ -7,8 +7,14 @@
 | ``separations`` | folder of ``red/``, ``green/``, ``blue/`` grey sequences (PNG or TIFF) |
 | ``gif`` / ``mp4`` | an animated preview swinging 0 … V−1 … 1 |
 | ``quilt`` | one Looking Glass quilt image, ``…_qs{c}x{r}a{aspect}.png`` (``display``: a preset) |
-| ``hogel`` | folder of hogel-column images (:mod:`holostream.outputs.hogel`) |
+| ``hogel`` | folder of hogel-column images of an HPO sequence (:mod:`holostream.outputs.hogel`) |
+| ``hogels`` | folder of a hogel store's hogel images + manifest (:mod:`~.hogel_grid`) |
+| ``hogel-mosaic`` | one image of a hogel store's hogel images tiled as on the plate |
 | ``sheet`` | one contact sheet PNG of selected views |
+| ``contact-sheet`` | one PNG of a view grid's corner, edge and centre views (3 × 3) |
+
+A quilt of a view grid (:mod:`holostream.outputs.grid`) takes one row of it (``row``,
+default the middle one): a Looking Glass display shows horizontal parallax only.
 """
 
 from __future__ import annotations
@@ -19,14 +25,17 @@ from typing import Any
 
 from holostream.errors import ParameterError
 from holostream.outputs.animate import write_gif, write_mp4
+from holostream.outputs.grid import row_views, view_grid
 from holostream.outputs.hogel import DEFAULT_MEMORY, write_hogels
+from holostream.outputs.hogel_grid import write_hogel_images, write_hogel_mosaic
 from holostream.outputs.postprocess import PostParams, output_size
 from holostream.outputs.quilt import write_quilt
 from holostream.outputs.sequence import write_separations, write_sequence
-from holostream.outputs.sheet import write_sheet
+from holostream.outputs.sheet import write_contact_sheet, write_sheet
 from holostream.outputs.source import evenly, open_frame_source, parse_views
 
-EXPORT_FORMATS = ("png", "tiff", "separations", "gif", "mp4", "quilt", "hogel", "sheet")
+EXPORT_FORMATS = ("png", "tiff", "separations", "gif", "mp4", "quilt", "hogel", "hogels",
+                  "hogel-mosaic", "sheet", "contact-sheet")
 SHEET_VIEWS = 12
 
 
@@ -35,16 +44,20 @@ def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams 
            progress: bool = True, fps: float = 25.0, swing: bool = True,
            columns: int | None = None, rows: int | None = None,
            tile_width: int | None = None, image_format: str = "png",
-           memory: int = DEFAULT_MEMORY, display: str | None = None) -> Path:
+           memory: int = DEFAULT_MEMORY, display: str | None = None,
+           row: int | None = None) -> Path:
     """Export frame store ``frames_path`` as ``fmt`` to ``out``; returns what was written.
 
     ``views`` selects store views (``"0:100:10"``, ``"3,7"``; all by default, 12 evenly
     spread for ``sheet``). ``post`` defaults to :class:`PostParams` (16 bits for
     ``tiff``). ``display`` picks a Looking Glass preset for ``quilt``
-    (:data:`~holostream.outputs.quilt.DISPLAYS`).
+    (:data:`~holostream.outputs.quilt.DISPLAYS`). ``row`` picks a view grid's row for
+    ``quilt`` (default the middle row; the views selected are those of that row).
     """
     if display is not None and fmt != "quilt":
         raise ParameterError("--display applies to --format quilt only")
+    if row is not None and fmt != "quilt":
+        raise ParameterError("--row applies to --format quilt only")
     if fmt not in EXPORT_FORMATS:
         raise ParameterError(f"unknown export format {fmt!r}; choose from "
                              f"{', '.join(EXPORT_FORMATS)}")
@@ -65,10 +78,28 @@ def export(frames_path: str | Path, fmt: str, out: str | Path, post: PostParams 
     if fmt == "mp4":
         return write_mp4(frames, chosen, out, post, fps=fps, swing=swing, **common)
     if fmt == "quilt":
-        return write_quilt(frames, chosen, out, post, columns, rows, display=display,
-                           **common)
+        grid = view_grid(frames)
+        row, in_row = row_views(frames, row)
+        picked = [v for v in chosen if v in set(in_row)]
+        if not picked:
+            what = f"views {views!r} select" if views is not None else "there is"
+            raise ParameterError(f"{what} none of the rendered views of row {row} "
+                                 f"(views {in_row[0]}..{in_row[-1]})")
+        return write_quilt(frames, picked, out, post, columns, rows, display=display,
+                           grid_row=None if grid is None else (row, *grid), **common)
     if fmt == "hogel":
         return write_hogels(frames, chosen, out, post, image_format, memory, **common)
+    if fmt == "hogels":
+        return write_hogel_images(frames, chosen, out, post, image_format, **common)
+    if fmt == "hogel-mosaic":
+        return write_hogel_mosaic(frames, chosen, out, post, **common)
+    if fmt == "contact-sheet":
+        if views is not None:
+            raise ParameterError("--views does not apply to --format contact-sheet (it takes "
+                                 "the grid's corner, edge and centre views; --format sheet "
+                                 "takes chosen views)")
+        return write_contact_sheet(frames, chosen, out, dataclasses.replace(post, bits=8),
+                                   tile_width, **common)
     if views is None:
         chosen = evenly(chosen, SHEET_VIEWS)
     return write_sheet(frames, chosen, out, dataclasses.replace(post, bits=8), columns,

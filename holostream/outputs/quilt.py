@@ -14,7 +14,9 @@ the number of views, as square as it divides; 48 or more views take Looking Glas
 Portrait's 8 × 6). A grid with fewer tiles than views takes views spread evenly over the
 view zone (first and last included); fewer views than tiles is refused. The views taken
 and those left out are recorded in the sidecar and said by the CLI
-(:func:`quilt_summary`).
+(:func:`quilt_summary`). From a view grid (``attrs["grid"]``, :mod:`holostream.outputs.grid`)
+the quilt takes one row of views, left to right (the display's parallax is horizontal):
+the middle row by default, or the one ``export(..., row=R)`` names.
 
 Display presets (:data:`DISPLAYS`, the same page's "Quilt Settings by Device"):
 ``display="portrait"`` makes Looking Glass Portrait's 3360 × 3360 quilt of 8 × 6 tiles of
@@ -145,17 +147,23 @@ def quilt_summary(record: dict[str, Any]) -> str:
     where = (f"{preset}'s {width}x{height} preset" if preset else
              f"{width}x{height}, not a display's preset size (--display "
              f"{'|'.join(DISPLAYS)} makes one)")
+    if isinstance(record.get("grid"), list) and "row" in record:
+        m, n = record["grid"]
+        taken = f"row {record['row']} of the {m} x {n} view grid, {taken}"
     return f"quilt {record['columns']}x{record['rows']} of {taken}; {where}"
 
 
 def write_quilt(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
                 columns: int | None = None, rows: int | None = None,
                 overwrite: bool = False, progress: bool = True,
-                display: str | None = None) -> Path:
+                display: str | None = None,
+                grid_row: tuple[int, int, int] | None = None) -> Path:
     """Write the quilt image; returns its path (``out`` with the ``_qs…`` suffix).
 
     ``display`` (a key of :data:`DISPLAYS`) makes that display's preset quilt: its layout
     (unless ``columns``/``rows`` are given) and its size, each view fitted to a tile.
+    ``grid_row`` ``(row, M, N)`` records that ``views`` are row ``row`` of an ``M × N``
+    view grid (in the sidecar and its summary).
     """
     preset = _display(display)
     if (columns is None) != (rows is None):
@@ -215,5 +223,7 @@ def write_quilt(frames: FrameStore, views: list[int], out: str | Path, post: Pos
                    manifest("quilt", frames, views=chosen, views_left_out=left_out,
                             columns=columns, rows=rows, tile=[tw, th], size=[qw, qh],
                             aspect=aspect, display=preset.name if preset else None,
-                            post=post.to_dict(), files=[path.name]))
+                            post=post.to_dict(), files=[path.name],
+                            **({} if grid_row is None else
+                               {"grid": list(grid_row[1:]), "row": grid_row[0]})))
     return path

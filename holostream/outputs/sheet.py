@@ -2,6 +2,13 @@
 
 Tiles run left to right, top to bottom, in view order, each labelled with its store view
 number; by default 12 views spread evenly over the sequence.
+
+The contact sheet of a view grid (:func:`write_contact_sheet`) shows its corner, edge and
+centre views: rows ``0, (M − 1) // 2, M − 1`` by columns ``0, (N − 1) // 2, N − 1`` as a
+3 × 3 sheet in the grid's own arrangement (top-left eye position top left), each tile
+labelled with its row, column and view. A grid with fewer than 3 rows or columns shows
+each of them once (2 × 3, 1 × 3, …, a single view for 1 × 1); a store without a grid is
+one row (first, middle and last view).
 """
 
 from __future__ import annotations
@@ -9,11 +16,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from holostream.errors import ParameterError
+from holostream.outputs.grid import contact_positions, grid_shape
 from holostream.outputs.images import check_suffix, write_image
 from holostream.outputs.output import OutputFile, manifest, write_manifest
 from holostream.outputs.postprocess import (
@@ -33,8 +42,11 @@ SHEET_BG = (32, 32, 32)
 
 def write_sheet(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
                 columns: int | None = None, tile_width: int | None = None,
-                overwrite: bool = False, progress: bool = True) -> Path:
-    """Write the contact sheet of ``views`` (thumbnails ``tile_width`` pixels wide)."""
+                overwrite: bool = False, progress: bool = True,
+                labels: list[str] | None = None, kind: str = "sheet",
+                facts: dict[str, Any] | None = None) -> Path:
+    """Write the contact sheet of ``views`` (thumbnails ``tile_width`` pixels wide),
+    labelled ``labels`` (default ``view v``); ``kind`` and ``facts`` go to its sidecar."""
     out = check_suffix(out, (".png",), "contact sheet")
     n = len(views)
     columns = math.ceil(math.sqrt(n)) if columns is None else columns
@@ -63,11 +75,32 @@ def write_sheet(frames: FrameStore, views: list[int], out: str | Path, post: Pos
             y = GAP + (k // columns) * (th + LABEL + GAP)
             tile = Image.fromarray(render_view(frames, v, eight))
             sheet.paste(tile.resize((tw, th), Image.Resampling.LANCZOS), (x, y))
-            draw.text((x, y + th + 2), f"view {v}", fill=(220, 220, 220), font=font)
+            text = f"view {v}" if labels is None else labels[k]
+            draw.text((x, y + th + 2), text, fill=(220, 220, 220), font=font)
             bar.update()
     with target as tmp:
         write_image(tmp, np.asarray(sheet))
     write_manifest(out.with_name(out.name + ".json"),
-                   manifest("sheet", frames, views=views, columns=columns, tile=[tw, th],
-                            post=post.to_dict(), files=[out.name]))
+                   manifest(kind, frames, views=views, columns=columns, tile=[tw, th],
+                            post=post.to_dict(), files=[out.name], **(facts or {})))
     return out
+
+
+def write_contact_sheet(frames: FrameStore, available: list[int], out: str | Path,
+                        post: PostParams, tile_width: int | None = None,
+                        overwrite: bool = False, progress: bool = True) -> Path:
+    """Write the corner, edge and centre views of the store's grid (see the module)."""
+    m, n = grid_shape(frames)
+    positions = contact_positions(m, n)
+    views = [r * n + c for r, c in positions]
+    have = set(available)
+    absent = [(v, r, c) for v, (r, c) in zip(views, positions, strict=True) if v not in have]
+    if absent:
+        v, r, c = absent[0]
+        raise ParameterError(f"the contact sheet needs view {v} (row {r}, column {c}), which "
+                             "is not rendered yet")
+    columns = len({c for _, c in positions})
+    labels = [f"r{r} c{c} · view {v}" for v, (r, c) in zip(views, positions, strict=True)]
+    return write_sheet(frames, views, out, post, columns, tile_width, overwrite, progress,
+                       labels=labels, kind="contact-sheet",
+                       facts={"grid": [m, n], "positions": [list(p) for p in positions]})

@@ -8,7 +8,12 @@
     OUT/export.json       what was written, from what, with which parameters
 
 Moving the pointer or a finger across the image chooses the view under it (left edge =
-view 0, the leftmost eyepoint), as do the arrow keys, Home/End and a slider. The image is
+view 0, the leftmost eyepoint), as do the arrow keys, Home/End and a slider. A view grid
+(``attrs["grid"] = [M, N]`` with ``M > 1``, :mod:`holostream.outputs.grid`) is walked in
+two dimensions: the pointer's x picks the column and its y the row (top edge = row 0, the
+top eye position), as do ← → and ↑ ↓ and a second slider for the row; the summary names
+the grid and the (row, column) shown. A grid page shows the whole grid (no ``views``
+subset). The image is
 scaled smoothly to the space the window gives it, keeping its aspect. Beside (or below)
 it a short summary names the scan, the preset, the views, the view zone and the plate
 (:func:`summary_rows`), and the full provenance is folded away, pretty-printed in full
@@ -27,6 +32,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from holostream.errors import ParameterError
+from holostream.outputs.grid import view_grid
 from holostream.outputs.images import write_image
 from holostream.outputs.output import MANIFEST, OutputDir, manifest, write_manifest
 from holostream.outputs.postprocess import PostParams, render_view
@@ -224,15 +231,20 @@ def summary_rows(frames: FrameStore, views: list[int], scan: dict[str, Any] | No
                      else "none (custom mapping and shading)"])
     else:
         rows.append(["Preset", "not recorded"])
+    grid = view_grid(frames)
     text = f"{n} · {width} × {height} px each"
     if shown is not None and tuple(shown) != (height, width):
         text += f", shown at {shown[1]} × {shown[0]} px"
     if len(views) != n:
         text += f" · {len(views)} shown"
     rows.append(["Views", text])
+    if grid is not None:
+        rows.append([f"{_grid_noun(frames).capitalize()} grid",
+                     f"{grid[0]} rows × {grid[1]} columns"])
     printer = _printer(attrs)
     zone = view_zone(attrs.get("camera"), n,
-                     printer.eyepoint_spacing if printer is not None else None)
+                     printer.eyepoint_spacing if printer is not None else None) \
+        if grid is None or grid[0] == 1 else None  # the zone of one row of eyepoints
     camera = attrs.get("camera") if isinstance(attrs.get("camera"), dict) else {}
     if zone is not None and zone.kind == "stereogram":
         assert zone.width is not None and zone.step is not None
@@ -334,12 +346,25 @@ def provenance_sections(frames: FrameStore, post: PostParams,
     return sections
 
 
-def subtitle(frames: FrameStore) -> str:
-    """``Holographic stereogram · 100 views`` (or turntable views)."""
+def _kind(frames: FrameStore) -> str | None:
     camera = frames.attrs.get("camera")
-    kind = camera.get("kind") if isinstance(camera, dict) else None
-    what = {"stereogram": "Holographic stereogram", "turntable": "Turntable views"}
-    return f"{what.get(kind, 'Views')} · {frames.views} views"
+    return camera.get("kind") if isinstance(camera, dict) else None
+
+
+def _grid_noun(frames: FrameStore) -> str:
+    return "hogel" if _kind(frames) == "hogel" else "view"
+
+
+def subtitle(frames: FrameStore) -> str:
+    """``Holographic stereogram · 100 views`` (or turntable views); a grid's
+    ``Full-parallax stereogram · 4 × 16 views`` (or ``Hogels · 64 × 64 hogels``)."""
+    what = {"stereogram": "Holographic stereogram", "turntable": "Turntable views",
+            "sheared-grid": "Full-parallax stereogram", "perspective": "Perspective views",
+            "hogel": "Hogels"}.get(_kind(frames), "Views")
+    grid = view_grid(frames)
+    if grid is None:
+        return f"{what} · {frames.views} views"
+    return f"{what} · {grid[0]} × {grid[1]} {_grid_noun(frames)}s"
 
 
 def view_angles(frames: FrameStore) -> list[float] | None:
@@ -369,6 +394,11 @@ def write_viewer(frames: FrameStore, views: list[int], out: str | Path,
 
     The default title is the scan's description (else the frame store's name)."""
     post = dataclasses.replace(post or PostParams(), bits=8)
+    grid = view_grid(frames)
+    if grid is not None and grid[0] > 1 and list(views) != list(range(frames.views)):
+        raise ParameterError(f"the viewer walks the whole {grid[0]} × {grid[1]} view grid: "
+                             f"{len(views)} of its {frames.views} views are selected; drop "
+                             "--views (and render the missing views)", frames.path)
     scan = source_volume(frames)
     if title is None:
         described = (scan or {}).get("description")
@@ -386,6 +416,8 @@ def write_viewer(frames: FrameStore, views: list[int], out: str | Path,
             name = f"views/{view_name(v, frames.views, '.png')}"
             write_image(tmp / name, image)
             entry: dict[str, Any] = {"view": v, "src": name}
+            if grid is not None:
+                entry["row"], entry["column"] = divmod(v, grid[1])
             if angles is not None:
                 entry["angle"] = _deg(angles[v], True)
             entries.append(entry)
@@ -394,6 +426,8 @@ def write_viewer(frames: FrameStore, views: list[int], out: str | Path,
         data = {"title": title, "subtitle": subtitle(frames), "width": shown[1],
                 "height": shown[0],
                 "views": entries, "summary": summary_rows(frames, views, scan, shown),
+                **({"grid": list(grid), "noun": _grid_noun(frames)}
+                   if grid is not None and grid[0] > 1 else {}),
                 "provenance": provenance_sections(frames, post, scan)}
         for asset in ASSETS:
             (tmp / asset).write_text(_template(asset), "utf-8")
