@@ -15,7 +15,7 @@ from holostream import cli
 from holostream.errors import ParameterError, StoreError
 from holostream.outputs import PostParams, export, open_frame_source, render_view, write_viewer
 from holostream.outputs.grid import contact_positions, row_views, view_grid
-from holostream.outputs.sheet import GAP, LABEL
+from holostream.outputs.sheet import CONTACT_TILE, GAP, LABEL
 from holostream.params import HogelGeometry
 from holostream.store.frames import FrameStore
 
@@ -272,20 +272,25 @@ def test_contact_sheet_of_corners_edges_and_centre(tmp_path: Path, rows: int, co
                                                    picked: list[int]) -> None:
     store = grid_store(tmp_path / "g.zarr", rows, columns)
     frames = FrameStore(store)
-    assert cli.main(["export", str(store), "--format", "contact-sheet", "-o",
-                     str(tmp_path / "c.png"), "-q"]) == 0
-    sheet = png(tmp_path / "c.png")
-    record = sidecar(tmp_path / "c.png")
     shown_columns = len({0, (columns - 1) // 2, columns - 1})
-    assert record["views"] == picked and record["columns"] == shown_columns
-    assert record["grid"] == [rows, columns]
-    assert [r * columns + c for r, c in record["positions"]] == picked
     shown_rows = len(picked) // shown_columns
-    assert sheet.shape == (GAP + shown_rows * (H + LABEL + GAP),
-                           GAP + shown_columns * (W + GAP), 3)
-    for k, v in enumerate(picked):
-        assert np.array_equal(sheet_tile(sheet, k, shown_columns, H, W),
-                              render_view(frames, v, PostParams()))
+    for extra, tw in (([], CONTACT_TILE), (["--tile-width", str(W)], W)):
+        out = tmp_path / f"c{tw}.png"
+        assert cli.main(["export", str(store), "--format", "contact-sheet", "-o", str(out),
+                         "-q", *extra]) == 0
+        sheet = png(out)
+        record = sidecar(out)
+        assert record["views"] == picked and record["columns"] == shown_columns
+        assert record["grid"] == [rows, columns]
+        assert [r * columns + c for r, c in record["positions"]] == picked
+        th = round(H * tw / W)  # small frames enlarged to a labelled tile by default
+        assert record["tile"] == [tw, th]
+        assert sheet.shape == (GAP + shown_rows * (th + LABEL + GAP),
+                               GAP + shown_columns * (tw + GAP), 3)
+        for k, v in enumerate(picked):
+            tile = Image.fromarray(render_view(frames, v, PostParams()))
+            expected = np.asarray(tile.resize((tw, th), Image.Resampling.LANCZOS))
+            assert np.array_equal(sheet_tile(sheet, k, shown_columns, th, tw), expected)
 
 
 def test_contact_sheet_of_a_sequence_and_bad_input(tmp_path: Path,

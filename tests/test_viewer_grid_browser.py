@@ -127,7 +127,7 @@ def test_opens_on_the_centre_and_names_the_grid(page: Any, site: tuple[Path, Pat
     page.reload()
     page.wait_for_selector("body[data-ready=yes]")
     assert_at(page, site[1], (M - 1) // 2, (N - 1) // 2)
-    assert "View grid\n3 rows × 4 columns" in page.inner_text("#summary")
+    assert "View grid\n3 rows × 4 columns\nShown\nrow 1, column 1" in page.inner_text("#summary")
     assert "row 1, column 1 of 3 × 4" in page.inner_text("#view-label")
     assert page.is_visible("#row-slider")
     assert page.inner_text("#subtitle") == "Perspective views · 3 × 4 views"

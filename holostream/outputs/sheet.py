@@ -6,9 +6,10 @@ number; by default 12 views spread evenly over the sequence.
 The contact sheet of a view grid (:func:`write_contact_sheet`) shows its corner, edge and
 centre views: rows ``0, (M − 1) // 2, M − 1`` by columns ``0, (N − 1) // 2, N − 1`` as a
 3 × 3 sheet in the grid's own arrangement (top-left eye position top left), each tile
-labelled with its row, column and view. A grid with fewer than 3 rows or columns shows
-each of them once (2 × 3, 1 × 3, …, a single view for 1 × 1); a store without a grid is
-one row (first, middle and last view).
+labelled with its row, column and view, at least :data:`CONTACT_TILE` pixels wide
+(smaller frames are enlarged) and at most 256 unless ``tile_width`` is given. A grid
+with fewer than 3 rows or columns shows each of them once (2 × 3, 1 × 3, …, a single
+view for 1 × 1); a store without a grid is one row (first, middle and last view).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from holostream.store.frames import FrameStore
 GAP = 6
 LABEL = 16
 SHEET_BG = (32, 32, 32)
+CONTACT_TILE = 128
+"""Narrowest default tile of a grid's contact sheet (pixels): room for its label."""
 
 
 def write_sheet(frames: FrameStore, views: list[int], out: str | Path, post: PostParams,
@@ -100,6 +103,8 @@ def write_contact_sheet(frames: FrameStore, available: list[int], out: str | Pat
         raise ParameterError(f"the contact sheet needs view {v} (row {r}, column {c}), which "
                              "is not rendered yet")
     columns = len({c for _, c in positions})
+    if tile_width is None:  # wide enough for its label, at most 256
+        tile_width = max(min(output_size(post, *frames.shape[1:])[1], 256), CONTACT_TILE)
     labels = [f"r{r} c{c} · view {v}" for v, (r, c) in zip(views, positions, strict=True)]
     return write_sheet(frames, views, out, post, columns, tile_width, overwrite, progress,
                        labels=labels, kind="contact-sheet",

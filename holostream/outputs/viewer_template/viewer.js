@@ -172,13 +172,17 @@
     summary.appendChild(dt);
     summary.appendChild(dd);
   });
-  if (grid) {
+  if (grid) {  // right after the grid's row of the summary
     const dt = document.createElement("dt");
     position = document.createElement("dd");
     position.id = "grid-position";
     dt.textContent = "Shown";
-    summary.appendChild(dt);
-    summary.appendChild(position);
+    const after = Array.prototype.find.call(summary.querySelectorAll("dt"), function (d) {
+      return / grid$/.test(d.textContent);
+    });
+    const before = after ? after.nextSibling.nextSibling : null;
+    summary.insertBefore(dt, before);
+    summary.insertBefore(position, before);
   }
   const body = document.getElementById("provenance-body");
   (data.provenance || []).forEach(function (section) {
