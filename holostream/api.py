@@ -292,10 +292,11 @@ def export_formats() -> tuple[str, ...]:
 def export(frames: str | Path, fmt: str, out: str | Path, post: PostParams | None = None,
            *, memory_mib: float | None = None, **options: Any) -> Path:
     """Export a frame store as ``fmt`` (:func:`export_formats`: image sequences,
-    separations, gif/mp4, quilt, hogels, a contact sheet) to ``out``, one view at a time;
+    separations, gif/mp4, quilt, hogels, contact sheets) to ``out``, one view at a time;
     ``options`` as :func:`holostream.outputs.export.export` (views, allow_partial,
-    overwrite, progress, fps, swing, columns, rows, display, tile_width, image_format,
-    memory in bytes, or ``memory_mib``). Returns what was written."""
+    overwrite, progress, fps, swing, columns, rows, display, row (a view grid's row for a
+    quilt), tile_width, image_format, memory in bytes, or ``memory_mib``). Returns what
+    was written."""
     from holostream.outputs.export import export as run
 
     if memory_mib is not None:

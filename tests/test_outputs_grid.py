@@ -140,6 +140,9 @@ def test_a_one_row_grid_quilts_as_a_sequence(tmp_path: Path) -> None:
     assert sidecar(a)["views"] == sidecar(b)["views"] and len(sidecar(a)["views"]) == 48
     assert "grid" not in sidecar(b)
     assert export(hpo, "quilt", tmp_path / "c.png", row=0, progress=False).exists()
+    with pytest.raises(ParameterError, match=r"--row 1: the store is one row of 60 views"):
+        export(hpo, "quilt", tmp_path / "d.png", row=1, progress=False)
+    assert not list(tmp_path.glob("d*"))
 
 
 def test_quilt_row_out_of_range_is_refused(wide: Path, tmp_path: Path,
@@ -346,3 +349,5 @@ def test_viewer_page_of_a_sequence_has_no_grid(tmp_path: Path) -> None:
         frames, views = open_frame_source(store)
         data = page_data(write_viewer(frames, views, tmp_path / store.stem, progress=False))
         assert "grid" not in data and "noun" not in data
+        grid_rows = [row for row in data["summary"] if row[0] == "View grid"]
+        assert grid_rows == ([] if store.stem == "hpo" else [["View grid", "1 row × 6 columns"]])

@@ -49,12 +49,15 @@ def middle(n: int) -> int:
 
 def row_views(frames: FrameStore, row: int | None = None) -> tuple[int, list[int]]:
     """``(row, its views left to right)``: row ``row`` of the grid (default the middle)."""
-    m, n = grid_shape(frames)
+    grid = view_grid(frames)
+    m, n = grid or (1, frames.views)
     if row is None:
         row = middle(m)
     if isinstance(row, bool) or not isinstance(row, int) or not 0 <= row < m:
         raise ParameterError(f"--row {row}: the view grid has rows 0..{m - 1} "
-                             f"({m} × {n} views)")
+                             f"({m} × {n} views)" if grid is not None else
+                             f"--row {row}: the store is one row of {n} views (it records "
+                             "no view grid); only --row 0 is there")
     return row, list(range(row * n, (row + 1) * n))
 
 

@@ -240,7 +240,7 @@ def summary_rows(frames: FrameStore, views: list[int], scan: dict[str, Any] | No
     rows.append(["Views", text])
     if grid is not None:
         rows.append([f"{_grid_noun(frames).capitalize()} grid",
-                     f"{grid[0]} rows × {grid[1]} columns"])
+                     f"{_count(grid[0], 'row')} × {_count(grid[1], 'column')}"])
     printer = _printer(attrs)
     zone = view_zone(attrs.get("camera"), n,
                      printer.eyepoint_spacing if printer is not None else None) \
@@ -349,6 +349,11 @@ def provenance_sections(frames: FrameStore, post: PostParams,
 def _kind(frames: FrameStore) -> str | None:
     camera = frames.attrs.get("camera")
     return camera.get("kind") if isinstance(camera, dict) else None
+
+
+def _count(n: int, noun: str) -> str:
+    """``1 row``, ``3 rows``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _grid_noun(frames: FrameStore) -> str:
