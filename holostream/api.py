@@ -169,7 +169,10 @@ def render_params(preset: str | None = None, config: str | Path | None = None, *
                   ) -> tuple[RenderParams, ClassifyParams | None]:
     """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ ``flags``
     (:func:`holostream.params.render_params`); ``printer`` may be a printer description
-    file, whose camera track is used."""
+    file, whose camera track is used. Framing flags: ``scale`` (mm of plate per mm of
+    object, or ``"fit"``: the largest that shows the whole object in every view) and
+    ``supersample`` (rays a column, box-filtered), e.g.
+    ``render_params("thesis-skull", scale="fit", supersample=2)``."""
     if printer is not None and not isinstance(printer, PrinterGeometry):
         printer = load_printer_geometry(printer)
     return _render_params(preset, config, printer=printer, views=views, **flags)
@@ -187,7 +190,15 @@ def render(store: str | Path, out: str | Path, params: RenderParams | None = Non
     Parameters
     ----------
     store, out : volume store to read, frame store to write (folders or URLs).
-    params : cameras (printer geometry or turntable), sampling, shading (SPEC §4-6).
+    params : cameras (printer geometry or turntable), sampling, shading (SPEC §4-6),
+        framing: ``params.scale`` renders the scene at that scale (the volume's spacing
+        times S in the camera and the kernel; the stereogram's width becomes
+        ``round(h2_width / (S·sy))``), ``"fit"`` picks the largest that shows the whole
+        object; ``params.supersample`` N sweeps N rays a column and box-filters them.
+        An object the frame cuts is reported in one line (the log's warning) with its
+        size, the frame's, the views and the scale ``--fit`` would use; the frame store
+        records ``scale``, ``pixel_pitch`` (mm on the plate), ``supersample`` and
+        ``framing`` (:mod:`holostream.raycast.framing`).
     classify_params : the mapping to classify with first, if the store's opacity is
         missing, stale or of another mapping; without it an unclassified store is
         refused (run :func:`classify`).

@@ -362,8 +362,14 @@ class RenderParams:
     planes: tuple[int, int] | None = None
     slab: int = SLAB_PLANES
     prefetch: int = PREFETCH
+    #: mm of plate per mm of object (parallax and depth alike), or "fit": the largest
+    #: scale that shows the whole object in every view (:mod:`holostream.raycast.framing`)
+    scale: float | str = 1.0
+    #: rays per image column, box-filtered into it on write (against jagged silhouettes)
+    supersample: int = 1
 
     def __post_init__(self) -> None:
+        _check_scale(self)
         if isinstance(self.samples_per_voxel, bool) or int(self.samples_per_voxel) != \
                 self.samples_per_voxel or self.samples_per_voxel < 1:
             raise ParameterError(f"[render] samples_per_voxel must be a whole number ≥ 1, "
@@ -389,16 +395,49 @@ class RenderParams:
             if d.get(key) is not None:
                 d[key] = tuple(d[key])
         for key, kind in (("samples_per_voxel", int), ("a_max", float), ("slab", int),
-                          ("prefetch", int), ("opacity_correction", bool)):
+                          ("prefetch", int), ("opacity_correction", bool),
+                          ("supersample", int)):
             if key in d and not isinstance(d[key], kind | (int if kind is float else kind)):
                 raise ParameterError(f"[render] {key} must be a {kind.__name__}, not "
                                      f"{d[key]!r}")
         return cls(**d)
 
     def to_attrs(self) -> dict[str, Any]:
+        """The fields as JSON values; ``scale`` and ``supersample`` only when not the
+        defaults (so the render keys of earlier renders stay valid)."""
         d = dataclasses.asdict(self)
         d["shading"] = jsonable(d["shading"])
+        if d["scale"] == 1.0:
+            del d["scale"]
+        if d["supersample"] == 1:
+            del d["supersample"]
         return jsonable(d)
+
+
+#: the most rays per image column ``--supersample`` takes
+MAX_SUPERSAMPLE = 16
+
+
+def _check_scale(params: RenderParams) -> None:
+    """Validate (and normalise) ``scale`` and ``supersample`` of :class:`RenderParams`."""
+    scale = params.scale
+    if isinstance(scale, bool):
+        raise ParameterError(f"[render] scale must be a positive number or \"fit\", not "
+                             f"{scale!r}")
+    if scale != "fit":
+        if isinstance(scale, str):
+            try:
+                scale = float(scale)
+            except ValueError:
+                raise ParameterError(f"[render] scale must be a positive number or \"fit\", "
+                                     f"not {scale!r}") from None
+        object.__setattr__(params, "scale", positive("[render] scale", scale))
+    n = params.supersample
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or \
+            not 1 <= n <= MAX_SUPERSAMPLE:
+        raise ParameterError(f"[render] supersample must be a whole number 1..{MAX_SUPERSAMPLE}"
+                             f", not {n!r}")
+    object.__setattr__(params, "supersample", int(n))
 
 
 def jsonable(obj: Any) -> Any:

@@ -255,6 +255,13 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--turntable", metavar="DEG,...", help="orthographic views at these "
                    "angles instead of the stereogram's sheared views (|angle| <= 60)")
     p.add_argument("--planes", metavar="K0:K1", help="render only planes K0..K1 (multi-pass)")
+    f = p.add_mutually_exclusive_group()
+    f.add_argument("--scale", type=float, metavar="S", help="mm of plate per mm of object, "
+                   "across, down and in depth (default 1)")
+    f.add_argument("--fit", action="store_true", help="the largest scale that shows the "
+                   "whole object in every view (stereogram without --width)")
+    p.add_argument("--supersample", type=int, metavar="N", help="N rays per image column, "
+                   "box-filtered (smoother silhouettes; about N times the sweep's time)")
     p.add_argument("--memory-limit", help="bound for the whole render process, e.g. 1GiB; "
                    "with --workers or --scheduler, for each worker process")
     p.add_argument("--init-from", metavar="FRAMES", help="start from an earlier render's "
@@ -284,7 +291,9 @@ def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
         shear_plane=args.shear_plane,
         opacity_correction=False if args.no_opacity_correction else None,
         turntable=_floats(args.turntable, tuple(range(1, 10000)), "--turntable")
-        if args.turntable else None, planes=planes)
+        if args.turntable else None, planes=planes,
+        scale="fit" if getattr(args, "fit", False) else getattr(args, "scale", None),
+        supersample=getattr(args, "supersample", None))
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
@@ -297,7 +306,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
                         scheduler=args.scheduler)
     v, h, w = frames.shape
     if not args.quiet:
-        print(f"rendered {v} views of {w} x {h} into {frames.path}")
+        scale = frames.attrs.get("scale", 1.0)
+        fit = (frames.attrs.get("framing") or {}).get("fit", False)
+        at = "" if scale == 1.0 and not fit else (
+            f" at scale {scale:g}{' (--fit)' if fit else ''}, "
+            f"{frames.attrs['pixel_pitch']:.4g} mm pixels")
+        print(f"rendered {v} views of {w} x {h}{at} into {frames.path}")
     return 0
 
 

@@ -28,8 +28,9 @@ from holostream.execute import process_count, run_graph, worker_threads
 from holostream.memstat import process_age
 from holostream.params import ClassifyParams, Execution, RenderParams, matching_preset
 from holostream.progress import Progress
-from holostream.raycast.camera import Camera, camera_attrs, make_camera
+from holostream.raycast.camera import Camera, camera_attrs
 from holostream.raycast.derive import classify, require_classified
+from holostream.raycast.framing import frame_render, scene_camera, scene_spacing, supersampled
 from holostream.raycast.kernel import sweep_slab
 from holostream.raycast.labels import label_shading
 from holostream.raycast.render_graph import build_graph, render_key
@@ -73,20 +74,33 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     nz, ny, nx = store.shape
     if nz < 2:
         raise StoreError("a volume needs at least two planes to render", store_path)
-    camera = make_camera(store, params)
+    # the scale (--fit resolved), the object against the frame, N rays a column
+    params, framing = frame_render(store, params)
+    if framing.finding:  # a user-facing finding: one line on the terminal (also under --quiet)
+        log.warning("warning: %s", framing.finding)
+    if framing.fit:
+        log.info("--fit: rendering at --scale %g (%.4g mm pixels on the plate)",
+                 framing.scale, framing.pitch)
+    camera = scene_camera(store, params)  # the frames' columns
+    sweep = supersampled(camera, params.supersample)  # the rays swept
     init = None if init_from is None else str(init_from)
     if init is not None:
+        if params.supersample > 1:
+            raise ParameterError("--init-from continues a render's colour and coverage ray "
+                                 "by ray: it needs --supersample 1", init)
         _check_init(init, camera)
     execution = Execution(threads=threads, workers=workers, scheduler=scheduler,
                           memory_limit=memory_limit)
     cluster = execution.cluster
     # on a cluster the limit and the plan are per worker process (one Dask thread each)
-    plan, kernel = _plan(store, camera, params, memory_limit=memory_limit,
+    plan, kernel = _plan(store, sweep, params, memory_limit=memory_limit,
                          threads=execution.tasks_per_process,
                          processes=process_count(execution), group=group, band=band,
                          cluster=cluster)
-    key = render_key(store, camera, params, init)
+    key = render_key(store, sweep, params, init)
     attrs = {"render_key": key, "camera": camera_attrs(camera),
+             "scale": framing.scale, "pixel_pitch": framing.pitch,
+             "supersample": params.supersample, "framing": framing.to_attrs(),
              "printer": params.printer.to_dict(), "params": params.to_attrs(),
              "background": list(params.shading.background), "plan": plan.to_attrs(),
              "volume": {"path": str(store.path), "content_key": store.content_key,
@@ -103,7 +117,7 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
         plan = Plan(**writer.group.attrs["plan"])  # the split the store was made with
     done = writer.done
     units: dict[str, int] = {}
-    writes, tasks = build_graph(store, writer.tmp, camera, params, plan, init, done,
+    writes, tasks = build_graph(store, writer.tmp, sweep, params, plan, init, done,
                                 checkpoint_every=checkpoint_every, cluster=cluster, units=units)
     if writer.resumed:
         log.info("resuming %s: %d of %d chains already finished", out, len(done), len(tasks))
@@ -151,7 +165,9 @@ def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
     chunk_rows = int(store.array("gradient").chunks[1])  # inner chunks, if sharded
     import numba
 
-    plan = plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
+    n = params.supersample  # the chains hold N rays a column of the frames
+    plan = plan_render(camera.views, ny, camera.width // n, nx, supersample=n,
+                       slab=params.slab,
                        prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
                        with_data=bool(params.shading.tissue_colours), group=group, band=band,
                        nz=nz, chunk_rows=chunk_rows, processes=processes,
@@ -170,7 +186,7 @@ def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> float:
         sweep_slab(np.zeros((1, 1, camera.width, 3), np.float32),
                    np.zeros((1, 1, camera.width), np.float32), slab["opacity"],
                    slab["gradient"], slab["occupancy"], first_plane=0, first_row=0,
-                   volume_shape=store.shape, spacing=store.spacing,
+                   volume_shape=store.shape, spacing=scene_spacing(store.spacing, params.scale),
                    camera=camera.select([0]), shading=params.shading, samples_per_voxel=spv,
                    opacity_correction=bool(params.opacity_correction),
                    a_max=float(params.a_max), sample_range=(0, spv), data=slab.get("data"))

@@ -15,6 +15,7 @@ import numpy as np
 from holostream.errors import ParameterError
 from holostream.params import RenderParams
 from holostream.raycast.camera import Camera, camera_attrs
+from holostream.raycast.framing import scene_spacing
 from holostream.raycast.kernel import sample_count
 from holostream.raycast.render_plan import CHECKPOINT_EVERY, Plan
 from holostream.raycast.render_tasks import (
@@ -51,7 +52,9 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
                 units: dict[str, int] | None = None
                 ) -> tuple[list[Any], list[dict]]:
     """The delayed write tasks of every unfinished chain (resuming each from its last
-    checkpoint), and the table of all chains. ``units``, if given, receives the progress
+    checkpoint), and the table of all chains. ``camera`` is the swept one (``N`` rays a
+    frame column with ``--supersample N``: the writes box-filter them), the kernel's
+    spacing the scene's at ``params.scale``. ``units``, if given, receives the progress
     each pending step and write stands for (views × planes it advances) and the total.
 
     At most ``plan.lanes`` chains hold state at once: a chain's state is made only once
@@ -67,7 +70,8 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
         raise ParameterError(f"planes {k_lo}:{k_hi} must lie within 0:{nz - 1}")
     j_hi = sample_count(nz, spv) if k_hi == nz - 1 else k_hi * spv
     with_data = bool(params.shading.tissue_colours)
-    settings = SweepSettings(shape=tuple(store.shape), spacing=tuple(store.spacing),
+    settings = SweepSettings(shape=tuple(store.shape),
+                             spacing=scene_spacing(store.spacing, params.scale),
                              shading=params.shading, samples_per_voxel=spv,
                              opacity_correction=bool(params.opacity_correction),
                              a_max=float(params.a_max), samples=(k_lo * spv, j_hi))
@@ -125,7 +129,7 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
                     state, dask_key_name=f"token-{name}-{k0}")
             writes.append(dask.delayed(write_chain, pure=True)(
                 state, frames=str(frames_path), name=name, v0=v0, v1=v1, y0=y0, y1=y1,
-                dask_key_name=f"write-{name}"))
+                supersample=params.supersample, dask_key_name=f"write-{name}"))
             lasts.append(tokens[-1])
     return writes, tasks
 

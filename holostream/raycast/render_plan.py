@@ -289,7 +289,7 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
                 with_data: bool = False, group: int | None = None,
                 band: int | None = None, nz: int | None = None,
                 chunk_rows: int | None = None, numba_threads: int | None = None,
-                processes: int = 1, base: int | None = None
+                processes: int = 1, base: int | None = None, supersample: int = 1
                 ) -> Plan:
     """Choose view-group size, band height and chains at once so the whole process
     stays within ``memory_limit`` (bytes; default half the available memory; with
@@ -300,8 +300,10 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
     ``group``/``band`` force a split (tests, tuning). ``nz`` is the volume's planes
     (graph size), ``chunk_rows`` the rows zarr decodes to read a band of a plane
     (default: whole planes). ``base`` replaces the measured process (planning on
-    paper). Raises :class:`ParameterError` saying the minimum when even one row of one
-    view does not fit."""
+    paper). ``supersample`` N: the chains' state and the kernel's rays are N times the
+    frames' ``width`` columns (the frames, and their chunks, stay ``width`` wide).
+    Raises :class:`ParameterError` saying the minimum when even one row of one view does
+    not fit."""
     limit = memory_limit or default_limit()
     if base is None:
         base = process_base(RUNTIME_OVERHEAD, BASE_OVERHEAD)
@@ -313,8 +315,10 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
 
         numba_threads = numba.get_num_threads()
 
+    rays = width * supersample  # columns of the state and the kernel
+
     def fp(g: int, b: int, s: int, c: int) -> Footprint:
-        return footprint(views, height, width, nx, nz, g, b, s, prefetch=prefetch,
+        return footprint(views, height, rays, nx, nz, g, b, s, prefetch=prefetch,
                          threads=threads, base=base, with_data=with_data,
                          chunk_rows=chunk_rows, numba_threads=numba_threads,
                          concurrent=c, with_graph=processes == 1)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from holostream.raycast.camera import Camera
+from holostream.raycast.framing import box_filter
 from holostream.raycast.kernel import sweep_slab
 from holostream.raycast.render_plan import (
     CHECKPOINT_RATIO,
@@ -131,20 +132,23 @@ def sweep_step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray]
 
 
 def write_chain(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str, v0: int, v1: int,
-           y0: int, y1: int) -> tuple[str, float]:
+           y0: int, y1: int, supersample: int = 1) -> tuple[str, float]:
     """Store a finished chain's state and mark the chain done, a few views per zarr call
     (``WRITE_BYTES``): zarr encodes a call's chunks concurrently, and 100 views of
     128 × 1024 written at once held ~20 MiB of buffers, one view ~1 MiB; but one call per
     view of a short band costs ~3 ms a view. Returns the chain's name and the seconds the
-    write took (the render's frame-write phase)."""
+    write took (the render's frame-write phase). With ``supersample`` N the state holds N
+    rays a column, box-filtered a call's views at a time
+    (:func:`~holostream.raycast.framing.box_filter`)."""
     start = time.perf_counter()
     color, coverage = state
     c_arr, a_arr = frame_arrays(frames)  # every chunk written, none left to the fill value
     n = max(1, WRITE_BYTES // max(coverage[0].nbytes * 4, 1))
     for i in range(0, v1 - v0, n):
         e = min(i + n, v1 - v0)
-        c_arr[v0 + i:v0 + e, y0:y1] = color[i:e]
-        a_arr[v0 + i:v0 + e, y0:y1] = coverage[i:e]
+        c, a = box_filter(color[i:e], coverage[i:e], supersample)
+        c_arr[v0 + i:v0 + e, y0:y1] = c
+        a_arr[v0 + i:v0 + e, y0:y1] = a
     mark_task_done(frames, name)
     remove_checkpoints(frames, name)
     log_task(f"write {name} 0")
