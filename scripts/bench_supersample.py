@@ -4,17 +4,18 @@ The CT head of ``../shared/data/ct-head-quarter`` is ingested as the README does
 isotropic voxels, turned to face the viewer with ``--axes y,z,x``), classified with the
 ``thesis-skull`` mapping, and rendered by :func:`holostream.api.render` with
 ``--supersample 1, 2, 4`` (``--views`` stereogram views, the printer's default width)
-in this process, after one warm-up render (numba's compile or cache load). Printed per
-N: the render's wall time (best of ``--repeat``) and its ratio to N = 1 measured in the
-same run; the share of pixels with partial coverage ``0 < A < 1`` (jagged silhouettes
-have few: a pixel is either hit or not), of all pixels and of the covered ones, and
-with ``0.02 < A < 0.98`` (not counting rays stopped at ``a_max`` = 0.98 or barely
-touched); and the largest difference from the N = 4 frames in 8-bit levels of
-coverage.
+in this process, after one warm-up render (numba's compile or cache load), in
+``--repeat`` rounds of N = 1, 2, 4. Printed per N: the render's wall time and the
+process's CPU time (all threads; each the best of the rounds) and their ratios to
+N = 1 measured in the same run; the share of pixels with partial coverage
+``0 < A < 1`` (jagged silhouettes have few: a pixel is either hit or not), of all
+pixels and of the covered ones, and with ``0.02 < A < 0.98`` (not counting rays
+stopped at ``a_max`` = 0.98 or barely touched); and the largest difference from the
+N = 4 frames in 8-bit levels of coverage.
 
 The machine is shared: compare the ratios printed within one run, never absolute times.
 
-    python scripts/bench_supersample.py [--data ../shared/data] [--views 25] [--repeat 1]
+    python scripts/bench_supersample.py [--data ../shared/data] [--views 25] [--repeat 3]
         [--work DIR]
 """
 
@@ -30,13 +31,14 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+NS = (1, 2, 4)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data")
     ap.add_argument("--views", type=int, default=25)
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--work", type=Path, default=None, help="scratch folder (default: a temp)")
     args = ap.parse_args()
 
@@ -56,20 +58,23 @@ def main() -> None:
         vol = api.open_volume(store)
         print(f"CT head (ct-head-quarter), 0.8 mm isotropic, --axes y,z,x: "
               f"{' x '.join(map(str, vol.shape))} voxels, thesis-skull, {args.views} views")
-        rows, coverage = [], {}
-        for n in (1, 2, 4):
-            p = dataclasses.replace(params, supersample=n)
-            best = float("inf")
-            for r in range(args.repeat):
+        best = {n: float("inf") for n in NS}
+        cpu = {n: float("inf") for n in NS}
+        coverage = {}
+        for r in range(args.repeat):  # rounds of N = 1, 2, 4: load changes hit all alike
+            for n in NS:
                 out = work / f"n{n}-{r}.zarr"
-                t0 = time.perf_counter()
-                frames = api.render(store, out, p, progress=False)
-                best = min(best, time.perf_counter() - t0)
-            a = np.asarray(frames.coverage[:])
-            coverage[n] = a
-            rows.append((n, best, a))
-        base = rows[0][1]
-        print(f"{'N':>3}{'frames':>16}{'time s':>9}{'ratio':>7}{'0<A<1':>9}"
+                t0, c0 = time.perf_counter(), time.process_time()
+                frames = api.render(store, out, dataclasses.replace(params, supersample=n),
+                                    progress=False)
+                best[n] = min(best[n], time.perf_counter() - t0)
+                cpu[n] = min(cpu[n], time.process_time() - c0)
+                coverage[n] = np.asarray(frames.coverage[:])
+                shutil.rmtree(out)
+        rows = [(n, best[n], coverage[n]) for n in NS]
+        base, cpu_base = rows[0][1], cpu[1]
+        print(f"{'N':>3}{'frames':>16}{'time s':>9}{'ratio':>7}{'cpu s':>8}{'ratio':>7}"
+              f"{'0<A<1':>9}"
               f"{'of covered':>12}{'.02<A<.98':>11}{'max |A-A4|':>12}")
         for n, seconds, a in rows:
             partial = (a > 0) & (a < 1)
@@ -78,6 +83,7 @@ def main() -> None:
             diff = 255 * float(np.abs(a - coverage[4]).max())
             v, h, w = a.shape
             print(f"{n:>3}{f'{v} x {h} x {w}':>16}{seconds:>9.2f}{seconds / base:>7.2f}"
+                  f"{cpu[n]:>8.2f}{cpu[n] / cpu_base:>7.2f}"
                   f"{100 * partial.mean():>8.2f}%{100 * partial.sum() / covered.sum():>11.2f}%"
                   f"{100 * edge.mean():>10.2f}%{diff:>12.1f}")
     finally:
