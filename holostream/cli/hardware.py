@@ -53,14 +53,18 @@ def add_cli(subparsers: argparse._SubParsersAction) -> None:
                    help="with --resume: expose an interrupted exposure again")
     e.add_argument("--journal", help="journal file, always local (default "
                    "FRAMES.MODE.journal.jsonl beside FRAMES; for a URL in this folder)")
-    e.add_argument("--mode", choices=["rainbow", "achromatic"], default="rainbow")
+    e.add_argument("--mode", choices=["rainbow", "achromatic", "one-step"],
+                   help="flat format: rainbow (default) or achromatic; a one-step printer "
+                   "([hogels]) has only one-step, one exposure per hogel")
     e.add_argument("--separation", choices=["red", "green", "blue"],
-                   help="achromatic mode only: the separation to expose (default red)")
+                   help="achromatic mode: the separation to expose (default red); one-step: "
+                   "the separation of each hogel's frame (default the laser's colour)")
     e.add_argument("--calibration",
                    help="calibration TOML, merged over the printer's [calibration]")
     e.add_argument("--display-dir", help="directory the display program watches")
     e.add_argument("--no-serpentine", action="store_true",
-                   help="every band left to right (default: alternate directions)")
+                   help="every band (one-step: every hogel row) left to right "
+                   "(default: alternate directions)")
     e.add_argument("--plate", metavar="ID",
                    help="the plate's identifier (default: made up and printed for a new "
                    "plate; write it on the plate's holder)")

@@ -74,7 +74,7 @@ def report(exc: HolostreamError) -> None:
 def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
                ports: Mapping[str, str] | Sequence[str] = (), *, dry_run: bool = False,
                resume: bool = False, assume_exposed: bool = False, redo_last: bool = False,
-               journal: str | Path | None = None, mode: str = "rainbow",
+               journal: str | Path | None = None, mode: str | None = None,
                separation: str | None = None, calibration: str | Path | None = None,
                display_dir: str | Path | None = None, serpentine: bool = True,
                progress: bool = True, plate: str | None = None, new_plate: bool = False,
@@ -83,17 +83,25 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
 
     ``frames``: the frame store; ``printer_toml``: the printer description (``None``:
     the thesis's); ``ports``: ``NAME=PATH`` items or a mapping (over ``[devices]
-    ports``); ``journal``: default :func:`default_journal`; ``separation`` (achromatic
-    mode only; default red) is refused in rainbow mode; ``calibration`` is merged over
-    the printer's ``[calibration]``. ``plate``: the plate's identifier (default: made
-    up and printed for a new plate, the journal's on a resume); ``new_plate``: a fresh
-    plate is in the holder (needed when the printer's last plate has exposures);
+    ports``); ``journal``: default :func:`default_journal`; ``mode``: ``rainbow``
+    (default) or ``achromatic`` for a flat-format printer, ``one-step`` (the only one,
+    the default) for a one-step printer (``[hogels]``: one exposure per hogel,
+    :mod:`holostream.hw.one_step_plan`); ``separation`` (achromatic mode only, default
+    red; one-step: default the laser's colour) is refused in rainbow mode;
+    ``serpentine``: alternate directions (``False``: every band or hogel row left to
+    right); ``calibration`` is merged over the printer's ``[calibration]``. ``plate``:
+    the plate's identifier (default: made up and printed for a new plate, the journal's
+    on a resume); ``new_plate``: a fresh plate is in the holder (needed when the
+    printer's last plate has exposures);
     ``plates``: the plate registry (default beside the printer description, see
     :func:`holostream.hw.plates.registry_path`). Returns the exit code (module doc).
     """
     from holostream.hw.exposure_plan import make_plan
     from holostream.hw.job import ExposureInterrupted, ExposureJob
     from holostream.hw.journal import Journal, JournalError, JournalLocked
+    from holostream.hw.one_step_plan import MODE as ONE_STEP
+    from holostream.hw.one_step_plan import make_hogel_plan
+    from holostream.hw.one_step_printer import OneStepPrinter
     from holostream.hw.plates import PlateRegistry, registry_path
     from holostream.hw.printer import load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
@@ -101,14 +109,27 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
 
     job: ExposureJob | None = None
     try:
-        if separation is not None and mode != "achromatic":
-            raise ParameterError(f"--separation only applies to --mode achromatic (the "
-                                 f"{mode} mode exposes every band's own separation)")
         printer = load_printer(printer_toml)
+        one_step = isinstance(printer, OneStepPrinter)
+        if one_step:
+            if mode not in (None, ONE_STEP):
+                raise ParameterError(f"--mode {mode} is for flat-format printers; "
+                                     f"{printer_toml} is a one-step printer ([hogels]): it "
+                                     "exposes each hogel once")
+            mode = ONE_STEP
+        else:
+            mode = mode or "rainbow"
+            if separation is not None and mode != "achromatic":
+                raise ParameterError(f"--separation only applies to --mode achromatic (the "
+                                     f"{mode} mode exposes every band's own separation)")
         cal = load_calibration(calibration, printer.calibration) if calibration else None
         store = open_complete_frames(frames)
-        plan = make_plan(store, printer, cal, mode=mode, separation=separation or "red",
-                         serpentine=serpentine)
+        if isinstance(printer, OneStepPrinter):
+            plan = make_hogel_plan(store, printer, cal, separation=separation,  # type: ignore[arg-type]
+                                   serpentine=serpentine)
+        else:
+            plan = make_plan(store, printer, cal, mode=mode,  # type: ignore[arg-type]
+                             separation=separation or "red", serpentine=serpentine)
         plan.check_travel()
         if journal and is_remote(journal):
             raise ParameterError(f"the journal must be a local file (it is locked while the "
@@ -137,7 +158,10 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
         if display_dir is None:
             display_dir = printer.devices.display_dir or (
                 journal_path.parent / (journal_path.stem + ".display"))
-        extra = ["--mode", mode] + (["--separation", separation] if separation else [])
+        extra = ([] if one_step else ["--mode", mode]) + (
+            ["--separation", separation] if separation else [])
+        if not serpentine:
+            extra += ["--no-serpentine"]
         if calibration:
             extra += ["--calibration", str(calibration)]
         if plates:

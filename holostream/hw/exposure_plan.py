@@ -22,13 +22,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from holostream.errors import ParameterError, StoreError
 from holostream.hw.bands import CHANNELS, Band
-from holostream.hw.printer import Calibration, Printer
+from holostream.hw.printer import Calibration, Devices, Printer
 from holostream.store.frames import FrameStore
 
 MODES = ("rainbow", "achromatic")
@@ -49,8 +49,17 @@ class Exposure:
     seconds: float
     settle: float
 
+    @property
+    def frame(self) -> int:
+        """The frame (view) of the store whose separation is shown."""
+        return self.view
+
     def label(self) -> str:
         return f"{self.band} band, view {self.view}"
+
+    def record(self) -> dict[str, Any]:
+        """What the journal's ``start`` record and the display's metadata say it is."""
+        return {"band": self.band, "separation": self.separation, "view": self.view}
 
     def to_dict(self) -> dict[str, Any]:
         return {"i": self.index, "band": self.band, "separation": self.separation,
@@ -106,6 +115,24 @@ class ExposurePlan:
     def digest(self) -> str:
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return "sha256:" + hashlib.sha256(text.encode()).hexdigest()
+
+    def calibration_record(self) -> dict[str, Any]:
+        """The calibration as the journal's ``plan`` record carries it."""
+        c = self.calibration
+        return {"exposure": dict(c.exposure), "settle": c.settle,
+                "view_scale": list(c.view_scale)}
+
+    def header_extra(self) -> dict[str, Any]:
+        """Fields a kind of plan adds to the journal's ``plan`` record (none here)."""
+        return {}
+
+    def path_length(self) -> dict[str, float]:
+        """The distance (mm) each axis travels from the first target to the last."""
+        out = {a: 0.0 for a in self.printer.stage}
+        for before, after in zip(self.exposures[:-1], self.exposures[1:], strict=True):
+            for a in out:
+                out[a] += abs(after.target[a] - before.target[a])
+        return out
 
     def estimate(self, start: Mapping[str, float] | None = None) -> Estimate:
         """Exposure, motion (trapezoidal moves at the axes' rate and acceleration),
@@ -177,7 +204,28 @@ class ExposurePlan:
         return "\n".join(lines)
 
 
-def _frames_key(store: FrameStore) -> str:
+def shutter_seconds(asked: float, quantum: float) -> float:
+    """``asked`` s rounded up to a whole number of the shutter's ``quantum``."""
+    return round(math.ceil(asked / quantum - 1e-6) * quantum, 6)
+
+
+def check_shutter_times(exposures: Sequence[Any], devices: Devices, rounded: int,
+                        what: str) -> list[str]:
+    """Refuse an exposure time the shutter cannot give (naming ``what`` to change); the
+    plan's note on ``rounded`` times rounded up to its resolution."""
+    low, high = devices.exposure_limits()
+    for e in exposures:
+        if not low - 1e-9 <= e.seconds <= high + 1e-9:
+            raise ParameterError(
+                f"exposure {e.index + 1} ({e.label()}) is {e.seconds:g} s, outside what the "
+                f"{devices.shutter} shutter can time ({low:g}..{high:g} s); change {what}")
+    if not rounded:
+        return []
+    return [f"{rounded} exposure time(s) rounded up to the shutter's "
+            f"{devices.exposure_quantum() * 1000:g} ms resolution"]
+
+
+def frames_key(store: FrameStore) -> str:
     key = store.attrs.get("render_key")
     if key:
         return str(key)
@@ -189,13 +237,13 @@ def check_frames(store: FrameStore, printer: Printer) -> None:
     """Refuse frames that are incomplete or were rendered for another camera track."""
     if not store.complete:
         raise StoreError("the frame store is not complete (a render is unfinished)", store.path)
-    if store.views != printer.geometry.views:
-        raise ParameterError(f"the frame store has {store.views} views but the printer "
-                             f"exposes {printer.geometry.views} slits", store.path)
     kind = (store.attrs.get("camera") or {}).get("kind", "stereogram")
     if kind != "stereogram":
         raise ParameterError(f"the frames are a {kind} sequence, not stereogram views",
                              store.path)
+    if store.views != printer.geometry.views:
+        raise ParameterError(f"the frame store has {store.views} views but the printer "
+                             f"exposes {printer.geometry.views} slits", store.path)
     rendered = store.attrs.get("printer")  # the renderer's PrinterGeometry.to_dict()
     if rendered is not None and dict(rendered) != printer.geometry.to_dict():
         raise ParameterError(
@@ -224,35 +272,26 @@ def make_plan(frames: FrameStore, printer: Printer, calibration: Calibration | N
     else:
         bands = (printer.achromatic_band(separation),)
     quantum = printer.devices.exposure_quantum()
+    rounded = 0
     slits = printer.slit_positions()
     sx, sy = printer.stage["x"], printer.stage["y"]
     exposures: list[Exposure] = []
-    notes: list[str] = []
-    rounded = 0
     for k, band in enumerate(bands):
         views = list(range(printer.geometry.views))
         if serpentine and k % 2 == 1:
             views.reverse()
         for v in views:
             asked = cal.time_for(band.channel, v, achromatic=mode == "achromatic")
-            seconds = round(math.ceil(asked / quantum - 1e-6) * quantum, 6)
+            seconds = shutter_seconds(asked, quantum)
             rounded += seconds != round(asked, 6)
             exposures.append(Exposure(
                 index=len(exposures), band=band.name, separation=band.channel, view=v,
                 slit=float(slits[v]), height=band.centre,
                 target={"x": sx.to_stage(float(slits[v])), "y": sy.to_stage(band.centre)},
                 seconds=seconds, settle=cal.settle))
-    low, high = printer.devices.exposure_limits()
-    for e in exposures:
-        if not low - 1e-9 <= e.seconds <= high + 1e-9:
-            raise ParameterError(
-                f"exposure {e.index + 1} ({e.label()}) is {e.seconds:g} s, outside what the "
-                f"{printer.devices.shutter} shutter can time ({low:g}..{high:g} s); change "
-                "the calibration (exposure, view_scale)")
-    if rounded:
-        notes.append(f"{rounded} exposure time(s) rounded up to the shutter's "
-                     f"{quantum * 1000:g} ms resolution")
-    plan = ExposurePlan(mode=mode, frames=str(frames.path), frames_key=_frames_key(frames),
+    notes = check_shutter_times(exposures, printer.devices, rounded,
+                                "the calibration (exposure, view_scale)")
+    plan = ExposurePlan(mode=mode, frames=str(frames.path), frames_key=frames_key(frames),
                         printer=printer, calibration=cal, bands=bands,
                         exposures=tuple(exposures),
                         display_size=printer.devices.display_size, quantum=quantum,

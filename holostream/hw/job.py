@@ -112,12 +112,10 @@ class JobResult:
 
 def plan_header(plan: ExposurePlan) -> dict[str, Any]:
     """The journal's first record: the plan's digest and everything it was made from."""
-    c = plan.calibration
     return {"plan_digest": plan.digest, "mode": plan.mode, "frames": plan.frames,
             "frames_key": plan.frames_key, "exposures": len(plan),
-            "printer": plan.printer.to_dict(),
-            "calibration": {"exposure": dict(c.exposure), "settle": c.settle,
-                            "view_scale": list(c.view_scale)}}
+            "printer": plan.printer.to_dict(), "calibration": plan.calibration_record(),
+            **plan.header_extra()}
 
 
 class ExposureJob:
@@ -304,17 +302,15 @@ class ExposureJob:
         rig = self.rig
         rig.stage.move_to(e.target)
         moved = time.monotonic()
-        image = separation_image(self.frames, e.view, e.separation, self.plan.display_size)
-        digest = rig.display.show(image, {"i": e.index, "band": e.band, "view": e.view,
-                                          "separation": e.separation})
+        image = separation_image(self.frames, e.frame, e.separation, self.plan.display_size)
+        digest = rig.display.show(image, {"i": e.index, **e.record()})
         prepare = getattr(rig.shutter, "prepare", None)
         if prepare is not None:  # set-up faults happen before the shutter could open
             prepare(e.seconds)
         rest = e.settle - (time.monotonic() - moved)
         if rest > 0:
             time.sleep(rest)
-        self.journal.append({"event": "start", "i": e.index, "band": e.band,
-                             "separation": e.separation, "view": e.view,
+        self.journal.append({"event": "start", "i": e.index, **e.record(),
                              "target": dict(e.target), "seconds": e.seconds,
                              "digest": digest})
         self.in_exposure = True

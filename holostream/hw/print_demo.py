@@ -23,6 +23,7 @@ import numpy as np
 
 from holostream.hw.printer import to_toml
 from holostream.hw.simulators.process import SimulatorProcess
+from holostream.params import HogelGeometry
 from holostream.store.frames import FrameStore, FrameWriter
 
 log = logging.getLogger("holostream.hw")
@@ -51,11 +52,41 @@ def synthetic_frames(path: str | Path, views: int = 100, height: int = 24, width
     return writer.publish()
 
 
+def synthetic_hogel_frames(path: str | Path, hogels: HogelGeometry,
+                           background: tuple[float, float, float] = (0.2, 0.1, 0.3),
+                           attrs: Mapping[str, Any] | None = None) -> FrameStore:
+    """A complete store of hogel frames as the renderer writes them for a one-step
+    printer (``attrs["camera"]["kind"] = "hogel"``, ``grid = [rows, columns]``,
+    ``hogels``; frame ``V = r · columns + c``, ``n_v × n_h`` pixels): in hogel ``(r, c)``
+    a disc whose place depends on the hogel's column and row, so every frame differs.
+    ``attrs`` are merged over those (a test's wrong grid)."""
+    (nh, nv), rows, columns = hogels.directions, hogels.rows, hogels.columns
+    writer = FrameWriter(path, hogels.count, nv, nh, band=nv,
+                         attrs={"render_key": f"synthetic-hogels-{rows}x{columns}x{nv}x{nh}",
+                                "background": list(background), "camera": {"kind": "hogel"},
+                                "grid": [rows, columns], "hogels": hogels.to_dict(),
+                                **(attrs or {})}, overwrite=True)
+    yy, xx = np.mgrid[0:nv, 0:nh].astype(np.float32)
+    for r in range(rows):
+        for c in range(columns):
+            cx = nh * (0.2 + 0.6 * c / max(columns - 1, 1))
+            cy = nv * (0.2 + 0.6 * r / max(rows - 1, 1))
+            disc = (xx - cx) ** 2 + (yy - cy) ** 2 <= (min(nh, nv) / 4) ** 2
+            coverage = disc.astype(np.float32) * 0.9
+            colour = np.stack([coverage * (0.5 + 0.5 * xx / nh), coverage * 0.6,
+                               coverage * (1.0 - yy / nv)], axis=-1).astype(np.float32)
+            v = r * columns + c
+            writer.write(slice(v, v + 1), slice(0, nv), colour[None], coverage[None])
+    return writer.publish()
+
+
 class SimulatedPrinter:
     """Simulators for a printer plus its description (``printer_path``).
 
     ``faults`` maps a simulator name (``grbl``, ``sc10``, ``smc100``) to ``--fault``
-    specifications. ``exposure`` is the calibration (s) for red, green, blue.
+    specifications. ``exposure`` is the calibration (s) for red, green, blue. With
+    ``hogels`` (a ``[hogels]`` table) the printer is a one-step printer instead: its
+    calibration is ``exposure[0]`` per hogel; ``optics`` its ``[optics]`` table.
     """
 
     def __init__(self, workdir: str | Path, *, stage: str = "grbl", shutter: str = "grbl",
@@ -64,8 +95,12 @@ class SimulatedPrinter:
                  display_size: tuple[int, int] = (32, 24), timeout: float = 0.3,
                  faults: Mapping[str, Sequence[str]] | None = None,
                  stage_override: Mapping[str, Mapping[str, float]] | None = None,
-                 sim_args: Mapping[str, Sequence[str]] | None = None) -> None:
+                 sim_args: Mapping[str, Sequence[str]] | None = None,
+                 hogels: Mapping[str, Any] | None = None,
+                 optics: Mapping[str, Any] | None = None) -> None:
         self.workdir = Path(workdir)
+        self.hogels = dict(hogels) if hogels is not None else None
+        self.optics = dict(optics or {})
         self.stage, self.shutter = stage, shutter
         self.views, self.exposure, self.settle = views, exposure, settle
         self.dwell_step, self.display_size, self.timeout = dwell_step, display_size, timeout
@@ -141,15 +176,20 @@ class SimulatedPrinter:
             stage[axis].update(values)
         ports = {name: str(self.sims[name].link) if name in self.sims
                  else str(self.workdir / f"{name}.tty") for name in self.controllers()}
+        devices = {"stage": self.stage, "shutter": self.shutter, "ports": ports,
+                   "timeout": self.timeout, "reconnect": 0.5,
+                   "grbl_dwell_step": self.dwell_step,
+                   "display_dir": str(self.workdir / "display.dir"),
+                   "display_size": list(self.display_size), "display_timeout": 2.0,
+                   "display_latency": 0.002}
+        if self.hogels is not None:
+            return {"hogels": self.hogels, **({"optics": self.optics} if self.optics else {}),
+                    "devices": devices,
+                    "calibration": {"exposure": red, "settle": self.settle}, "stage": stage}
         return {
             "geometry": {"views": self.views, "slit_width": 3.0, "magnification": 1.3,
                          "viewing_distance": 500.0, "h2_width": 254.0},
-            "devices": {"stage": self.stage, "shutter": self.shutter, "ports": ports,
-                        "timeout": self.timeout, "reconnect": 0.5,
-                        "grbl_dwell_step": self.dwell_step,
-                        "display_dir": str(self.workdir / "display.dir"),
-                        "display_size": list(self.display_size), "display_timeout": 2.0,
-                        "display_latency": 0.002},
+            "devices": devices,
             "calibration": {"exposure": {"red": red, "green": green, "blue": blue},
                             "settle": self.settle},
             "stage": stage,

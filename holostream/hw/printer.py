@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,6 +35,9 @@ from holostream.config import load_toml
 from holostream.errors import ParameterError
 from holostream.hw.bands import CHANNELS, Band, BandGeometry, band_geometry
 from holostream.params import PrinterGeometry
+
+if TYPE_CHECKING:
+    from holostream.hw.one_step_printer import HogelCalibration, OneStepPrinter
 
 
 def _number(where: str, value: Any, *, positive: bool = False) -> float:
@@ -360,17 +363,7 @@ class Printer:
             if name in doc:
                 kwargs[name] = _build(cls_, name, doc[name])
         if "stage" in doc:
-            default = cls().stage
-            table = doc["stage"]
-            if not isinstance(table, Mapping):
-                raise ParameterError("[stage] must hold the tables [stage.x] and [stage.y]")
-            unknown = sorted(set(table) - {"x", "y"})
-            if unknown:
-                raise ParameterError(f"unknown stage axis/axes {unknown}; known: x, y")
-            kwargs["stage"] = {
-                name: _build(Axis, f"stage.{name}", {**dataclasses.asdict(default[name]),
-                                                      **table.get(name, {})})
-                for name in ("x", "y")}
+            kwargs["stage"] = stage_from_table(doc["stage"], cls().stage)
         return cls(**kwargs)
 
     def to_dict(self) -> dict[str, Any]:
@@ -383,6 +376,19 @@ class Printer:
                                              else self.plate.achromatic_height)
         out["stage"] = {k: dataclasses.asdict(v) for k, v in self.stage.items()}
         return _plain(out)
+
+
+def stage_from_table(table: Any, default: Mapping[str, Axis]) -> dict[str, Axis]:
+    """The axes of a ``[stage]`` table (``[stage.x]``, ``[stage.y]``), each key not given
+    taken from ``default``; unknown axes and keys are refused."""
+    if not isinstance(table, Mapping):
+        raise ParameterError("[stage] must hold the tables [stage.x] and [stage.y]")
+    unknown = sorted(set(table) - {"x", "y"})
+    if unknown:
+        raise ParameterError(f"unknown stage axis/axes {unknown}; known: x, y")
+    return {name: _build(Axis, f"stage.{name}", {**dataclasses.asdict(default[name]),
+                                                  **table.get(name, {})})
+            for name in ("x", "y")}
 
 
 def _plain(value: Any) -> Any:
@@ -399,23 +405,45 @@ def default_printer() -> Printer:
     return Printer()
 
 
-def load_printer(path: str | Path | None) -> Printer:
-    """Read a printer description (TOML); ``None`` gives :func:`default_printer`."""
+def load_printer(path: str | Path | None) -> Printer | OneStepPrinter:
+    """Read a printer description (TOML); ``None`` gives :func:`default_printer`.
+
+    The kind follows the table present: ``[hogels]`` is a one-step printer
+    (:class:`~holostream.hw.one_step_printer.OneStepPrinter`), anything else the
+    flat-format :class:`Printer` (``[geometry]``, or the thesis's camera track)."""
+    from holostream.hw.one_step_printer import OneStepPrinter
+
     if path is None:
         return default_printer()
     doc = load_toml(path, "printer description")
     try:
+        if "hogels" in doc:
+            if "geometry" in doc:
+                raise ParameterError(
+                    "a printer has either [geometry] (flat format: views through slits) or "
+                    "[hogels] (one-step: a grid of hogels), not both")
+            return OneStepPrinter.from_dict(doc, source=str(path))
         return Printer.from_dict(doc, source=str(path))
     except ParameterError as exc:
         raise ParameterError(str(exc), path) from None
 
 
-def load_calibration(path: str | Path, base: Calibration | None = None) -> Calibration:
+def load_calibration(path: str | Path, base: Calibration | HogelCalibration | None = None
+                     ) -> Calibration | HogelCalibration:
     """A calibration file (a ``[calibration]`` table, or the keys at top level) merged
     over ``base`` (the printer's): keys it does not give keep ``base``'s values, and its
-    ``exposure`` times replace only the separations it names."""
+    ``exposure`` times replace only the separations it names (a one-step printer's
+    :class:`~holostream.hw.one_step_printer.HogelCalibration`: its keys replace the
+    printer's)."""
+    from holostream.hw.one_step_printer import HogelCalibration
+
     doc = load_toml(path, "calibration")
     values = dict(doc.get("calibration", doc))
+    if isinstance(base, HogelCalibration):
+        try:
+            return base.merged(values)
+        except ParameterError as exc:
+            raise ParameterError(str(exc), path) from None
     if base is not None:
         merged: dict[str, Any] = {"exposure": dict(base.exposure), "settle": base.settle,
                                   "view_scale": list(base.view_scale)}

@@ -1,7 +1,9 @@
-"""``holostream printer show``: the derived geometry of a printer as a table."""
+"""``holostream printer show``: the derived geometry of a printer (flat format or
+one-step) as a table."""
 
 from __future__ import annotations
 
+from holostream.hw.one_step_printer import OneStepPrinter
 from holostream.hw.printer import Printer
 
 
@@ -9,8 +11,11 @@ def _mm(v: float) -> str:
     return f"{v:+.2f}"
 
 
-def format_printer(printer: Printer) -> str:
-    """Camera track, H1 layout, grating-equation results, bands, stage and devices."""
+def format_printer(printer: Printer | OneStepPrinter) -> str:
+    """Camera track, H1 layout, grating-equation results, bands, stage and devices (a
+    one-step printer: :func:`format_one_step`)."""
+    if isinstance(printer, OneStepPrinter):
+        return format_one_step(printer)
     g, o, p = printer.geometry, printer.optics, printer.plate
     rows: list[tuple[str, str] | str] = []
     rows.append("camera track (the renderer's PrinterGeometry, SPEC §6)")
@@ -54,21 +59,60 @@ def format_printer(printer: Printer) -> str:
         rows.append((f"{name}", f"travel {ax.min:g} … {ax.max:g}, H1 centre at {ax.origin:g}, "
                                 f"sign {ax.sign:+d}, {ax.steps_per_mm:g} steps/mm; needs "
                                 f"{lo:.3f} … {hi:.3f} ({fits})"))
-    d = printer.devices
-    rows.append("devices")
-    shutter = d.shutter + (f" ({d.grbl_output} output, dwell step {d.grbl_dwell_step * 1000:g}"
-                           " ms)" if d.shutter == "grbl" else "")
-    rows += [("stage, shutter", f"{d.stage}, {shutter}"),
-             ("display", f"{d.display} {d.display_size[0]}×{d.display_size[1]}"
-                         + (f" in {d.display_dir}" if d.display_dir else "")),
-             ("ports", ", ".join(f"{k}={v}" for k, v in d.ports.items()) or "(give --port)")]
+    rows += _devices(printer)
     c = printer.calibration
     rows.append("calibration")
     rows += [("exposure", ", ".join(f"{k} {v:g} s" for k, v in c.exposure.items())),
              ("settle after each move", f"{c.settle:g} s"),
              ("per-view scale", f"{len(c.view_scale)} factors" if c.view_scale else "none")]
+    return _table(printer.source, rows)
+
+
+def _devices(printer: Printer | OneStepPrinter) -> list[tuple[str, str] | str]:
+    d = printer.devices
+    shutter = d.shutter + (f" ({d.grbl_output} output, dwell step {d.grbl_dwell_step * 1000:g}"
+                           " ms)" if d.shutter == "grbl" else "")
+    return ["devices",
+            ("stage, shutter", f"{d.stage}, {shutter}"),
+            ("display", f"{d.display} {d.display_size[0]}×{d.display_size[1]}"
+                        + (f" in {d.display_dir}" if d.display_dir else "")),
+            ("ports", ", ".join(f"{k}={v}" for k, v in d.ports.items()) or "(give --port)")]
+
+
+def format_one_step(printer: OneStepPrinter) -> str:
+    """Hogel grid, plate, optics, stage (the hogel centres' targets), devices, calibration."""
+    h, o, p = printer.hogels, printer.optics, printer.plate
+    xs, ys = printer.positions_on_plate()
+    rows: list[tuple[str, str] | str] = ["hogels (params.HogelGeometry, the renderer's "
+                                         "hogel cameras)"]
+    rows += [("grid", f"{h.columns} columns × {h.rows} rows = {h.count} hogels"),
+             ("pitch", f"{h.pitch:g} mm ({h.plate_size[0]:g} × {h.plate_size[1]:g} mm)"),
+             ("directions per hogel", f"{h.directions[0]} × {h.directions[1]}"),
+             ("field of view", f"{h.field_of_view[0]:g}° × {h.field_of_view[1]:g}°"),
+             ("centres (x right, y up)", f"x {_mm(xs[0])} … {_mm(xs[-1])}, "
+                                         f"y {_mm(ys[0])} (row 0) … {_mm(ys[-1])} mm")]
+    rows.append("plate and optics")
+    rows += [("plate", f"{p.width:g} × {p.height:g} mm"),
+             ("laser", f"{o.laser_wavelength:g} nm (shows the {printer.separation} "
+                       "separation)"),
+             ("reference beam", f"{o.reference_angle:g}° from the normal, {o.recording}"),
+             ("object beam spot", f"{printer.aperture:g} mm square")]
+    rows.append("stage (stage coordinates, mm)")
+    for name, ax in printer.stage.items():
+        need = [ax.to_stage(v) for v in (xs if name == "x" else ys)]
+        rows.append((f"{name}", f"travel {ax.min:g} … {ax.max:g}, plate centre at "
+                                f"{ax.origin:g}, sign {ax.sign:+d}, {ax.steps_per_mm:g} "
+                                f"steps/mm; needs {min(need):.3f} … {max(need):.3f}"))
+    rows += _devices(printer)
+    c = printer.calibration
+    rows += ["calibration", ("exposure per hogel", f"{c.exposure:g} s"),
+             ("settle after each move", f"{c.settle:g} s")]
+    return _table(printer.source, rows)
+
+
+def _table(source: str, rows: list[tuple[str, str] | str]) -> str:
     width = max(len(r[0]) for r in rows if isinstance(r, tuple)) + 2
-    lines = [f"printer: {printer.source}"]
+    lines = [f"printer: {source}"]
     for r in rows:
         if isinstance(r, str):
             lines += ["", r]
