@@ -158,9 +158,13 @@ def classify(store: str | Path, params: ClassifyParams, *,
 
 def load_printer_geometry(path: str | Path) -> PrinterGeometry:
     """The camera track of a printer description (TOML, docs/hardware.md)."""
-    from holostream.hw.printer import load_printer
+    from holostream.hw.printer import Printer, load_printer
 
-    return load_printer(path).geometry
+    printer = load_printer(path)
+    if not isinstance(printer, Printer):  # a one-step printer: hogel cameras, no track
+        raise ParameterError("is a one-step printer ([hogels]): it has hogel cameras, not "
+                             "a flat-format camera track ([geometry])", path)
+    return printer.geometry
 
 
 def render_params(preset: str | None = None, config: str | Path | None = None, *,

@@ -20,9 +20,8 @@ from holostream.errors import ParameterError
 from holostream.hw.expose import run_expose
 from holostream.hw.journal import Journal
 from holostream.hw.one_step_plan import hogel_order, make_hogel_plan
-from holostream.hw.one_step_printer import OneStepPrinter
 from holostream.hw.print_demo import SimulatedPrinter, synthetic_frames, synthetic_hogel_frames
-from holostream.hw.printer import load_printer, to_toml
+from holostream.hw.printer import OneStepPrinter, load_printer, to_toml
 from holostream.hw.separation import image_digest, separation_image
 from holostream.hw.simulators.analysis import shutter_intervals
 from holostream.params import HogelGeometry

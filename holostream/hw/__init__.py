@@ -4,6 +4,9 @@
   :class:`~holostream.raycast.camera.PrinterGeometry`; :mod:`~holostream.hw.bands`: the
   colour bands on H1 from the grating equations (SPEC §8); :mod:`~holostream.hw.show`:
   the table of ``holostream printer show``.
+- :mod:`~holostream.hw.printer` also describes one-step printers (``[hogels]``,
+  :class:`~holostream.params.HogelGeometry`); :mod:`~holostream.hw.one_step_plan`: their
+  plan, one exposure per hogel.
 - :mod:`~holostream.hw.exposure_plan`: the ordered exposures of a plate;
   :mod:`~holostream.hw.separation`: the image shown for one exposure.
 - :mod:`~holostream.hw.devices`: the stage / shutter / display interfaces and the

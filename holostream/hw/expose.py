@@ -101,9 +101,8 @@ def run_expose(frames: str | Path, printer_toml: str | Path | None = None,
     from holostream.hw.journal import Journal, JournalError, JournalLocked
     from holostream.hw.one_step_plan import MODE as ONE_STEP
     from holostream.hw.one_step_plan import make_hogel_plan
-    from holostream.hw.one_step_printer import OneStepPrinter
     from holostream.hw.plates import PlateRegistry, registry_path
-    from holostream.hw.printer import load_calibration, load_printer
+    from holostream.hw.printer import OneStepPrinter, load_calibration, load_printer
     from holostream.hw.rig import build_rig, resolve_ports
     from holostream.store.location import is_remote
 

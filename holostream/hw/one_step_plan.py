@@ -30,7 +30,7 @@ from holostream.hw.exposure_plan import (
     frames_key,
     shutter_seconds,
 )
-from holostream.hw.one_step_printer import HogelCalibration, OneStepPrinter
+from holostream.hw.printer import HogelCalibration, OneStepPrinter
 from holostream.params import HogelGeometry
 from holostream.store.frames import FrameStore
 

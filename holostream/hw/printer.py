@@ -16,7 +16,10 @@ in seconds. Tables::
     [calibration]   exposure = {red, green, blue, achromatic}, settle, view_scale
 
 With no file, :func:`default_printer` is the thesis's flat-format layout: 100 views
-through 3 mm slits (SPEC §6).
+through 3 mm slits (SPEC §6). A file with ``[hogels]`` instead of ``[geometry]`` is a
+one-step printer (:class:`OneStepPrinter`: ``[hogels]``, ``[plate]`` width and height,
+``[optics]`` of its beams, ``[stage.x/y]``, ``[devices]``, ``[calibration]`` exposure per
+hogel and settle); :func:`load_printer` returns the kind the file describes.
 """
 
 from __future__ import annotations
@@ -27,17 +30,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from holostream.config import load_toml
 from holostream.errors import ParameterError
 from holostream.hw.bands import CHANNELS, Band, BandGeometry, band_geometry
-from holostream.params import PrinterGeometry
-
-if TYPE_CHECKING:
-    from holostream.hw.one_step_printer import HogelCalibration, OneStepPrinter
+from holostream.params import HogelGeometry, PrinterGeometry
 
 
 def _number(where: str, value: Any, *, positive: bool = False) -> float:
@@ -405,14 +405,218 @@ def default_printer() -> Printer:
     return Printer()
 
 
+# ---------------------------------------------------------------- one-step printers
+
+RECORDINGS = ("reflection", "transmission")
+
+
+@dataclass(frozen=True)
+class HogelPlate:
+    """The holographic plate (mm)."""
+
+    width: float = 320.0
+    height: float = 254.0
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            object.__setattr__(self, name, _number(f"plate.{name}", getattr(self, name),
+                                                   positive=True))
+
+
+@dataclass(frozen=True)
+class HogelOptics:
+    """The beams at the plate. ``laser_wavelength`` (nm) picks the colour separation the
+    SLM shows by default (:func:`separation_for`); ``reference_angle`` (degrees from the
+    plate normal, + up) is the reference beam's; ``recording``: ``reflection`` (the
+    reference arrives from the other side of the plate) or ``transmission`` (the same
+    side as the object beam: it must then come from outside the object beam's cone,
+    ``|θ_ref| > φ_v / 2``, or it would overlap the hogel's own directions); ``aperture``
+    (mm) is the side of the square spot the object beam is focused to (0: the pitch). A
+    spot wider than the pitch would expose a strip of each neighbour a second time."""
+
+    laser_wavelength: float = 532.0
+    reference_angle: float = 45.0
+    recording: str = "reflection"
+    aperture: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "laser_wavelength", _number(
+            "optics.laser_wavelength", self.laser_wavelength, positive=True))
+        angle = _number("optics.reference_angle", self.reference_angle)
+        if abs(angle) >= 90:
+            raise ParameterError(f"optics.reference_angle {angle:g}° must lie within ±90° "
+                                 "of the plate normal")
+        object.__setattr__(self, "reference_angle", angle)
+        if self.recording not in RECORDINGS:
+            raise ParameterError(f"optics.recording must be one of {', '.join(RECORDINGS)}, "
+                                 f"not {self.recording!r}")
+        aperture = _number("optics.aperture", self.aperture)
+        if aperture < 0:
+            raise ParameterError(f"optics.aperture must be ≥ 0 (0: the pitch), not {aperture:g}")
+        object.__setattr__(self, "aperture", aperture)
+
+
+def separation_for(wavelength: float) -> str:
+    """The colour separation recorded by light of ``wavelength`` nm: blue below 500,
+    green to 590, red above (the band transitions of SPEC §8)."""
+    return "blue" if wavelength < 500 else "green" if wavelength < 590 else "red"
+
+
+@dataclass(frozen=True)
+class HogelCalibration:
+    """Exposure time of every hogel (s) and the settle time after each move (s)."""
+
+    exposure: float = 0.1
+    settle: float = 0.5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "exposure", _number("calibration.exposure", self.exposure,
+                                                     positive=True))
+        settle = _number("calibration.settle", self.settle)
+        if settle < 0:
+            raise ParameterError(f"calibration.settle must be ≥ 0, not {settle:g}")
+        object.__setattr__(self, "settle", settle)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> HogelCalibration:
+        return _build(cls, "calibration", values)
+
+    def merged(self, values: Mapping[str, Any]) -> HogelCalibration:
+        """This calibration with the keys ``values`` gives replaced (``--calibration``)."""
+        return self.from_dict({**dataclasses.asdict(self), **dict(values)})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _default_stage() -> dict[str, Axis]:
+    return {"x": Axis(), "y": Axis(min=-254.0, max=0.0, origin=-127.0)}
+
+
+@dataclass(frozen=True)
+class OneStepPrinter:
+    """A one-step (direct-write) printer: hogels written one by one (Halle & Kropp, SPIE
+    3011, 1997). The SLM in the object beam shows that hogel's image (its frame: one pixel
+    per ray direction), a lens focuses the object beam onto the hogel's square on the
+    plate, a reference beam meets it there, the shutter times the exposure; then the
+    stage moves the plate to the next hogel (both axes move the plate). Tables (unknown
+    tables and keys refused)::
+
+        [hogels]        columns, rows, pitch, directions, field_of_view (HogelGeometry,
+                        the very object the renderer's hogel cameras come from)
+        [plate]         width, height
+        [optics]        laser_wavelength, reference_angle, recording, aperture
+        [stage.x/y]     as the flat format's (x across the columns, y across the rows)
+        [devices]       as the flat format's (display_size: the SLM's)
+        [calibration]   exposure (s per hogel), settle (s after each move)
+
+    Plate coordinates are mm from the plate's centre, x right and **y up** (as on the
+    flat-format H1): hogel ``(r, c)`` lies at ``(x_c, −y_r)`` with ``(x_c, y_r)`` from
+    :meth:`HogelGeometry.centres` (row 0 at the top has the most negative ``y_r``); the
+    stage target is :meth:`Axis.to_stage` of that coordinate."""
+
+    hogels: HogelGeometry = field(default_factory=HogelGeometry)
+    plate: HogelPlate = field(default_factory=HogelPlate)
+    optics: HogelOptics = field(default_factory=HogelOptics)
+    stage: Mapping[str, Axis] = field(default_factory=_default_stage)
+    devices: Devices = field(default_factory=Devices)
+    calibration: HogelCalibration = field(default_factory=HogelCalibration)
+    source: str = "one-step printer"
+
+    def __post_init__(self) -> None:
+        h, p = self.hogels, self.plate
+        if set(self.stage) != {"x", "y"}:
+            raise ParameterError(f"[stage] needs exactly the axes x and y, "
+                                 f"not {sorted(self.stage)}")
+        width, height = h.plate_size
+        if width > p.width + 1e-9 or height > p.height + 1e-9:
+            raise ParameterError(
+                f"{h.columns} × {h.rows} hogels of {h.pitch:g} mm ({width:g} × {height:g} mm) "
+                f"do not fit on a {p.width:g} × {p.height:g} mm plate")
+        if self.optics.aperture > h.pitch + 1e-9:
+            raise ParameterError(
+                f"optics.aperture {self.optics.aperture:g} mm is wider than the hogel pitch "
+                f"{h.pitch:g} mm: every hogel would expose part of its neighbours again")
+        half_v = h.field_of_view[1] / 2
+        if self.optics.recording == "transmission" and abs(self.optics.reference_angle) <= half_v:
+            raise ParameterError(
+                f"optics.reference_angle {self.optics.reference_angle:g}° lies inside the "
+                f"object beam's cone (±{half_v:g}°, half the vertical field of view): a "
+                "transmission recording needs the reference from outside it")
+        for name, coords in zip(("x", "y"), self.positions_on_plate(), strict=True):
+            ax = self.stage[name]
+            need = [ax.to_stage(v) for v in (min(coords), max(coords))]
+            lo, hi = min(need), max(need)
+            if lo < ax.min - 1e-9 or hi > ax.max + 1e-9:
+                what = "columns" if name == "x" else "rows"
+                raise ParameterError(
+                    f"the hogel {what} need stage {name} = {lo:.3f}..{hi:.3f} mm, outside the "
+                    f"stage travel {ax.min:g}..{ax.max:g} mm (fix [stage.{name}] origin/limits "
+                    "or the [hogels] grid)")
+        cw, ch = self.devices.display_size
+        nh, nv = h.directions
+        if cw < nh or ch < nv:
+            raise ParameterError(
+                f"devices.display_size {cw} × {ch} has fewer pixels than the hogel image "
+                f"({nh} × {nv} directions): directions would be lost")
+
+    @property
+    def aperture(self) -> float:
+        """The side of the exposed square (mm): ``optics.aperture``, or the pitch."""
+        return self.optics.aperture or self.hogels.pitch
+
+    @property
+    def separation(self) -> str:
+        """The separation shown by default: the laser's colour (:func:`separation_for`)."""
+        return separation_for(self.optics.laser_wavelength)
+
+    def positions_on_plate(self) -> tuple[list[float], list[float]]:
+        """Hogel centres on the plate: ``(x of each column, y of each row)``, mm from the
+        plate centre, x right and y up (row 0, at the top, has the largest y)."""
+        x, y = self.hogels.centres()
+        return [float(v) for v in x], [float(-v) for v in y]
+
+    def target(self, row: int, column: int) -> dict[str, float]:
+        """The stage target that puts hogel ``(row, column)`` under the object beam."""
+        xs, ys = self.positions_on_plate()
+        return {"x": self.stage["x"].to_stage(xs[column]),
+                "y": self.stage["y"].to_stage(ys[row])}
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any], source: str = "<dict>") -> OneStepPrinter:
+        """Build from a parsed TOML document; unknown tables and keys are refused."""
+        known = {"hogels", "plate", "optics", "stage", "devices", "calibration"}
+        unknown = sorted(set(doc) - known)
+        if unknown:
+            raise ParameterError(f"unknown table(s) {', '.join(unknown)} in a one-step printer; "
+                                 f"known: {', '.join(sorted(known))}")
+        if not isinstance(doc.get("hogels"), Mapping):
+            raise ParameterError("[hogels] must be a table")
+        kwargs: dict[str, Any] = {"source": source,
+                                  "hogels": HogelGeometry.from_dict(doc["hogels"])}
+        for name, cls_ in (("plate", HogelPlate), ("optics", HogelOptics),
+                           ("devices", Devices), ("calibration", HogelCalibration)):
+            if name in doc:
+                kwargs[name] = _build(cls_, name, doc[name])
+        if "stage" in doc:
+            kwargs["stage"] = stage_from_table(doc["stage"], _default_stage())
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The description as a TOML-ready mapping."""
+        out: dict[str, Any] = {"hogels": self.hogels.to_dict()}
+        for name in ("plate", "optics", "devices", "calibration"):
+            out[name] = dataclasses.asdict(getattr(self, name))
+        out["stage"] = {k: dataclasses.asdict(v) for k, v in self.stage.items()}
+        return _plain(out)
+
+
 def load_printer(path: str | Path | None) -> Printer | OneStepPrinter:
     """Read a printer description (TOML); ``None`` gives :func:`default_printer`.
 
     The kind follows the table present: ``[hogels]`` is a one-step printer
-    (:class:`~holostream.hw.one_step_printer.OneStepPrinter`), anything else the
+    (:class:`OneStepPrinter`), anything else the
     flat-format :class:`Printer` (``[geometry]``, or the thesis's camera track)."""
-    from holostream.hw.one_step_printer import OneStepPrinter
-
     if path is None:
         return default_printer()
     doc = load_toml(path, "printer description")
@@ -433,10 +637,8 @@ def load_calibration(path: str | Path, base: Calibration | HogelCalibration | No
     """A calibration file (a ``[calibration]`` table, or the keys at top level) merged
     over ``base`` (the printer's): keys it does not give keep ``base``'s values, and its
     ``exposure`` times replace only the separations it names (a one-step printer's
-    :class:`~holostream.hw.one_step_printer.HogelCalibration`: its keys replace the
+    :class:`HogelCalibration`: its keys replace the
     printer's)."""
-    from holostream.hw.one_step_printer import HogelCalibration
-
     doc = load_toml(path, "calibration")
     values = dict(doc.get("calibration", doc))
     if isinstance(base, HogelCalibration):

@@ -3,8 +3,7 @@ one-step) as a table."""
 
 from __future__ import annotations
 
-from holostream.hw.one_step_printer import OneStepPrinter
-from holostream.hw.printer import Printer
+from holostream.hw.printer import OneStepPrinter, Printer
 
 
 def _mm(v: float) -> str:
