@@ -335,6 +335,19 @@ def test_a_full_hogel_job_and_its_journal(tmp_path, hogel_frames, capsys):
         assert len(sp.physical_exposures()) == 48
 
 
+def test_a_hogel_job_on_an_smc100_stage_and_an_sc10_shutter(tmp_path, hogel_frames):
+    """The same plan on the other pair of controllers (SMC100 axes 1 and 2, SC10 timing
+    each opening in whole ms)."""
+    journal = tmp_path / "plate.jsonl"
+    with sim_printer(tmp_path / "sim", stage="smc100", shutter="sc10") as sp:
+        assert run_expose(hogel_frames.path, sp.printer_path, journal=journal,
+                          progress=False) == 0
+        assert len(sp.physical_exposures()) == 48
+        assert_each_hogel_exposed_once(sp, hogel_frames)
+    with Journal.open(journal) as j:
+        assert j.state().complete and j.header["mode"] == "one-step"
+
+
 def _expose_in_process(frames, sp, journal) -> subprocess.CompletedProcess:
     """``holostream -q expose`` in its own process (the simulator signals it)."""
     return subprocess.run(

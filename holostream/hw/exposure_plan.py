@@ -14,7 +14,8 @@ scale) and are rounded up to the shutter's resolution (GRBL dwells are multiples
 ``DWELL_TIME_STEP``); a time the shutter cannot give (an SC10 opens for 999.999 s at
 most) refuses the plan, dry run included. Stage targets are rounded to whole steps. The plan's
 :meth:`~ExposurePlan.digest` names everything that decides what lands on the plate; a
-journal is only ever resumed with the plan it was started with.
+journal is only ever resumed with the plan it was started with. A one-step printer's
+plan (one exposure per hogel) is :mod:`holostream.hw.one_step_plan`, built on this one.
 """
 
 from __future__ import annotations
@@ -272,10 +273,10 @@ def make_plan(frames: FrameStore, printer: Printer, calibration: Calibration | N
     else:
         bands = (printer.achromatic_band(separation),)
     quantum = printer.devices.exposure_quantum()
-    rounded = 0
     slits = printer.slit_positions()
     sx, sy = printer.stage["x"], printer.stage["y"]
     exposures: list[Exposure] = []
+    rounded = 0
     for k, band in enumerate(bands):
         views = list(range(printer.geometry.views))
         if serpentine and k % 2 == 1:
