@@ -76,6 +76,9 @@ class HogelExposure:
 class HogelPlan(ExposurePlan):
     """The ordered hogel exposures of one plate (``bands`` is empty)."""
 
+    printer: OneStepPrinter
+    calibration: HogelCalibration
+    exposures: tuple[HogelExposure, ...]
     order: str = "serpentine"
 
     @property
@@ -205,7 +208,6 @@ def make_hogel_plan(frames: FrameStore, printer: OneStepPrinter,
     notes = check_shutter_times(exposures, printer.devices, rounded,
                                 "the calibration's exposure")
     return HogelPlan(mode=MODE, frames=str(frames.path), frames_key=frames_key(frames),
-                     printer=printer, calibration=cal, bands=(),  # type: ignore[arg-type]
-                     exposures=exposures,  # type: ignore[arg-type]
+                     printer=printer, calibration=cal, bands=(), exposures=exposures,
                      display_size=printer.devices.display_size, quantum=quantum,
                      notes=tuple(notes), order="serpentine" if serpentine else "raster")
