@@ -21,7 +21,7 @@ from holostream.hw.expose import run_expose
 from holostream.hw.journal import Journal
 from holostream.hw.one_step_plan import hogel_order, make_hogel_plan
 from holostream.hw.print_demo import SimulatedPrinter, synthetic_frames, synthetic_hogel_frames
-from holostream.hw.printer import OneStepPrinter, load_printer, to_toml
+from holostream.hw.printer import OneStepPrinter, load_calibration, load_printer, to_toml
 from holostream.hw.separation import image_digest, separation_image
 from holostream.hw.simulators.analysis import shutter_intervals
 from holostream.params import HogelGeometry
@@ -195,6 +195,21 @@ def test_exposure_times_are_rounded_to_the_shutter_and_separation_chosen(tmp_pat
     blue = make_hogel_plan(hogel_frames, load_printer(write_printer(tmp_path, doc)),
                            separation="blue")
     assert {e.separation for e in blue.exposures} == {"blue"} and blue.digest != plan.digest
+
+
+def test_a_calibration_file_is_merged_over_the_one_step_printers(tmp_path, hogel_frames,
+                                                                  capsys):
+    printer = write_printer(tmp_path, printer_doc())
+    cal = tmp_path / "cal.toml"
+    cal.write_text("[calibration]\nexposure = 0.02\n")
+    merged = load_calibration(cal, load_printer(printer).calibration)
+    assert (merged.exposure, merged.settle) == (0.02, 0.1)  # settle kept
+    assert run_expose(hogel_frames.path, printer, calibration=cal, dry_run=True) == 0
+    assert "the green separation, 0.02 s" in capsys.readouterr().out
+    cal.write_text("[calibration]\nexposure = {red = 0.02}\n")  # a flat-format table
+    assert run_expose(hogel_frames.path, printer, calibration=cal, dry_run=True) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(cal) in err and "calibration.exposure must be a" in err
 
 
 @pytest.mark.parametrize("other, words", [
