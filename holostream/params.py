@@ -291,9 +291,19 @@ class ClassifyParams:
     #: the value units the breakpoints are in ("HU"); None: raw values or percentiles.
     #: A mapping in units is refused on a store whose values are not in them.
     units: str | None = None
+    #: the gradient estimate the opacity (and the render's normals) is made with, one of
+    #: :data:`~holostream.raycast.gradient.METHODS` (``GradientParams.method``); None:
+    #: the stored gradient's, central differences when there is none
+    gradient_method: str | None = None
 
     def __post_init__(self) -> None:
         check_shard_rows(self.shard_rows)
+        if self.gradient_method is not None:
+            from holostream.raycast.gradient import METHODS  # numba: only when used
+
+            if self.gradient_method not in METHODS:
+                raise ParameterError(f"[classify] gradient_method {self.gradient_method!r} "
+                                     f"is not one of {', '.join(METHODS)}")
         if self.units is not None and self.units not in MAPPING_UNITS:
             raise ParameterError(f"[classify] units must be one of {', '.join(MAPPING_UNITS)}"
                                  f", not {self.units!r}")

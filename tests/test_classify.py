@@ -355,3 +355,97 @@ def test_read_band_bounds(tmp_path: Path, vol: np.ndarray) -> None:
     with pytest.raises(StoreError, match="not a band"):
         s.read_band(0, 5, 2)
     assert s.read_band(2, 1, 4).shape == (3, vol.shape[2])
+
+
+# ------------------------------------------------------------------ the Sobel gradient
+
+
+def _scipy_sobel(vol: np.ndarray, spacing=SPACING) -> np.ndarray:
+    """Central differences (np.gradient, one-sided at the borders) smoothed by [1, 2, 1]
+    / 4 along the two other axes, edge repeated: the 3-D Sobel filter of
+    scipy.ndimage.correlate1d with holostream's border rule."""
+    v = vol.astype(np.float64)
+    d = np.gradient(v, *spacing)  # along z, y, x
+    out = []
+    for axis in (2, 1, 0):  # gx, gy, gz
+        g = d[axis]
+        for other in {0, 1, 2} - {axis}:
+            g = ndimage.correlate1d(g, [0.25, 0.5, 0.25], axis=other, mode="nearest")
+        out.append(g)
+    return np.stack(out, axis=-1)
+
+
+def test_sobel_gradient_matches_scipy_over_several_slabs(tmp_path: Path, vol: np.ndarray,
+                                                         monkeypatch) -> None:
+    """The store pass, in slabs of 5 planes (36 planes: several slabs, slab borders
+    inside the volume), against scipy: everywhere with the border rule, and inside
+    against scipy.ndimage.sobel itself (``gx = sobel(d, x) / (32 sx)``)."""
+    from holostream.raycast import derive
+
+    big = np.concatenate([vol, vol[::-1], vol])
+    monkeypatch.setattr(derive, "slab_size", lambda *a, **k: 5)
+    path = _store(tmp_path, big)
+    compute_gradient(path, GradientParams(method="sobel"), progress=False)
+    got = open_volume(path).array("gradient")[:]
+    np.testing.assert_allclose(got, _scipy_sobel(big), rtol=1e-5, atol=2e-3)
+    inner = (slice(1, -1),) * 3
+    v = big.astype(np.float64)
+    for comp, axis in ((0, 2), (1, 1), (2, 0)):
+        want = ndimage.sobel(v, axis=axis) / (32 * SPACING[axis])
+        np.testing.assert_allclose(got[..., comp][inner], want[inner], rtol=1e-5, atol=2e-3)
+    # it is not central differences (the comparison would hold for any filter otherwise)
+    assert np.abs(got - _numpy_gradient(big)).max() > 10
+    # and it is gradient_volume's, the in-memory path
+    np.testing.assert_array_equal(got, gradient_volume(big, SPACING, "sobel"))
+
+
+def test_sobel_classify_does_not_depend_on_slab_size(tmp_path: Path, vol: np.ndarray,
+                                                     monkeypatch) -> None:
+    """``[classify] gradient_method = "sobel"`` (what a preset says): the gradient and
+    opacity are bit-identical for slabs of 1, 4 and 36 planes, and the stored gradient
+    records the method."""
+    from holostream.raycast import derive
+
+    big = np.concatenate([vol, vol[::-1], vol])
+    results = []
+    for size in (1, 4, 36):
+        monkeypatch.setattr(derive, "slab_size", lambda *a, size=size, **k: size)
+        path = _store(tmp_path, big, name=f"s{size}.zarr")
+        classify(path, ClassifyParams.from_dict({"tf": "0:0,1800:0,2200:0.7,4095:1",
+                                                 "gradient_method": "sobel"}),
+                 progress=False)
+        s = open_volume(path)
+        assert s.array("gradient").attrs["params"]["method"] == "sobel"
+        results.append({n: s.array(n)[:] for n in ("gradient", "opacity", "occupancy")})
+    for other in results[1:]:
+        for name, arr in results[0].items():
+            assert np.array_equal(arr, other[name]), name
+    central = _store(tmp_path, big, name="central.zarr")
+    classify(central, ClassifyParams.from_dict({"tf": "0:0,1800:0,2200:0.7,4095:1"}),
+             progress=False)
+    assert not np.array_equal(open_volume(central).array("opacity")[:], results[0]["opacity"])
+
+
+def test_gradient_method_is_checked() -> None:
+    with pytest.raises(ParameterError, match="gradient_method 'gauss' is not one of central"):
+        ClassifyParams.from_dict({"tf": "0:0,1:1", "gradient_method": "gauss"})
+    with pytest.raises(ParameterError, match="gradient method 'gauss' is not one of"):
+        GradientParams(method="gauss")
+
+
+def test_cli_gradient_method_and_the_presets_choice(tmp_path: Path, vol: np.ndarray) -> None:
+    """``classify --gradient-method sobel`` stores a Sobel gradient; the HU CT presets
+    name Sobel, the thesis's presets name nothing (central differences, as in 1988)."""
+    from holostream.params import classify_params
+
+    path = _store(tmp_path, vol)
+    r = _cli("classify", str(path), "--tf", "0:0,1800:0,2200:0.7,4095:1",
+             "--gradient-method", "sobel")
+    assert r.returncode == 0, r.stderr
+    s = open_volume(path)
+    assert s.array("gradient").attrs["params"]["method"] == "sobel"
+    np.testing.assert_array_equal(s.array("gradient")[:], gradient_volume(vol, SPACING, "sobel"))
+    for name in ("ct-bone", "ct-skin", "ct-muscle", "ct-vessels", "ct-lung"):
+        assert classify_params(preset=name).gradient_method == "sobel"
+    for name in ("thesis-skull", "thesis-mri-opaque-heart", "thesis-mri-transparent-heart"):
+        assert classify_params(preset=name).gradient_method is None

@@ -261,10 +261,13 @@ def test_ct_isotropic_matches_scipy(shared_data: Path, dirs: tuple[Path, Path],
     _, out = dirs
     f32, u16 = out / "f32.zarr", out / "u16.zarr"
     src = shared_data / "ct-head-quarter"
+    # linear named: the positions and the cast are checked against map_coordinates(order=1)
+    # (the default cubic is checked against order=3 in tests/test_interpolation.py)
     rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "--isotropic", "0.8",
-                         "--out-dtype", "float32", "-o", f32)
+                         "--interpolation", "linear", "--out-dtype", "float32", "-o", f32)
     assert rc == 0, err
-    rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "--isotropic", "0.8", "-o", u16)
+    rc, _, err = run_cli(capsys, "-q", "ingest", src, *CT_ARGS, "--isotropic", "0.8",
+                         "--interpolation", "linear", "-o", u16)
     assert rc == 0, err
     nz, ny, nx = 93, 64, 64
     shape = [int(np.floor((n - 1) * s / 0.8 + 1e-9)) + 1

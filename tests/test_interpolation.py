@@ -126,17 +126,66 @@ def test_nearest_keeps_the_labels_and_the_dtype() -> None:
 
 
 def test_default_interpolation_is_the_one_choice_point(tmp_path) -> None:
-    assert default_interpolation(upsampling=True, labels=False) == "linear"
+    """Cubic when upsampling, linear otherwise, nearest for labels (issue 14)."""
+    assert default_interpolation(upsampling=True, labels=False) == "cubic"
     assert default_interpolation(upsampling=False, labels=False) == "linear"
     assert default_interpolation(upsampling=True, labels=True) == "nearest"
-    vol = smooth_volume((6, 5, 5))
-    out = build_pipeline(ArraySource(vol, Geometry(spacing=(2.0, 1.0, 1.0))),
-                         PreprocessParams(spacing=0.5), tmp_path)
-    stage = next(s for s in out.provenance.params["preprocess_stages"]
-                 if s["stage"] == "z_resample")
-    assert stage["interpolation"] == "linear"
+    assert default_interpolation(upsampling=False, labels=True) == "nearest"
     with pytest.raises(ParameterError, match="interpolation must be one of"):
         PreprocessParams(interpolation="spline")
+
+
+def test_default_upsampling_is_scipys_cubic_spline(tmp_path) -> None:
+    """The default path (no interpolation named) of an isotropic upsampling, as
+    ``ingest --isotropic`` builds it: both stages cubic, equal to scipy's cubic
+    B-spline, read plane by plane."""
+    vol = smooth_volume((40, 14, 12), seed=4)
+    g = Geometry(spacing=(1.5, 3.2, 3.2))
+    src = CountingSource(vol, g)
+    out = build_pipeline(src, PreprocessParams(isotropic=0.8), tmp_path)
+    stages = {s["stage"]: s for s in out.provenance.params["preprocess_stages"]}
+    assert stages["z_resample"]["interpolation"] == "cubic"
+    assert stages["inplane_resample"]["interpolation"] == "cubic"
+    got = drain(out)
+    coords = np.meshgrid(*(np.arange(m) * 0.8 / s for m, s in zip(out.shape, g.spacing,
+                                                                    strict=True)),
+                         indexing="ij")
+    ref = ndimage.map_coordinates(vol.astype(np.float64), coords, order=3, mode="mirror")
+    np.testing.assert_allclose(got, ref, rtol=0, atol=2e-3)
+    assert src.reads <= vol.shape[0] + 2 * CUBIC_MARGIN  # streamed, not read whole
+
+
+def test_default_downsampling_is_linear(tmp_path) -> None:
+    vol = smooth_volume((12, 9, 9), seed=5)
+    out = build_pipeline(ArraySource(vol, Geometry(spacing=(1.0, 1.0, 1.0))),
+                         PreprocessParams(spacing=(2.5, 1.5, 1.5)), tmp_path)
+    stages = {s["stage"]: s for s in out.provenance.params["preprocess_stages"]}
+    assert stages["z_resample"]["interpolation"] == "linear"
+    assert stages["inplane_resample"]["interpolation"] == "linear"
+    got = drain(out)
+    coords = np.meshgrid(np.arange(out.shape[0]) * 2.5, np.arange(out.shape[1]) * 1.5,
+                         np.arange(out.shape[2]) * 1.5, indexing="ij")
+    ref = ndimage.map_coordinates(vol.astype(np.float64), coords, order=1)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3)
+
+
+def test_cubic_overshoot_is_clipped_to_the_integer_dtype(tmp_path) -> None:
+    """A step from 0 to 65535 rings under a cubic spline (below 0 and above 65535): a
+    uint16 output is clipped to 0 .. 65535, never wrapped around; float32 keeps it."""
+    vol = np.zeros((8, 6, 16), np.uint16)
+    vol[:, :, 8:] = 65535
+    vol[4:] = 65535 - vol[4:]  # a step along z too, the other way round
+    g = Geometry(spacing=(2.0, 2.0, 2.0))
+    floats = drain(build_pipeline(ArraySource(vol, g),
+                                  PreprocessParams(isotropic=0.5, dtype="float32"), tmp_path))
+    assert floats.min() < -1000 and floats.max() > 65535 + 1000  # it does ring
+    out = build_pipeline(ArraySource(vol, g), PreprocessParams(isotropic=0.5), tmp_path)
+    got = drain(out)
+    assert got.dtype == np.uint16
+    np.testing.assert_array_equal(got, np.clip(np.round(floats), 0, 65535).astype(np.uint16))
+    assert got.min() == 0 and got.max() == 65535
+    # no wrap-around: every undershoot is 0 (not ~65000), every overshoot 65535 (not ~0)
+    assert (got[floats < 0] == 0).all() and (got[floats > 65535] == 65535).all()
 
 
 # ------------------------------------------------------------------ the acquired extent

@@ -85,7 +85,7 @@ def interp_z(vol: np.ndarray, pos: np.ndarray, targets: np.ndarray) -> np.ndarra
 def test_z_resample_uniform_matches_interp(tmp_path):
     vol = np.random.default_rng(1).random((6, 5, 7)).astype(np.float32)
     g = Geometry(spacing=(2.5, 0.5, 0.5), origin=(1.0, 2.0, 3.0), axes=AXIAL)
-    out, got = run(vol, PreprocessParams(spacing=1.0), tmp_path, g)
+    out, got = run(vol, PreprocessParams(spacing=1.0, interpolation="linear"), tmp_path, g)
     targets = np.arange(13) * 1.0  # 0 .. 12.5 mm
     assert out.shape == (13, 5, 7) and out.dtype == np.float32
     np.testing.assert_allclose(got, interp_z(vol, np.arange(6) * 2.5, targets), atol=1e-5)
@@ -104,7 +104,8 @@ def test_skull_nonuniform_13_slices_to_113_planes(tmp_path):
     g = Geometry(spacing=(float(steps.min()), 0.9, 0.9), axes=AXIAL, positions=tuple(pos))
     expect = interp_z(vol, pos, np.arange(113.0))
 
-    out, got = run(vol, PreprocessParams(spacing=1.0, dtype="float32"), tmp_path, g)
+    out, got = run(vol, PreprocessParams(spacing=1.0, dtype="float32", interpolation="linear"),
+                   tmp_path, g)
     assert out.shape == (113, 6, 8) and out.geometry.positions is None
     np.testing.assert_allclose(got, expect, atol=2e-3)
     np.testing.assert_array_equal(got[0], vol[0])  # planes on input positions are exact
@@ -115,7 +116,7 @@ def test_skull_nonuniform_13_slices_to_113_planes(tmp_path):
     assert any("non-uniform" in n for n in out.provenance.notes)
 
     # default dtype: stays uint16, rounded half to even and clipped
-    out16, got16 = run(vol, PreprocessParams(spacing=1.0), tmp_path, g)
+    out16, got16 = run(vol, PreprocessParams(spacing=1.0, interpolation="linear"), tmp_path, g)
     assert out16.dtype == np.uint16
     assert np.abs(got16.astype(float) - expect).max() <= 0.5 + 1e-3
 
@@ -132,7 +133,7 @@ def test_isotropic_matches_map_coordinates(tmp_path):
     vol = np.random.default_rng(3).random((5, 9, 7))
     g = Geometry(spacing=(2.0, 0.7, 0.9), axes=AXIAL)
     for iso, t in ((True, 0.7), (0.5, 0.5)):
-        out, got = run(vol, PreprocessParams(isotropic=iso), tmp_path, g)
+        out, got = run(vol, PreprocessParams(isotropic=iso, interpolation="linear"), tmp_path, g)
         n = [int(np.floor((m - 1) * s / t + 1e-9)) + 1
              for m, s in zip(vol.shape, g.spacing, strict=True)]
         assert out.shape == tuple(n) and out.geometry.spacing == (t, t, t)
@@ -146,7 +147,8 @@ def test_isotropic_matches_map_coordinates(tmp_path):
 def test_inplane_resample_size_and_spacing(tmp_path):
     vol = np.random.default_rng(4).random((3, 20, 115)).astype(np.float32)
     g = Geometry(spacing=(1.0, 1.0, 1.5))
-    out, got = run(vol, PreprocessParams(size=(20, 175)), tmp_path, g)  # the heart's width
+    out, got = run(vol, PreprocessParams(size=(20, 175), interpolation="linear"),  # the heart's
+                   tmp_path, g)  # width
     assert out.shape == (3, 20, 175)
     assert out.geometry.spacing == pytest.approx((1.0, 1.0, 114 * 1.5 / 174))
     yy, xx = np.meshgrid(np.arange(20.0), np.linspace(0, 114, 175), indexing="ij")
@@ -154,7 +156,8 @@ def test_inplane_resample_size_and_spacing(tmp_path):
         ref = ndimage.map_coordinates(vol[k].astype(float), [yy, xx], order=1, mode="nearest")
         np.testing.assert_allclose(got[k], ref, atol=1e-5)
 
-    out, got = run(vol, PreprocessParams(inplane_spacing=(0.4, 1.0)), tmp_path, g)
+    out, got = run(vol, PreprocessParams(inplane_spacing=(0.4, 1.0), interpolation="linear"),
+                   tmp_path, g)
     ny, nx = int(19 / 0.4 + 1e-9) + 1, int(114 * 1.5 + 1e-9) + 1
     assert out.shape == (3, ny, nx) and out.geometry.spacing == (1.0, 0.4, 1.0)
     yy, xx = np.meshgrid(np.arange(ny) * 0.4, np.arange(nx) / 1.5, indexing="ij")
@@ -399,7 +402,7 @@ def test_pipeline_streams_with_bounded_window(tmp_path):
     g = Geometry(spacing=(1.0, 0.8, 0.8), axes=AXIAL, positions=tuple(pos))
     src = CountingSource(vol, g)
     params = PreprocessParams(spacing=0.7, inplane_spacing=(0.5, 0.6), lowpass_sigma=1.0,
-                              box=5, window=(100, 900))
+                              box=5, window=(100, 900), interpolation="linear")
     out = build_pipeline(src, params, tmp_path)
     assert out.dtype == np.uint16
     peak_box = 0
@@ -491,7 +494,7 @@ def test_view_already_matching_is_noted(tmp_path):
 
 def test_z_resample_exact_on_coincident_planes(tmp_path):
     vol = np.random.default_rng(14).random((5, 3, 4)).astype(np.float32)
-    out, got = run(vol, PreprocessParams(spacing=0.1), tmp_path,
+    out, got = run(vol, PreprocessParams(spacing=0.1, interpolation="linear"), tmp_path,
                    Geometry(spacing=(0.3, 1.0, 1.0)))
     assert out.shape[0] == 13
     for k in range(5):

@@ -148,7 +148,9 @@ def _add_gradient(sub: argparse._SubParsersAction) -> None:
                        "with --shard-rows).")
     p.add_argument("store")
     p.add_argument("--config", help="TOML parameter file; its [gradient] table")
-    p.add_argument("--method", choices=["central", "forward"])
+    p.add_argument("--method", choices=["central", "forward", "sobel"],
+                   help="central differences (default), forward, or the 3-D Sobel filter "
+                   "(smooth across voxel boundaries)")
     p.add_argument("--smooth", type=int, choices=[3, 5], help="3-D box smoothing")
     p.add_argument("--gradient-dtype", dest="dtype", choices=["float32", "float16"])
     _add_shard_rows(p)
@@ -204,6 +206,9 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gradient-scale", help="auto (default), off, or g_ref in value/mm")
     p.add_argument("--percentile", type=float, help="percentile of |grad| for auto g_ref")
     p.add_argument("--smooth-opacity", type=int, choices=[3, 5], help="3-D box smoothing")
+    p.add_argument("--gradient-method", choices=["central", "forward", "sobel"],
+                   help="the gradient estimate (default: the stored gradient's, or the "
+                   "preset's; central when neither names one)")
     _add_shard_rows(p)
     p.add_argument("--force", action="store_true", help="recompute even if current")
     _add_execution(p)
@@ -213,7 +218,7 @@ def _add_classify(sub: argparse._SubParsersAction) -> None:
 def _cmd_classify(args: argparse.Namespace) -> int:
     params = classify_params(args.preset, args.config, tf=args.tf, labels=args.labels, **{
         key: getattr(args, key) for key in ("gradient_scale", "percentile", "smooth_opacity",
-                                             "shard_rows")})
+                                             "shard_rows", "gradient_method")})
     result = api.classify(args.store, params, force=args.force, progress=not args.quiet,
                           execution=_execution(args))
     if params.gradient_scale == "off":

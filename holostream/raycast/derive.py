@@ -11,7 +11,7 @@ of the stored float32 gradient.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -250,6 +250,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     params = params or ClassifyParams()
     ex = execution or Execution()
     gparams = gradient or stored_gradient_params(path)
+    if params.gradient_method is not None:  # the mapping names its gradient estimate
+        gparams = replace(gparams, method=params.gradient_method)
     store = open_volume(path, mode="r+")
     fit = fit_mapping(params, store)
     params = fit.params

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-METHODS = ("central", "forward")
+METHODS = ("central", "forward", "sobel")
 
 
 @numba.njit(cache=True, inline="always")
@@ -99,7 +99,8 @@ def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, n
         The plane's index and the volume's number of planes (for the borders).
     spacing : (sz, sy, sx)
         Voxel spacing in mm.
-    method : {"central", "forward"}
+    method : {"central", "forward", "sobel"}
+        ``"sobel"``: :func:`sobel_plane`, smooth across voxel boundaries.
 
     Returns
     -------
@@ -115,9 +116,51 @@ def gradient_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, n
     """
     if method not in METHODS:
         raise ValueError(f"unknown gradient method {method!r}")
+    if method == "sobel":
+        return sobel_plane(prev, cur, nxt, k, nz, spacing)
     sz, sy, sx = (np.float32(s) for s in spacing)
     out = np.empty((*cur.shape, 3), np.float32)
     _gradient_kernel(prev, cur, nxt, int(k), int(nz), sz, sy, sx, method == "forward", out)
+    return out
+
+
+def _smooth121(a: np.ndarray, axis: int) -> np.ndarray:
+    """``(a[i−1] + 2·a[i] + a[i+1]) / 4`` along ``axis`` of a 2-D float32 array, the edge
+    sample repeated at the borders (scipy.ndimage's mode ``"nearest"``)."""
+    if a.shape[axis] == 1:
+        return a
+    p = np.concatenate([np.take(a, [0], axis), a, np.take(a, [-1], axis)], axis=axis)
+    lo = np.take(p, range(0, a.shape[axis]), axis)
+    mid = np.take(p, range(1, a.shape[axis] + 1), axis)
+    hi = np.take(p, range(2, a.shape[axis] + 2), axis)
+    return ((lo + hi) + np.float32(2) * mid) * np.float32(0.25)
+
+
+def sobel_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, nz: int,
+                spacing: Sequence[float]) -> np.ndarray:
+    """The gradient of one plane by the 3-D Sobel (Sobel–Feldman) operator: the central
+    difference along each axis, smoothed by ``[1, 2, 1] / 4`` along the other two::
+
+        gx = S_z S_y D_x d,   gy = S_z S_x D_y d,   gz = S_y S_x D_z d
+        D_x d = (d[i+1] − d[i−1]) / (2·sx),   S_y d = (d[j−1] + 2·d[j] + d[j+1]) / 4
+
+    so in the interior ``gx = scipy.ndimage.sobel(d, axis=x) / (32·sx)``. The smoothing
+    across the derivative's direction averages the slopes of neighbouring voxel rows,
+    so the estimate varies smoothly across voxel boundaries where central differences
+    of interpolated data step (Sobel and Feldman 1968; the 3-D form as in Zucker and
+    Hummel 1981). ``D`` is :func:`gradient_plane`'s central difference (one-sided at a
+    border); ``S`` repeats the edge sample; the neighbour planes of a border plane are
+    the plane itself (``prev``/``nxt`` = ``cur``), as for the central differences. Same
+    window of three planes, float32, the same for every chunking."""
+    central = gradient_plane(prev, cur, nxt, k, nz, spacing)
+    # in-plane differences of the neighbour planes (their z component is not used)
+    below = gradient_plane(prev, prev, prev, 0, 1, spacing)
+    above = gradient_plane(nxt, nxt, nxt, 0, 1, spacing)
+    out = np.empty_like(central)
+    for c, across in ((0, 0), (1, 1)):  # gx smoothed along y (rows), gy along x (columns)
+        zs = (below[..., c] + above[..., c]) + np.float32(2) * central[..., c]
+        out[..., c] = _smooth121(zs * np.float32(0.25), across)
+    out[..., 2] = _smooth121(_smooth121(central[..., 2], 0), 1)
     return out
 
 

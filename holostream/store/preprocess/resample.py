@@ -1,5 +1,6 @@
 """Resampling along z by plane position, and within each plane, with a choice of
-interpolation: ``nearest`` (label volumes), ``linear`` (the default) or ``cubic``.
+interpolation: ``nearest`` (label volumes), ``linear`` or ``cubic`` (the default when
+upsampling; see :func:`default_interpolation`).
 
 Sample-position convention (both stages): output sample ``i`` lies ``i * s_out`` mm from
 the first input sample along its axis; the output stops at the last sample not beyond
@@ -51,12 +52,22 @@ _Z1 = math.sqrt(3.0) - 2.0
 def default_interpolation(*, upsampling: bool, labels: bool) -> str:
     """The interpolation a resampling uses when the user names none.
 
-    Nearest for a label volume (interpolating labels invents labels that are not in the
-    source); linear otherwise, for now: cubic when ``upsampling`` is the planned default
-    (issue 14), a one-line change here."""
+    - ``nearest`` for a label volume: interpolating labels invents labels that are not
+      in the source;
+    - ``cubic`` when ``upsampling`` (the output step is smaller than the input's): the
+      B-spline's derivative is continuous, so the gradients (and the shading made from
+      them) do not show the source grid, as linear's piecewise-constant slopes do
+      (issue 14; measured by ``scripts/bench_quality.py``);
+    - ``linear`` otherwise (downsampling, or resampling at the same step): it never
+      overshoots, and what downsampling needs is a low-pass (``--lowpass``), not a
+      smoother interpolant.
+
+    Cubic values can overshoot the input's range near sharp edges; an integer output is
+    clipped to its dtype's range by the final cast
+    (:class:`~holostream.store.preprocess.values.Cast`)."""
     if labels:
         return "nearest"
-    return "linear"
+    return "cubic" if upsampling else "linear"
 
 
 def check_interpolation(name: str) -> str:
