@@ -244,7 +244,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     computing the gradient first if it is missing or stale (in the same pass as the
     g_ref histogram). A mapping that does not fit the store is refused or reported first
     (:func:`holostream.raycast.fit.fit_mapping`; percentile breakpoints are resolved
-    there)."""
+    there). ``params.gradient_method``, when set, is the gradient's method whatever
+    ``gradient`` (or the stored gradient) says."""
     from holostream.raycast.fit import fit_mapping
 
     params = params or ClassifyParams()

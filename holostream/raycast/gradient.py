@@ -13,6 +13,9 @@ W. J. Plesniak, *Volumetric Rendering for Holographic Display of Medical Data*, 
 1988: §3.2 (gradients as surface normals), §6.3 and Figure 6.10 (3-D averaging filter).
 M. Levoy, "Display of Surfaces from Volume Data", IEEE CG&A 8(3), 1988.
 Trousset and Schmitt, 1987, as the thesis cites it in §6.3 for averaging gradients.
+I. Sobel and G. Feldman, "A 3x3 isotropic gradient operator for image processing", 1968
+(the ``sobel`` method; its 3-D form: S. W. Zucker and R. A. Hummel, "A three-dimensional
+edge operator", IEEE PAMI 3(3), 1981).
 """
 
 from __future__ import annotations
@@ -147,8 +150,7 @@ def sobel_plane(prev: np.ndarray, cur: np.ndarray, nxt: np.ndarray, k: int, nz: 
     so in the interior ``gx = scipy.ndimage.sobel(d, axis=x) / (32·sx)``. The smoothing
     across the derivative's direction averages the slopes of neighbouring voxel rows,
     so the estimate varies smoothly across voxel boundaries where central differences
-    of interpolated data step (Sobel and Feldman 1968; the 3-D form as in Zucker and
-    Hummel 1981). ``D`` is :func:`gradient_plane`'s central difference (one-sided at a
+    of interpolated data step. ``D`` is :func:`gradient_plane`'s central difference (one-sided at a
     border); ``S`` repeats the edge sample; the neighbour planes of a border plane are
     the plane itself (``prev``/``nxt`` = ``cur``), as for the central differences. Same
     window of three planes, float32, the same for every chunking."""
