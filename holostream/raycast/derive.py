@@ -11,7 +11,7 @@ of the stored float32 gradient.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -244,12 +244,15 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     computing the gradient first if it is missing or stale (in the same pass as the
     g_ref histogram). A mapping that does not fit the store is refused or reported first
     (:func:`holostream.raycast.fit.fit_mapping`; percentile breakpoints are resolved
-    there)."""
+    there). ``params.gradient_method``, when set, is the gradient's method whatever
+    ``gradient`` (or the stored gradient) says."""
     from holostream.raycast.fit import fit_mapping
 
     params = params or ClassifyParams()
     ex = execution or Execution()
     gparams = gradient or stored_gradient_params(path)
+    if params.gradient_method is not None:  # the mapping names its gradient estimate
+        gparams = replace(gparams, method=params.gradient_method)
     store = open_volume(path, mode="r+")
     fit = fit_mapping(params, store)
     params = fit.params
