@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-PRESETS = ("ct-bone", "ct-skin", "ct-muscle", "ct-vessels", "ct-lung", "thesis-skull")
+PRESETS = ("ct-bone", "ct-skin", "ct-skin-bone", "ct-muscle", "ct-vessels", "ct-lung",
+           "thesis-skull")
 
 
 def main() -> None:

@@ -41,17 +41,17 @@ def info(capsys: pytest.CaptureFixture[str], store: Path) -> dict:
     return json.loads(out)
 
 
-def radius() -> np.ndarray:
+def radius(shape: tuple[int, int, int] = SHAPE) -> np.ndarray:
     """Distance (mm) of each voxel centre from the volume centre."""
-    z, y, x = np.indices(SHAPE, dtype=np.float64)
-    c = [(n - 1) / 2 for n in SHAPE]
+    z, y, x = np.indices(shape, dtype=np.float64)
+    c = [(n - 1) / 2 for n in shape]
     return np.sqrt((z - c[0]) ** 2 + (y - c[1]) ** 2 + (x - c[2]) ** 2)
 
 
-def head_hu() -> np.ndarray:
+def head_hu(shape: tuple[int, int, int] = SHAPE) -> np.ndarray:
     """A skull-like head in HU: water (0) inside a 1000 HU shell, a 3 mm water scalp,
     air (-1000) outside; blurred (σ 0.8 mm) as a scanner's partial volume would."""
-    r = radius()
+    r = radius(shape)
     hu = np.where(r < SHELL[0], 0.0, np.where(r <= SHELL[1], 1000.0,
                                                np.where(r <= 27.0, 0.0, -1000.0)))
     return np.rint(ndimage.gaussian_filter(hu, 0.8))
@@ -284,3 +284,56 @@ def test_percentile_preset_resolves_against_the_histogram(
     assert rc == 0, err
     assert np.array_equal(opacity(store)[0], op)
     assert 0.01 < (op > 0).mean() < 0.6
+
+
+# ------------------------------------------------------------------ skin over bone
+
+
+def centre_pixel(capsys: pytest.CaptureFixture[str], store: Path, out: Path
+                 ) -> tuple[np.ndarray, float]:
+    """Colour and coverage of the centre view's central 5 × 5 pixels (a ray through the
+    front skin, the bone shell and what lies behind), rendered with ``ct-skin-bone``."""
+    rc, _, err = run_cli(capsys, "render", store, "-o", out, "--preset", "ct-skin-bone",
+                         "--views", "3", "--width", "256")
+    assert rc == 0, err
+    color, cov = FrameStore(out).read_view(1)
+    h, w = cov.shape
+    win = (slice(h // 2 - 2, h // 2 + 3), slice(w // 2 - 2, w // 2 + 3))
+    return color[win].reshape(-1, 3).mean(axis=0), float(cov[win].mean())
+
+
+def test_skin_bone_shows_the_bone_through_the_skin(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """The thesis's "opaque inside transparent" case in HU: on the synthetic head (bone
+    shell 20–24 mm, a 3 mm scalp, air outside; 64 planes deep so that the whole scalp is
+    in the volume), ``ct-skin-bone`` makes the skin's boundary partly transparent and the
+    bone opaque; a ray through both shows the bone."""
+    shape = (64, 64, 64)
+    head = head_hu(shape)
+    r = radius(shape)
+    scalp_only = np.rint(ndimage.gaussian_filter(np.where(r <= 27.0, 0.0, -1000.0), 0.8))
+    stores = {}
+    for name, hu in (("both", head), ("skin", scalp_only)):
+        write_ct_series(tmp_path / name, hu)
+        rc, _, err = run_cli(capsys, "ingest", tmp_path / name, "-o", tmp_path / f"{name}.zarr")
+        assert rc == 0, err
+        stores[name] = tmp_path / f"{name}.zarr"
+    assert "ct-skin-bone" in info(capsys, stores["both"])["presets"]  # fits an HU store
+    rc, _, err = run_cli(capsys, "classify", stores["both"], "--preset", "ct-skin-bone")
+    assert rc == 0 and "warning" not in err, err
+    op, _ = opacity(stores["both"])
+    skin = (r > 25.5) & (r < 28.5) & (head < -100)  # the scalp's boundary with the air
+    # the shell's two surfaces (its homogeneous core is hidden by the gradient factor)
+    bone = ((r > 19.75) & (r < 20.75)) | ((r > 23.0) & (r < 24.0))
+    assert 0.05 < op[skin].max() < 0.4  # skin: a veil
+    assert op[bone].mean() > 0.6 and op[bone].max() > 0.8  # bone: (nearly) opaque
+    both_c, both_a = centre_pixel(capsys, stores["both"], tmp_path / "both-f.zarr")
+    skin_c, skin_a = centre_pixel(capsys, stores["skin"], tmp_path / "skin-f.zarr")
+    # the skin alone (front and back boundaries) leaves most of the light through
+    assert 0.1 < skin_a < 0.8, skin_a
+    # behind the same skin the bone stops the ray, and it is the bone that is seen:
+    # the pixel takes more than half its colour from behind the skin
+    assert both_a > 0.97, both_a
+    front = 1.0 - np.sqrt(1.0 - skin_a)  # one of the two equal skin crossings
+    assert front < 0.5
+    assert both_c.sum() > 2.0 * skin_c.sum() * front / skin_a, (both_c, skin_c)
