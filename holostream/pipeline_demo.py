@@ -1,7 +1,8 @@
 """``holostream demo``: the whole pipeline on the built-in head phantom.
 
-phantom volume store → gradient + opacity (the thesis's skull mapping, ``thesis-skull``) →
-100 sheared views in one streaming sweep → a PNG of the leftmost, centre and rightmost views.
+analytic CT head in HU (:mod:`holostream.head_phantom`) → gradient + opacity (``ct-skin-bone``:
+semi-transparent skin over opaque bone) → 100 sheared views in one streaming sweep → a PNG
+of the leftmost, centre and rightmost views.
 """
 
 from __future__ import annotations
@@ -12,15 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
+from holostream.head_phantom import HeadPhantom
 from holostream.info import format_info
-from holostream.params import ClassifyParams, RenderParams
-from holostream.phantom import PhantomSource
+from holostream.params import classify_params, render_params
 from holostream.raycast.derive import classify
 from holostream.raycast.render import render
 from holostream.store.frames import FrameStore
 from holostream.store.ingest import write_volume
 
 log = logging.getLogger("holostream")
+
+#: the demo's mapping and shading (a shipped preset)
+DEMO_PRESET = "ct-skin-bone"
 
 
 def views_png(frames: FrameStore, path: Path, views: list[int] | None = None,
@@ -47,12 +51,12 @@ def run_demo(out: Path, size: int = 128, views: int = 100, progress: bool = True
     t0 = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     store_path = out / "phantom.zarr"
-    store = write_volume(PhantomSource((size, size, size)), store_path, overwrite=True,
+    store = write_volume(HeadPhantom((size, size, size)), store_path, overwrite=True,
                          progress=progress)
     print(format_info(store))
-    result = classify(store_path, ClassifyParams(), progress=progress)
-    print(f"classified with the thesis's skull mapping (g_ref {result.g_ref:.4g} per mm)")
-    params = RenderParams.from_dict({"printer": {"views": views}})
+    result = classify(store_path, classify_params(preset=DEMO_PRESET), progress=progress)
+    print(f"classified with {DEMO_PRESET} (skin over bone; g_ref {result.g_ref:.4g} HU per mm)")
+    params, _ = render_params(preset=DEMO_PRESET, views=views)
     frames = render(store_path, out / "frames.zarr", params, overwrite=True,
                     progress=progress)
     v, h, w = frames.shape
