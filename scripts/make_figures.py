@@ -1,11 +1,24 @@
 """Regenerate the README's pictures in docs/ from the real CT head and the demo.
 
-    python scripts/make_figures.py [--work DIR]
+    python scripts/make_figures.py [--work DIR] [--no-vtk]
 
-- docs/ct-head-opacity-mip.png: maximum-intensity projections along z, y and x of the
-  opacity volume of the CT head (raw slices, 0.8 mm isotropic, ``--preset thesis-skull``);
-- docs/ct-head-views.png: leftmost, centre and rightmost of 100 views of the same head
-  turned to face the viewer (``--axes y,z,x``), ``thesis-skull``, 260 columns;
+The CT head (``shared/data/ct-head-quarter``, raw slices stored with VTK's +1024 offset)
+is ingested the README's way, converted to Hounsfield units (``--rescale 1,-1024``),
+resampled to 0.8 mm with the default interpolation, turned to face the viewer
+(``--axes y,z,x``) and classified with the ``ct-bone`` preset:
+
+- docs/ct-head-opacity-mip.png: maximum-intensity projections along z, y and x of its
+  opacity volume;
+- docs/ct-head-views.png: leftmost, centre and rightmost of 100 views, 260 columns;
+- docs/ct-head-linear-cubic.png: the centre view of the same scan resampled with
+  ``--interpolation linear`` (left) and ``cubic`` (right), and a 3× enlargement of the
+  forehead of each below (the source's 3.2 mm pixels are 4 columns of 0.8 mm);
+- docs/ct-head-vtk.png: the centre view by holostream (left) and by VTK's CPU ray caster
+  ``vtkFixedPointVolumeRayCastMapper`` (right) from the same HU volume with the same
+  mapping (opacity breakpoints, gradient opacity ``min(1, |∇d|/g_ref)``, tissue colours),
+  Phong coefficients, headlight, background, sample distance and parallel camera. VTK is
+  used by this script only (``pip install vtk``); it is not a holostream dependency, and
+  the figure is skipped without it;
 - docs/demo-views.png: the views ``holostream demo`` writes;
 - docs/viewer-desktop.png, docs/viewer-phone.png: the demo's viewer page in Debian's
   chromium (Playwright) at 1440 x 900 and at 390 x 844 (twice the pixels, as a phone).
@@ -26,11 +39,18 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[1]
 HEAD = ROOT.parent / "shared" / "data" / "ct-head-quarter"
 INGEST = ["--format", "raw-slices", "--shape", "64,64", "--dtype", "uint16",
-          "--input-spacing", "1.5,3.2,3.2", "--isotropic", "0.8"]
+          "--input-spacing", "1.5,3.2,3.2", "--isotropic", "0.8", "--rescale", "1,-1024",
+          "--axes", "y,z,x"]
+PRESET = "ct-bone"
+WIDTH = 260
 
 
 def cli(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "holostream.cli", "-q", *args], check=True)
+
+
+def to_u8(rgb: np.ndarray) -> np.ndarray:
+    return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
 def mip_png(store: Path, out: Path) -> None:
@@ -54,7 +74,140 @@ def mip_png(store: Path, out: Path) -> None:
 
     gap = np.ones((h, 6), np.float32)
     img = np.concatenate([pad(mz), gap, pad(my), gap, pad(mx)], axis=1)
-    Image.fromarray((np.clip(img, 0, 1) * 255).astype(np.uint8)).save(out)
+    Image.fromarray(to_u8(img)).save(out)
+
+
+def centre_view(frames: Path) -> np.ndarray:
+    """The centre view of a frame store, composited over its background (H, W, 3)."""
+    from holostream.store.frames import open_frames
+
+    f = open_frames(frames)
+    return f.flatten(f.views // 2)
+
+
+def side_by_side(images: list[np.ndarray], gap: int = 6) -> np.ndarray:
+    h = max(i.shape[0] for i in images)
+    parts = []
+    for img in images:
+        pad = np.ones((h, img.shape[1], 3), np.float32)
+        pad[:img.shape[0]] = img
+        parts += [pad, np.ones((h, gap, 3), np.float32)]
+    return np.concatenate(parts[:-1], axis=1)
+
+
+def linear_cubic_png(work: Path, out: Path) -> None:
+    """Centre views of the head resampled linearly and cubically, with enlargements."""
+    views = []
+    for how in ("linear", "cubic"):
+        store = work / f"head-{how}.zarr"
+        cli("ingest", str(HEAD), *INGEST, "--interpolation", how, "-o", str(store))
+        cli("classify", str(store), "--preset", PRESET)
+        frames = work / f"head-{how}-frames.zarr"
+        cli("render", str(store), "-o", str(frames), "--preset", PRESET, "--views", "1",
+            "--width", str(WIDTH))
+        views.append(centre_view(frames))
+    h, w = views[0].shape[:2]
+    crop = (slice(h // 6, h // 6 + h // 4), slice(w // 2 - w // 6, w // 2 + w // 6))
+    zooms = [np.kron(v[crop], np.ones((3, 3, 1), np.float32)) for v in views]
+    top = side_by_side([np.kron(v, np.ones((1, 1, 1), np.float32)) for v in views])
+    bottom = side_by_side(zooms)
+    width = max(top.shape[1], bottom.shape[1])
+
+    def widen(a: np.ndarray) -> np.ndarray:
+        pad = np.ones((a.shape[0], width, 3), np.float32)
+        pad[:, :a.shape[1]] = a
+        return pad
+
+    img = np.concatenate([widen(top), np.ones((6, width, 3), np.float32), widen(bottom)])
+    Image.fromarray(to_u8(img)).save(out)
+
+
+def vtk_centre_view(store: Path, width: int) -> np.ndarray | None:
+    """The centre view of ``store`` by VTK's CPU ray caster with the store's ct-bone
+    classification translated to VTK's transfer functions (None without vtk)."""
+    try:
+        import vtk
+        from vtk.util import numpy_support
+    except ImportError:
+        return None
+    vtk.vtkObject.GlobalWarningDisplayOff()  # e.g. "bad X server connection" off screen
+    from holostream.raycast.shading import Shading
+    from holostream.raycast.transfer import TransferFunction
+    from holostream.store.volume import open_volume
+
+    s = open_volume(store)
+    nz, ny, nx = s.shape
+    sz, sy, sx = s.spacing
+    data = np.stack([s.read_plane(k) for k in range(nz)]).astype(np.int16)
+    opacity_attrs = s.group["opacity"].attrs
+    g_ref = float(opacity_attrs["g_ref"])
+    tf = TransferFunction.parse(str(opacity_attrs["tf"])).points
+    shading = Shading.preset(PRESET)
+    img = vtk.vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(sx, sy, sz)
+    img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(
+        data.ravel(), deep=True, array_type=vtk.VTK_SHORT))
+    opacity_tf = vtk.vtkPiecewiseFunction()
+    for v, a in tf:  # holostream's mapping is 0 outside its breakpoints; VTK's clamps
+        opacity_tf.AddPoint(v, a)
+    opacity_tf.AddPoint(tf[-1][0] + 1e-3, 0.0)
+    gradient_tf = vtk.vtkPiecewiseFunction()
+    gradient_tf.AddPoint(0.0, 0.0)
+    gradient_tf.AddPoint(g_ref, 1.0)
+    gradient_tf.AddPoint(100.0 * g_ref, 1.0)
+    colour_tf = vtk.vtkColorTransferFunction()
+    entries = list(shading.tissue_colours or [(-32768.0, (1.0, 1.0, 1.0))])
+    for n, (value, rgb) in enumerate(entries):  # piecewise constant, as holostream's
+        colour_tf.AddRGBPoint(value, *rgb)
+        end = entries[n + 1][0] - 1e-3 if n + 1 < len(entries) else 32767.0
+        colour_tf.AddRGBPoint(end, *rgb)
+    prop = vtk.vtkVolumeProperty()
+    prop.SetScalarOpacity(opacity_tf)
+    prop.SetGradientOpacity(gradient_tf)
+    prop.SetColor(colour_tf)
+    prop.SetInterpolationTypeToLinear()
+    prop.ShadeOn()
+    m = shading.material
+    prop.SetAmbient(m.k_a)
+    prop.SetDiffuse(m.k_d)
+    prop.SetSpecular(m.k_s)
+    prop.SetSpecularPower(m.n)
+    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
+    mapper.SetInputData(img)
+    mapper.SetAutoAdjustSampleDistances(0)
+    mapper.SetLockSampleDistanceToInputSpacing(0)
+    mapper.SetSampleDistance(sz / 2.0)  # S = 2 samples per voxel, as the render
+    mapper.SetImageSampleDistance(1.0)
+    volume = vtk.vtkVolume()
+    volume.SetMapper(mapper)
+    volume.SetProperty(prop)
+    ren = vtk.vtkRenderer()
+    ren.AddVolume(volume)
+    ren.SetBackground(*shading.background)
+    ren.RemoveAllLights()
+    light = vtk.vtkLight()
+    light.SetLightTypeToHeadlight()
+    light.SetColor(*shading.lights[0].colour)
+    ren.AddLight(light)
+    window = vtk.vtkRenderWindow()
+    window.SetOffScreenRendering(1)
+    window.SetSize(width, ny)
+    window.AddRenderer(ren)
+    camera = ren.GetActiveCamera()
+    camera.ParallelProjectionOn()
+    camera.SetParallelScale(ny * sy / 2.0)
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    camera.SetFocalPoint(*centre)
+    camera.SetPosition(*(centre - np.array([0.0, 0.0, 500.0])))
+    camera.SetViewUp(0.0, -1.0, 0.0)
+    ren.ResetCameraClippingRange()
+    window.Render()
+    grab = vtk.vtkWindowToImageFilter()
+    grab.SetInput(window)
+    grab.Update()
+    shot = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
+    return shot.reshape(ny, width, -1)[::-1, :, :3].astype(np.float32) / 255.0
 
 
 def viewer_screenshots(index: Path, docs: Path) -> None:
@@ -81,8 +234,9 @@ def viewer_screenshots(index: Path, docs: Path) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--no-vtk", action="store_true", help="skip the VTK comparison")
     args = ap.parse_args()
     from holostream.pipeline_demo import views_png
     from holostream.store.frames import open_frames
@@ -91,13 +245,19 @@ def main() -> None:
     docs = ROOT / "docs"
     head = work / "head.zarr"
     cli("ingest", str(HEAD), *INGEST, "-o", str(head))
-    cli("classify", str(head), "--preset", "thesis-skull")
+    cli("classify", str(head), "--preset", PRESET)
     mip_png(head, docs / "ct-head-opacity-mip.png")
-    facing = work / "head-facing.zarr"
-    cli("ingest", str(HEAD), *INGEST, "--axes", "y,z,x", "-o", str(facing))
-    cli("render", str(facing), "-o", str(work / "head-frames.zarr"), "--preset", "thesis-skull",
-        "--width", "260")
+    cli("render", str(head), "-o", str(work / "head-frames.zarr"), "--preset", PRESET,
+        "--width", str(WIDTH))
     views_png(open_frames(work / "head-frames.zarr"), docs / "ct-head-views.png", scale=1)
+    linear_cubic_png(work, docs / "ct-head-linear-cubic.png")
+    if not args.no_vtk:
+        theirs = vtk_centre_view(head, WIDTH)
+        if theirs is None:
+            print("vtk is not installed: docs/ct-head-vtk.png left as it is")
+        else:
+            ours = centre_view(work / "head-frames.zarr")
+            Image.fromarray(to_u8(side_by_side([ours, theirs]))).save(docs / "ct-head-vtk.png")
     cli("demo", "--out", str(work / "demo"))
     (docs / "demo-views.png").write_bytes((work / "demo" / "views.png").read_bytes())
     viewer_screenshots(work / "demo" / "viewer" / "index.html", docs)
