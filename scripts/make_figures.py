@@ -16,7 +16,7 @@ resampled to 0.8 mm with the default interpolation, turned to face the viewer
 - docs/ct-head-vtk.png: the centre view by holostream (left) and by VTK's CPU ray caster
   ``vtkFixedPointVolumeRayCastMapper`` (right) from the same HU volume with the same
   mapping (opacity breakpoints, gradient opacity ``min(1, |∇d|/g_ref)``, tissue colours),
-  Phong coefficients, headlight, background, sample distance and parallel camera. VTK is
+  Phong coefficients, lights, background, sample distance and parallel camera. VTK is
   used by this script only (``pip install vtk``); it is not a holostream dependency, and
   the figure is skipped without it;
 - docs/demo-views.png: the views ``holostream demo`` writes;
@@ -95,6 +95,22 @@ def side_by_side(images: list[np.ndarray], gap: int = 6) -> np.ndarray:
     return np.concatenate(parts[:-1], axis=1)
 
 
+def stripe_levels(rgb: np.ndarray, period: int) -> float:
+    """Amplitude (8-bit levels) of the vertical stripes of ``period`` columns: the spectral
+    peak at that period of the image's column profile after removing each row's local mean
+    (a 5-column box), over the central 80 % of columns and 60 % of rows. Stripes that run
+    down the whole image add up in the profile; texture that varies from row to row does
+    not."""
+    grey = rgb.mean(axis=2) * 255.0
+    h, w = grey.shape
+    grey = grey[h // 5: h - h // 5, w // 10: w - w // 10]
+    local = sum(np.roll(grey, k, axis=1) for k in range(-2, 3)) / 5.0
+    profile = (grey - local).mean(axis=0)
+    n = profile.size - profile.size % period
+    spectrum = np.abs(np.fft.rfft(profile[:n])) * 2.0 / n
+    return float(spectrum[n // period])
+
+
 def linear_cubic_png(work: Path, out: Path) -> None:
     """Centre views of the head resampled linearly and cubically, with enlargements."""
     views = []
@@ -106,6 +122,9 @@ def linear_cubic_png(work: Path, out: Path) -> None:
         cli("render", str(store), "-o", str(frames), "--preset", PRESET, "--views", "1",
             "--width", str(WIDTH))
         views.append(centre_view(frames))
+    for how, view in zip(("linear", "cubic"), views, strict=True):
+        print(f"{how:6s} centre view: vertical stripes at the source's 4-column period "
+              f"{stripe_levels(view, 4):.2f} levels of 255")
     h, w = views[0].shape[:2]
     crop = (slice(h // 6, h // 6 + h // 4), slice(w // 2 - w // 6, w // 2 + w // 6))
     zooms = [np.kron(v[crop], np.ones((3, 3, 1), np.float32)) for v in views]
@@ -186,10 +205,21 @@ def vtk_centre_view(store: Path, width: int) -> np.ndarray | None:
     ren.AddVolume(volume)
     ren.SetBackground(*shading.background)
     ren.RemoveAllLights()
-    light = vtk.vtkLight()
-    light.SetLightTypeToHeadlight()
-    light.SetColor(*shading.lights[0].colour)
-    ren.AddLight(light)
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    for lamp in shading.lights:  # headlights at the eye; directional lights fixed in the scene
+        light = vtk.vtkLight()
+        light.SetColor(*lamp.colour)
+        if lamp.kind == "headlight":
+            light.SetLightTypeToHeadlight()
+        elif lamp.kind == "directional":  # holostream's vector points toward the light
+            toward = np.asarray(lamp.vector, float) / np.linalg.norm(lamp.vector)
+            light.SetLightTypeToSceneLight()
+            light.SetPositional(False)
+            light.SetFocalPoint(*centre)
+            light.SetPosition(*(centre + 1000.0 * toward))
+        else:
+            raise SystemExit(f"make_figures: no VTK counterpart for a {lamp.kind} light")
+        ren.AddLight(light)
     window = vtk.vtkRenderWindow()
     window.SetOffScreenRendering(1)
     window.SetSize(width, ny)
@@ -197,7 +227,6 @@ def vtk_centre_view(store: Path, width: int) -> np.ndarray | None:
     camera = ren.GetActiveCamera()
     camera.ParallelProjectionOn()
     camera.SetParallelScale(ny * sy / 2.0)
-    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
     camera.SetFocalPoint(*centre)
     camera.SetPosition(*(centre - np.array([0.0, 0.0, 500.0])))
     camera.SetViewUp(0.0, -1.0, 0.0)
