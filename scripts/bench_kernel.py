@@ -48,6 +48,9 @@ from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import occupancy_of, render_in_memory, sample_count
 from holostream.raycast.shading import Shading
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from vtk_scene import scene  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(os.environ.get("HOLOSTREAM_SHARED_DATA", ROOT.parent / "shared" / "data"))
 TF_VALUES = [0.0, 1200.0, 1300.0, 3000.0, 4000.0]
@@ -127,91 +130,30 @@ def bench_against(path, opacity, grad, spacing, cam, shading, slab, repeat) -> N
 
 
 def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
-    try:
-        import vtk
-        from vtk.util import numpy_support
-    except ImportError:
-        return None
-    nz, ny, nx = vol.shape
-    sz, sy, sx = spacing
-    img = vtk.vtkImageData()
-    img.SetDimensions(nx, ny, nz)
-    img.SetSpacing(sx, sy, sz)
-    scalars = np.clip(np.rint(vol), 0, 65535).astype(np.uint16)
-    img.GetPointData().SetScalars(
-        numpy_support.numpy_to_vtk(scalars.ravel(), deep=True, array_type=vtk.VTK_UNSIGNED_SHORT))
-    opacity_tf = vtk.vtkPiecewiseFunction()
-    for v, a in zip(TF_VALUES, TF_OPACITY, strict=True):
-        opacity_tf.AddPoint(v, a)
-    gradient_tf = vtk.vtkPiecewiseFunction()
-    gradient_tf.AddPoint(0.0, 0.0)
-    gradient_tf.AddPoint(g_ref, 1.0)
-    gradient_tf.AddPoint(100 * g_ref, 1.0)
-    colour_tf = vtk.vtkColorTransferFunction()
-    colour_tf.AddRGBPoint(0.0, 1.0, 1.0, 1.0)
-    colour_tf.AddRGBPoint(4000.0, 1.0, 1.0, 1.0)
-    prop = vtk.vtkVolumeProperty()
-    prop.SetScalarOpacity(opacity_tf)
-    prop.SetGradientOpacity(gradient_tf)
-    prop.SetColor(colour_tf)
-    prop.SetInterpolationTypeToLinear()
-    prop.ShadeOn()
+    """VTK's ray caster (``vtk_scene.scene``) on the same views: best of ``repeat`` wall and
+    CPU times of the views, the first render's time (with VTK's gradients), the last view,
+    VTK's version and threads; ``None`` without ``vtk``."""
     m = shading.material
-    prop.SetAmbient(m.k_a)
-    prop.SetDiffuse(m.k_d)
-    prop.SetSpecular(m.k_s)
-    prop.SetSpecularPower(m.n)
-    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-    mapper.SetInputData(img)
-    mapper.SetAutoAdjustSampleDistances(0)
-    mapper.SetLockSampleDistanceToInputSpacing(0)
-    mapper.SetSampleDistance(0.4)
-    mapper.SetImageSampleDistance(1.0)
-    volume = vtk.vtkVolume()
-    volume.SetMapper(mapper)
-    volume.SetProperty(prop)
-    ren = vtk.vtkRenderer()
-    ren.AddVolume(volume)
-    ren.SetBackground(*shading.background)
-    light = vtk.vtkLight()
-    light.SetLightTypeToHeadlight()
-    light.SetColor(*shading.lights[0].colour)
-    ren.AddLight(light)
-    window = vtk.vtkRenderWindow()
-    window.SetOffScreenRendering(1)
-    window.SetSize(*size)
-    window.AddRenderer(ren)
-    camera = ren.GetActiveCamera()
-    camera.ParallelProjectionOn()
-    camera.SetParallelScale(size[1] * sy / 2.0)
-    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
-    d = cam.viewing_distance
-
-    def place(v: int) -> None:
-        phi = math.atan(cam.shear[v])
-        camera.SetFocalPoint(*centre)
-        camera.SetPosition(*(centre + d * np.array([math.sin(phi), 0.0, -math.cos(phi)])))
-        camera.SetViewUp(0.0, -1.0, 0.0)
-        ren.ResetCameraClippingRange()
-
-    place(cam.views // 2)
+    sc = scene(vol, spacing, g_ref, size, tf=list(zip(TF_VALUES, TF_OPACITY, strict=True)),
+               colours=None, material=(m.k_a, m.k_d, m.k_s, m.n), background=shading.background,
+               light_colour=shading.lights[0].colour, viewing_distance=cam.viewing_distance,
+               sample_distance=0.4)
+    if sc is None:
+        return None
+    sc.place(cam.shear[cam.views // 2])
     t0 = time.perf_counter()
-    window.Render()
+    sc.window.Render()
     first = time.perf_counter() - t0
     elapsed, cpu = math.inf, math.inf
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
         for v in range(cam.views):
-            place(v)
-            window.Render()
+            sc.place(cam.shear[v])
+            sc.window.Render()
         elapsed = min(elapsed, time.perf_counter() - t0)
         cpu = min(cpu, time.process_time() - c0)
-    grab = vtk.vtkWindowToImageFilter()
-    grab.SetInput(window)
-    grab.Update()
-    shot = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
-    shot = shot.reshape(size[1], size[0], -1)[::-1]
-    return elapsed, cpu, first, shot, vtk.vtkVersion.GetVTKVersion(), mapper.GetNumberOfThreads()
+    return (elapsed, cpu, first, sc.grab(), sc.vtk.vtkVersion.GetVTKVersion(),
+            sc.mapper.GetNumberOfThreads())
 
 
 def save_png(path: Path, rgb: np.ndarray) -> None:

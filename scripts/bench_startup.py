@@ -48,23 +48,33 @@ def holostream(tree: Path, *args: str) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, check=False)
 
 
-def make_store(tree: Path, scratch: Path, data: Path) -> Path:
-    """The reference job's store: the CT head at 0.8 mm, facing the viewer, ct-bone."""
-    store = scratch / "head.zarr"
+def ingest_args(data: Path, store: Path, preset: str) -> tuple[str, ...]:
+    """The README's ingest of the CT head at 0.8 mm, facing the viewer; in HU (the README's
+    ``--rescale 1,-1024`` for VTK's head) for a preset in HU such as ``ct-bone``."""
+    from holostream.config import preset_units
+
+    hu = ("--rescale", "1,-1024") if preset_units(preset) == "HU" else ()
+    return ("ingest", str(data), "--format", "raw-slices", "--shape", "64,64", "--dtype",
+            "uint16", "--input-spacing", "1.5,3.2,3.2", "--isotropic", "0.8", "--axes",
+            "y,z,x", *hu, "-o", str(store), "-q")
+
+
+def make_store(tree: Path, scratch: Path, data: Path, preset: str = "ct-bone") -> Path:
+    """The reference job's store (:func:`ingest_args`), classified with ``preset``."""
+    store = scratch / ("head.zarr" if preset == "ct-bone" else f"head-{preset}.zarr")
     if store.exists():
         return store
     scratch.mkdir(parents=True, exist_ok=True)
-    for args in (("ingest", str(data), "--format", "raw-slices", "--shape", "64,64",
-                  "--dtype", "uint16", "--input-spacing", "1.5,3.2,3.2", "--isotropic",
-                  "0.8", "--axes", "y,z,x", "-o", str(store), "-q"),
-                 ("classify", str(store), "--preset", "ct-bone", "-q")):
+    for args in (ingest_args(data, store, preset),
+                 ("classify", str(store), "--preset", preset, "-q")):
         done = holostream(tree, *args)
         if done.returncode:
             sys.exit(f"{' '.join(args[:1])} failed: {done.stderr.strip()}")
     return store
 
 
-def run(tree: Path, store: Path, out: Path, views: int, width: int) -> dict[str, float]:
+def run(tree: Path, store: Path, out: Path, views: int, width: int,
+        preset: str = "ct-bone") -> dict[str, float]:
     """One cold render process: its phases (s) and wall time. ``exit`` is timed from here:
     from the arrival of the last phase line (``write``) to the process's end."""
     shutil.rmtree(out, ignore_errors=True)
@@ -72,7 +82,7 @@ def run(tree: Path, store: Path, out: Path, views: int, width: int) -> dict[str,
     t0 = time.perf_counter()
     # -P: not the working directory's holostream, the one on PYTHONPATH
     proc = subprocess.Popen([sys.executable, "-P", "-m", "holostream.cli", "render", str(store),
-                             "-o", str(out), "--preset", "ct-bone", "--views", str(views),
+                             "-o", str(out), "--preset", preset, "--views", str(views),
                              "--width", str(width), "-v"], env=env, text=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     assert proc.stderr is not None

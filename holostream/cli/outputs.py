@@ -5,11 +5,50 @@ from __future__ import annotations
 
 import argparse
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 from holostream import api
 from holostream.errors import ParameterError
+
+
+class _Names(Sequence[str]):
+    """A list of names (formats, filters, displays) fetched on first use: they live in
+    :mod:`holostream.outputs`, whose import (Pillow, tifffile, the output modules: ~0.25 s)
+    every command's parser would otherwise pay; only help, a given flag or an error
+    reads them (docs/perf-notes.md, issue 16)."""
+
+    def __init__(self, names: Callable[[], Iterable[str]]) -> None:
+        self._names, self._values = names, None
+
+    def _get(self) -> tuple[str, ...]:
+        if self._values is None:
+            self._values = tuple(self._names())
+        return self._values
+
+    def __getitem__(self, i: Any) -> Any:
+        return self._get()[i]
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._get()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._get())
+
+    def __str__(self) -> str:
+        return ", ".join(self._get())
+
+
+class _StoreNamed(argparse._StoreAction):
+    """An option whose help names its accepted values (``%(names)s``) without checking
+    them (the API refuses unknown ones with its own message)."""
+
+    def __init__(self, *args: Any, names: _Names, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.names = names
 
 
 def _terminable(command: Callable[[argparse.Namespace], int]
@@ -39,11 +78,11 @@ def _add_common(p: argparse.ArgumentParser, background: bool = True) -> None:
     q.add_argument("--pad", metavar="WxH", help="pad with background to this size")
     q.add_argument("--pad-aspect", metavar="W:H", help="pad with background to this aspect")
     q.add_argument("--resize", metavar="WxH", help="resample to this size")
-    choices = api.post_choices()
-    q.add_argument("--filter", choices=list(choices["filter"]),
+    q.add_argument("--filter", choices=_Names(lambda: api.post_choices()["filter"]),
                    help="resampling filter (bicubic)")
     q.add_argument("--exposure", type=float, help="multiply values by this before tone")
-    q.add_argument("--tone", choices=list(choices["tone"]), help="clip (default) or reinhard")
+    q.add_argument("--tone", choices=_Names(lambda: api.post_choices()["tone"]),
+                   help="clip (default) or reinhard")
     q.add_argument("--gamma", help="encoding gamma (1 = none, 2.2) or srgb")
     q.add_argument("--bits", type=int, choices=[8, 16], help="8 or 16 bits per sample")
 
@@ -99,21 +138,20 @@ def _add_frames_command(sub: argparse._SubParsersAction, name: str,
 # ---------------------------------------------------------------- export
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
-    formats = api.export_formats()
     p = _add_frames_command(sub, "export", cmd_export,
                             help="write views as images, separations, previews, a quilt, "
                             "hogels or a contact sheet",
-                            description="Export a frame store, one view at a time. "
-                            "Formats: " + ", ".join(formats) + ".")
-    p.add_argument("--format", required=True, metavar="FORMAT",
-                   help="one of " + ", ".join(formats))
+                            description="Export a frame store, one view at a time, in one "
+                            "of the formats of --format.")
+    p.add_argument("--format", required=True, metavar="FORMAT", action=_StoreNamed,
+                   names=_Names(api.export_formats), help="one of %(names)s")
     f = p.add_argument_group("format options")
     f.add_argument("--fps", type=float, default=25.0, help="gif/mp4 frames per second")
     f.add_argument("--no-swing", action="store_true",
                    help="gif/mp4: play 0…V−1 only, not back again")
     f.add_argument("--columns", type=int, help="quilt/sheet columns")
     f.add_argument("--rows", type=int, help="quilt rows")
-    f.add_argument("--display", choices=list(api.quilt_displays()),
+    f.add_argument("--display", choices=_Names(api.quilt_displays),
                    help="quilt: that Looking Glass display's preset quilt (layout and size)")
     f.add_argument("--tile-width", type=int, help="sheet thumbnail width")
     f.add_argument("--image-format", choices=["png", "tiff"], default="png",
