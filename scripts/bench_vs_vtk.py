@@ -21,7 +21,11 @@ Printed per run: seconds and the 1-minute load average as the run ended; then me
 the ratios goal 1 = render / VTK (aim ≤ 0.5) and goal 2 = (ingest + classify + render) /
 VTK (aim ≤ 1.0). ``vtk`` is not a project dependency: without it the VTK lines are skipped.
 
-    python scripts/bench_vs_vtk.py [--runs 3] [--no-end-to-end] [--scratch DIR]
+``--compare TREE`` adds, to each round, a render by another checkout's holostream (its
+root on ``PYTHONPATH``), printed as ``B run`` with the ratios B / this per phase.
+
+    python scripts/bench_vs_vtk.py [--runs 3] [--no-end-to-end] [--compare TREE]
+        [--preset ct-bone] [--scratch DIR]
 """
 
 from __future__ import annotations
@@ -136,6 +140,8 @@ def main() -> None:
     ap.add_argument("--no-end-to-end", dest="e2e", action="store_false")
     ap.add_argument("--scratch", type=Path, default=Path("/tmp/bench_vs_vtk"))
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--compare", type=Path,
+                    help="another checkout (B) whose render runs in each round too")
     ap.add_argument("--preset", default="ct-bone",
                     help="the mapping and shading (thesis-skull: the thesis's raw values)")
     args = ap.parse_args()
@@ -145,7 +151,9 @@ def main() -> None:
     if not vtk:
         print("vtk: not installed (pip install vtk): no VTK lines, no ratios")
     # untimed: numba's cache of this tree's kernel, the files in the page cache
-    run(ROOT, store, args.scratch / "frames-warm.zarr", args.views, args.width, args.preset)
+    trees = {"": ROOT} | ({"B ": args.compare.resolve()} if args.compare else {})
+    for tree in trees.values():
+        run(tree, store, args.scratch / "frames-warm.zarr", args.views, args.width, args.preset)
     if job:
         run_vtk(job)
     print(f"{args.runs} rounds, alternating; seconds; load = 1-min load average after the run "
@@ -156,12 +164,15 @@ def main() -> None:
     v_runs: list[dict[str, float]] = []
     e_runs: list[dict[str, float]] = []
     lines: list[str] = []
+    b_runs: list[dict[str, float]] = []
     for i in range(args.runs):
-        r = run(ROOT, store, args.scratch / "frames.zarr", args.views, args.width, args.preset)
-        r["load"] = os.getloadavg()[0]
-        h_runs.append(r)
-        print(f"{'  run ' + str(i + 1):<18}" + "".join(f"{r[p]:>9.3f}" for p in cols)
-              + f"{r['load']:>7.1f}", flush=True)
+        for label, tree in trees.items():
+            r = run(tree, store, args.scratch / "frames.zarr", args.views, args.width,
+                    args.preset)
+            r["load"] = os.getloadavg()[0]
+            (b_runs if label else h_runs).append(r)
+            print(f"{'  ' + label + 'run ' + str(i + 1):<18}"
+                  + "".join(f"{r[p]:>9.3f}" for p in cols) + f"{r['load']:>7.1f}", flush=True)
         if job:
             v = run_vtk(job)
             v["load"] = os.getloadavg()[0]
@@ -182,6 +193,12 @@ def main() -> None:
           + f"{med['load']:>7.1f}")
     print(f"  start-up (started + kernel + planning) {med['started'] + med['kernel']:.3f}"
           f" + {med['planning']:.3f} s; exit {med['exit']:.3f} s")
+    if b_runs:
+        mb = {p: statistics.median(r[p] for r in b_runs) for p in (*cols, "load")}
+        print(f"{'median B render':<18}" + "".join(f"{mb[p]:>9.3f}" for p in cols)
+              + f"{mb['load']:>7.1f}   (B = {args.compare})")
+        print(f"{'B / this':<18}" + "".join(
+            f"{mb[p] / med[p] if med[p] > 0 else float('nan'):>9.2f}" for p in cols))
     if v_runs:
         vw = statistics.median(v["wall"] for v in v_runs)
         vv = statistics.median(v["views"] for v in v_runs)

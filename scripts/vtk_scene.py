@@ -167,6 +167,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     grab = sc.vtk.vtkWindowToImageFilter()
     grab.SetInput(sc.window)
+    grab.ShouldRerenderOff()  # read the view just rendered (by default it renders again)
+    grab.ReadFrontBufferOff()
     writer = sc.vtk.vtkPNGWriter()
     writer.SetInputConnection(grab.GetOutputPort())
     t_setup = time.perf_counter()

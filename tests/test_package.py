@@ -113,3 +113,29 @@ def test_reading_parameters_and_ingesting_do_not_load_numba() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False"
+
+
+def test_the_command_line_parser_does_not_load_the_output_modules() -> None:
+    """Every command builds the whole parser; the output commands' choice lists (formats,
+    filters, tones, displays) are fetched on first use, so a render or an ingest does not
+    import holostream.outputs (Pillow, tifffile: ~0.25 s of a cold process), while the
+    export command still lists and checks them (docs/perf-notes.md, issue 16)."""
+    code = ("import sys; from holostream.cli import build_parser; p = build_parser(); "
+            "p.parse_args(['render', 's.zarr', '-o', 'f.zarr']); "
+            "print('holostream.outputs' in sys.modules, 'PIL' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "False False"
+    code = ("from holostream.cli import build_parser; "
+            "print(build_parser().parse_args(['export', 'f.zarr', '-o', 'o', '--format', 'png',"
+            " '--display', '16in', '--filter', 'box']).display)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "16in"
+    r = subprocess.run([sys.executable, "-m", "holostream.cli", "export", "f.zarr", "-o", "o",
+                        "--format", "png", "--display", "nope"], capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and "'portrait', '16in', '32in'" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "holostream.cli", "export", "--help"],
+                       capture_output=True, text=True)
+    assert "one of png, tiff, separations" in r.stdout

@@ -212,3 +212,34 @@ def test_a_resumed_chain_keeps_the_checkpoint_it_started_from(tmp_path: Path) ->
     path.write_bytes(path.read_bytes()[:100])  # a kill during the upload of the next one
     assert c.latest_checkpoint(frames, name, shape) == 2
     assert c.latest_checkpoint(frames, name, (2, 3, 5)) == -1  # another chain's shape
+
+
+def test_a_chain_writes_its_first_checkpoint_once_it_has_run_long_enough(tmp_path: Path
+                                                                          ) -> None:
+    """A chain's first checkpoint waits until the chain has run CHECKPOINT_RATIO times the
+    checkpoint's estimated cost (its bytes at CHECKPOINT_SPEED) since its first step, so
+    a short render writes none; a chain without a recorded start checkpoints as before."""
+    from holostream.raycast import render_tasks as r
+    from holostream.raycast.render_plan import CHECKPOINT_RATIO, CHECKPOINT_SPEED
+    from holostream.store import checkpoint as c
+
+    frames, name, shape = tmp_path / "frames", "v00000-00016_y00000-00064", (16, 64, 512)
+    frames.mkdir()
+    r._LAST_CHECKPOINT.clear()
+    state = (np.zeros((*shape, 3), np.float32), np.zeros(shape, np.float32))
+    wait = CHECKPOINT_RATIO * (state[0].nbytes + state[1].nbytes) / CHECKPOINT_SPEED
+    assert wait >= 2.0  # 8 MiB: the chain below has run far less than that
+    assert r.sweep_step(state, None, k0=0, y0=0, camera=None, settings=None,  # type: ignore
+                        name=name) is state  # the chain's first step: its start
+    r.checkpoint_state(state, frames=str(frames), name=name, index=3)
+    assert c.latest_checkpoint(frames, name, shape) == -1
+    key = (name, id(state[1]))
+    r._CHAIN_START[key] = time.monotonic() - 2 * wait  # the chain has run long enough
+    r.checkpoint_state(state, frames=str(frames), name=name, index=7)
+    assert c.latest_checkpoint(frames, name, shape) == 7
+    # another state of the same name, never stepped here: checkpointed at once
+    r._LAST_CHECKPOINT.clear()
+    other = (state[0].copy(), state[1].copy())
+    r.checkpoint_state(other, frames=str(frames), name=name, index=11)
+    assert c.latest_checkpoint(frames, name, shape) == 11
+    r._CHAIN_START.pop(key, None)

@@ -93,6 +93,11 @@ WRITE_BYTES = 4 << 20
 #: 4th slab wrote one; at 10, 136 checkpoints of 200 MiB still took ~27 s of a 140 s
 #: 1024³ render: perf notes); a kill loses at most ~RATIO checkpoint times a chain
 CHECKPOINT_RATIO = 50
+#: the save speed a chain's first checkpoint is estimated at (bytes/s): the first waits
+#: until the chain has run CHECKPOINT_RATIO times that estimate, as if the chain had
+#: started with a checkpoint, so a short render writes none (a 100-view 256 x 173 state,
+#: 68 MiB: 0.58-0.72 s each on this machine under load, ~190 MB/s quiet: perf notes)
+CHECKPOINT_SPEED = 200 << 20
 #: a chain offers a checkpoint every this many slabs (the render's default)
 CHECKPOINT_EVERY = 4
 #: the smallest frame-store chunk (one view x one band) the planner makes before it splits

@@ -20,6 +20,7 @@ from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import sweep_slab
 from holostream.raycast.render_plan import (
     CHECKPOINT_RATIO,
+    CHECKPOINT_SPEED,
     WRITE_BYTES,
     decoded_rows,
     planes_per_read,
@@ -116,6 +117,7 @@ def sweep_step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray]
     """Sweep a chain's state through one slab (planes from ``k0``, rows from ``y0``), in
     place; a skipped (empty) slab is ``None``."""
     log_task(f"step {name} {k0}")
+    _CHAIN_START.setdefault((name, id(state[1])), time.monotonic())
     if slab is None:
         return state
     color, coverage = state
@@ -147,6 +149,7 @@ def write_chain(state: tuple[np.ndarray, np.ndarray], *, frames: str, name: str,
         a_arr[v0 + i:v0 + e, y0:y1] = coverage[i:e]
     mark_task_done(frames, name)
     remove_checkpoints(frames, name)
+    _CHAIN_START.pop((name, id(coverage)), None)
     log_task(f"write {name} 0")
     return name, time.perf_counter() - start
 
@@ -156,9 +159,13 @@ def checkpoint_state(state: tuple[np.ndarray, np.ndarray], *, frames: str, name:
     """Save a chain's state after slab ``index`` (:func:`~holostream.store.checkpoint.
     save_checkpoint`, keeping ``keep``, the one this run resumed from) and pass it on.
     Skipped while the chain's last checkpoint in this process is recent against its
-    cost (``CHECKPOINT_RATIO``)."""
+    cost (``CHECKPOINT_RATIO``); a chain's first checkpoint is skipped likewise while the
+    chain has run less than that ratio times its estimated cost (``CHECKPOINT_SPEED``)."""
     start = time.monotonic()
     last = _LAST_CHECKPOINT.get(name)
+    began = _CHAIN_START.get((name, id(state[1])))
+    if last is None and began is not None:
+        last = (began, (state[0].nbytes + state[1].nbytes) / CHECKPOINT_SPEED)
     if last is not None and start - last[0] < CHECKPOINT_RATIO * last[1]:
         return state
     save_checkpoint(frames, name, index, state, keep)
@@ -169,3 +176,6 @@ def checkpoint_state(state: tuple[np.ndarray, np.ndarray], *, frames: str, name:
 
 #: per chain: when its last checkpoint in this process ended, and how long it took
 _LAST_CHECKPOINT: dict[str, tuple[float, float]] = {}
+#: per chain being swept in this process (name, id of its coverage array, which the
+#: steps update in place): when its first step ran
+_CHAIN_START: dict[tuple[str, int], float] = {}
