@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -56,6 +57,12 @@ from bench_startup import (  # noqa: E402
 from holostream.params import render_params  # noqa: E402
 from holostream.raycast.camera import make_camera  # noqa: E402
 from holostream.store.volume import open_volume  # noqa: E402
+
+
+def children_cpu() -> float:
+    """CPU seconds (user + system) of this process's finished children so far."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def have_vtk() -> bool:
@@ -99,14 +106,14 @@ def vtk_job(store_path: Path, scratch: Path, views: int, width: int, preset: str
 
 
 def run_vtk(job: Path) -> dict[str, float]:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), children_cpu()
     done = subprocess.run([sys.executable, str(ROOT / "scripts" / "vtk_scene.py"), str(job)],
                           capture_output=True, text=True, check=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, children_cpu() - c0
     if done.returncode:
         sys.exit(f"vtk process failed: {done.stderr.strip()[-500:]}")
     out = json.loads(done.stdout.strip().splitlines()[-1])
-    out["wall"] = wall
+    out["wall"], out["cpu"] = wall, cpu
     return out
 
 
@@ -122,12 +129,13 @@ def end_to_end(scratch: Path, data: Path, views: int, width: int, preset: str
             ("classify", ("classify", str(store), "--preset", preset, "-q")),
             ("render", ("render", str(store), "-o", str(frames), "--preset", preset,
                         "--views", str(views), "--width", str(width), "-q"))):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), children_cpu()
         done = holostream(ROOT, *args)
         times[name] = time.perf_counter() - t0
+        times["cpu"] = times.get("cpu", 0.0) + children_cpu() - c0
         if done.returncode:
             sys.exit(f"{name} failed: {done.stderr.strip()[-500:]}")
-    times["total"] = sum(times.values())
+    times["total"] = times["ingest"] + times["classify"] + times["render"]
     shutil.rmtree(frames, ignore_errors=True)
     return times
 
@@ -159,7 +167,8 @@ def main() -> None:
     print(f"{args.runs} rounds, alternating; seconds; load = 1-min load average after the run "
           f"({os.cpu_count()} CPUs, shared with other work)")
     cols = (*PHASES, "wall")
-    print(f"{'holostream render':<18}" + "".join(f"{p:>9}" for p in cols) + f"{'load':>7}")
+    print(f"{'holostream render':<18}" + "".join(f"{p:>9}" for p in (*cols, "cpu"))
+          + f"{'load':>7}")
     h_runs: list[dict[str, float]] = []
     v_runs: list[dict[str, float]] = []
     e_runs: list[dict[str, float]] = []
@@ -167,49 +176,57 @@ def main() -> None:
     b_runs: list[dict[str, float]] = []
     for i in range(args.runs):
         for label, tree in trees.items():
+            c0 = children_cpu()
             r = run(tree, store, args.scratch / "frames.zarr", args.views, args.width,
                     args.preset)
-            r["load"] = os.getloadavg()[0]
+            r["cpu"], r["load"] = children_cpu() - c0, os.getloadavg()[0]
             (b_runs if label else h_runs).append(r)
             print(f"{'  ' + label + 'run ' + str(i + 1):<18}"
-                  + "".join(f"{r[p]:>9.3f}" for p in cols) + f"{r['load']:>7.1f}", flush=True)
+                  + "".join(f"{r[p]:>9.3f}" for p in (*cols, "cpu")) + f"{r['load']:>7.1f}",
+                  flush=True)
         if job:
             v = run_vtk(job)
             v["load"] = os.getloadavg()[0]
             v_runs.append(v)
             lines.append(f"  vtk {i + 1}: imports {v['imports']:.3f}  read {v['read']:.3f}  "
                          f"setup {v['setup']:.3f}  views {v['views']:.3f}  write "
-                         f"{v['write']:.3f}  wall {v['wall']:.3f}  (load {v['load']:.1f})")
+                         f"{v['write']:.3f}  wall {v['wall']:.3f}  cpu {v['cpu']:.3f}  (load "
+                         f"{v['load']:.1f})")
             print(lines[-1], flush=True)
         if args.e2e:
             e = end_to_end(args.scratch, args.data, args.views, args.width, args.preset)
             e["load"] = os.getloadavg()[0]
             e_runs.append(e)
             print(f"  end to end {i + 1}: ingest {e['ingest']:.3f}  classify {e['classify']:.3f}"
-                  f"  render {e['render']:.3f}  total {e['total']:.3f}  (load {e['load']:.1f})",
+                  f"  render {e['render']:.3f}  total {e['total']:.3f}  cpu {e['cpu']:.3f}  "
+                  f"(load {e['load']:.1f})",
                   flush=True)
-    med = {p: statistics.median(r[p] for r in h_runs) for p in (*cols, "load")}
-    print(f"{'median render':<18}" + "".join(f"{med[p]:>9.3f}" for p in cols)
+    med = {p: statistics.median(r[p] for r in h_runs) for p in (*cols, "cpu", "load")}
+    print(f"{'median render':<18}" + "".join(f"{med[p]:>9.3f}" for p in (*cols, "cpu"))
           + f"{med['load']:>7.1f}")
     print(f"  start-up (started + kernel + planning) {med['started'] + med['kernel']:.3f}"
           f" + {med['planning']:.3f} s; exit {med['exit']:.3f} s")
     if b_runs:
-        mb = {p: statistics.median(r[p] for r in b_runs) for p in (*cols, "load")}
-        print(f"{'median B render':<18}" + "".join(f"{mb[p]:>9.3f}" for p in cols)
+        mb = {p: statistics.median(r[p] for r in b_runs) for p in (*cols, "cpu", "load")}
+        print(f"{'median B render':<18}" + "".join(f"{mb[p]:>9.3f}" for p in (*cols, "cpu"))
               + f"{mb['load']:>7.1f}   (B = {args.compare})")
         print(f"{'B / this':<18}" + "".join(
-            f"{mb[p] / med[p] if med[p] > 0 else float('nan'):>9.2f}" for p in cols))
+            f"{mb[p] / med[p] if med[p] > 0 else float('nan'):>9.2f}" for p in (*cols, "cpu")))
     if v_runs:
         vw = statistics.median(v["wall"] for v in v_runs)
+        vc = statistics.median(v["cpu"] for v in v_runs)
         vv = statistics.median(v["views"] for v in v_runs)
-        print(f"median VTK process {vw:.3f} s (its views {vv:.3f} s; VTK "
+        print(f"median VTK process {vw:.3f} s, CPU {vc:.3f} s (its views {vv:.3f} s; VTK "
               f"{v_runs[0]['version']}, {v_runs[0]['threads']} threads)")
+        print(f"  CPU: holostream render / VTK process = {med['cpu'] / vc:.2f}")
         print(f"goal 1: holostream render / VTK process = {med['wall'] / vw:.2f}   "
               f"(aim <= 0.5; per run: "
               + ", ".join(f"{h['wall'] / v['wall']:.2f}" for h, v in zip(h_runs, v_runs,
                                                                           strict=True)) + ")")
         if e_runs:
             et = statistics.median(e["total"] for e in e_runs)
+            ec = statistics.median(e["cpu"] for e in e_runs)
+            print(f"  CPU: ingest + classify + render / VTK process = {ec / vc:.2f}")
             print(f"goal 2: ingest + classify + render / VTK process = {et / vw:.2f}   "
                   f"(aim <= 1.0; median total {et:.3f} s; per run: "
                   + ", ".join(f"{e['total'] / v['wall']:.2f}" for e, v in zip(e_runs, v_runs,
