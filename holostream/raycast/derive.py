@@ -11,6 +11,8 @@ of the stored float32 gradient.
 from __future__ import annotations
 
 import logging
+import threading
+from collections import OrderedDict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +42,7 @@ from holostream.store.derived import (
     mark_done,
 )
 from holostream.store.layout import chunk_layout
+from holostream.store.location import stamp
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
@@ -48,14 +51,99 @@ log = logging.getLogger("holostream")
 F16_MAX = float(np.finfo(np.float16).max)
 
 
+#: bytes of decoded data planes kept for the next slab tasks' halos (:class:`PlaneCache`)
+PLANE_CACHE_BYTES = 8 << 20
+
+
+class PlaneCache:
+    """The data planes slab tasks read last, decoded, shared by the tasks of a process.
+
+    A slab task reads its slab and ``halo`` planes each side; with one-plane slabs every
+    plane was read and decoded ``1 + 2·halo`` times a pass. Tasks run in plane order, so
+    a window's planes other than its last were read by the tasks before it: kept here
+    (the newest planes up to ``limit`` bytes, per array and metadata stamp), a pass
+    decodes each plane about once. The planes are read-only copies of what zarr returns."""
+
+    def __init__(self, limit: int = PLANE_CACHE_BYTES) -> None:
+        self.limit = limit
+        self._lock = threading.Lock()
+        self._planes: OrderedDict[tuple[str, object, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def read(self, array: Any, key: str, a: int, b: int) -> np.ndarray:
+        """Planes ``a:b`` of ``array`` (named ``key``), the missing ones in one zarr call."""
+        tag = stamp(f"{key}/zarr.json")
+        with self._lock:
+            have = {k: self._planes.get((key, tag, k)) for k in range(a, b)}
+        missing = [k for k, p in have.items() if p is None]
+        if missing:
+            lo, hi = missing[0], missing[-1] + 1
+            fresh = np.asarray(array[lo:hi])
+            fresh.flags.writeable = False
+            for k in range(lo, hi):
+                have[k] = fresh[k - lo]
+            self._keep(key, tag, fresh, lo)
+        return np.stack([have[k] for k in range(a, b)])
+
+    def _keep(self, key: str, tag: object, planes: np.ndarray, lo: int) -> None:
+        size = planes[0].nbytes if len(planes) else 0
+        if not size or 2 * size > self.limit:
+            return
+        with self._lock:
+            for i, plane in enumerate(planes):
+                if self._planes.setdefault((key, tag, lo + i), plane) is plane:
+                    self._bytes += size
+            while self._bytes > self.limit:
+                _, old = self._planes.popitem(last=False)
+                self._bytes -= old.nbytes
+
+    def clear(self) -> None:
+        with self._lock:
+            self._planes.clear()
+            self._bytes = 0
+
+
+_PLANES = PlaneCache()
+
+
 def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
-    data = open_cached_array(f"{store}/data", "r")
+    path = f"{store}/data"
+    data = open_cached_array(path, "r")
     nz = data.shape[0]
     a, b = max(k0 - halo, 0), min(k1 + halo, nz)
     try:
-        return np.asarray(data[a:b]), a
+        return _PLANES.read(data, path, a, b), a
     except (RuntimeError, ValueError, OSError) as exc:  # a corrupt or missing chunk
         raise StoreError(f"cannot read data planes {a}..{b - 1}: {exc}", store) from None
+
+
+#: zarr array config of the slab tasks' plane writes: no empty-chunk check by zarr
+#: (a full fill-value plane and a bitwise comparison per chunk); :func:`_write_planes`
+#: leaves all-zero planes unwritten itself, as zarr did
+WRITE_EVERY_CHUNK = {"write_empty_chunks": True}
+
+
+def _write_planes(path: str, k0: int, planes: np.ndarray) -> None:
+    """Write ``planes`` from plane ``k0`` of the array at ``path``, one chunk a call (zarr
+    holds a few copies of what it encodes). With one plane per chunk (fill value 0), a
+    plane whose bits are all zero is not written: zarr's own empty-chunk check, at a
+    tenth of its cost."""
+    out = open_cached_array(path, "r+")
+    plane_chunks = tuple(out.chunks[1:]) == tuple(out.shape[1:]) and out.shards is None \
+        and out.fill_value == 0
+    if plane_chunks:
+        out = out.with_config(WRITE_EVERY_CHUNK)
+    for i, plane in enumerate(planes):
+        if plane_chunks and not _any_bit(plane):
+            continue
+        out[k0 + i] = plane
+
+
+def _any_bit(plane: np.ndarray) -> bool:
+    """Whether any bit of ``plane`` is set (zarr's test of a chunk against fill value 0:
+    bit patterns, so -0.0 counts as set)."""
+    p = np.ascontiguousarray(plane)
+    return bool(p.view(f"u{p.dtype.itemsize}").any())
 
 
 # ---------------------------------------------------------------- tasks: paths in, small out
@@ -69,9 +157,7 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
     if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
-    out = open_cached_array(f"{store}/{target}", "r+")
-    for i in range(k1 - k0):  # one chunk at a time: zarr holds a few copies of what it encodes
-        out[k0 + i] = grads[i].astype(gparams.dtype, copy=False)
+    _write_planes(f"{store}/{target}", k0, grads.astype(gparams.dtype, copy=False))
     hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
     mark_done(marker, str(k0), hist)
     return hist
@@ -90,9 +176,7 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
 
     window, a = _read_window(store, k0, k1, window_halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
-    out = open_cached_array(f"{store}/{targets['opacity']}", "r+")
-    for i in range(k1 - k0):
-        out[k0 + i] = ops[i]
+    _write_planes(f"{store}/{targets['opacity']}", k0, ops)
     open_cached_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
         [occupancy_rows(p) for p in ops])
     open_cached_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(

@@ -14,7 +14,8 @@ from holostream.store.limits import human_size
 SLAB_BYTES_PER_VOXEL = 28
 
 
-#: what a gradient/classify process adds beyond its slab tasks' working sets
+#: what a gradient/classify process adds beyond its slab tasks' working sets (the 8 MiB
+#: of decoded data planes shared by the tasks, ``derive.PLANE_CACHE_BYTES``, included)
 SLAB_RUNTIME_OVERHEAD = 64 << 20
 
 

@@ -115,12 +115,17 @@ class TransferFunction:
                                  "against a store's histogram first")
         v = np.asarray(values)
         if v.dtype.kind in "ui" and v.dtype.itemsize <= 2:
-            lut = self._lut(v.dtype)
+            lut = self.lookup_table(v.dtype)
             return lut[v.astype(np.int32) - int(np.iinfo(v.dtype).min)] if v.dtype.kind == "i" \
                 else lut[v]
         return self._evaluate(v)
 
-    def _lut(self, dtype: np.dtype) -> np.ndarray:
+    def lookup_table(self, dtype: np.dtype) -> np.ndarray:
+        """``α_tf`` of every value of an 8- or 16-bit integer ``dtype``, float32, indexed
+        by ``value − dtype.min`` (computed once per dtype)."""
+        if self.percentiles:
+            raise ParameterError(f"the mapping {self.text()} is in percentiles: resolve it "
+                                 "against a store's histogram first")
         cache = self.__dict__.setdefault("_luts", {})
         if dtype.str not in cache:
             info = np.iinfo(dtype)

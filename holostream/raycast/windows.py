@@ -14,6 +14,7 @@ import numpy as np
 
 from holostream.params import ClassifyParams, GradientParams
 from holostream.raycast.gradient import box_plane, gradient_plane, magnitude
+from holostream.raycast.opacity_kernel import has_table, opacity_from_gradient
 from holostream.raycast.transfer import opacity_plane
 
 
@@ -44,9 +45,14 @@ def opacity_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
     """Opacities of planes ``k0:k1`` (smoothed if asked) from data planes ``a:...``."""
     ro = (params.smooth_opacity or 1) // 2
     lo, hi = max(k0 - ro, 0), min(k1 + ro, nz)
-    mags = magnitude(gradient_window(window, a, lo, hi, nz, spacing, gparams))
-    ops = {k: opacity_plane(window[k - a], mags[k - lo], params.tf, g_ref)
-           for k in range(lo, hi)}
+    grads = gradient_window(window, a, lo, hi, nz, spacing, gparams)
+    if has_table(window):  # the fused kernel: the same bits, no temporary planes
+        ops = {k: opacity_from_gradient(window[k - a], grads[k - lo], params.tf, g_ref)
+               for k in range(lo, hi)}
+    else:
+        mags = magnitude(grads)
+        ops = {k: opacity_plane(window[k - a], mags[k - lo], params.tf, g_ref)
+               for k in range(lo, hi)}
     if not params.smooth_opacity:
         return np.stack([ops[k] for k in range(k0, k1)])
     return np.stack([box_plane([ops[_clamp(j, nz)] for j in range(k - ro, k + ro + 1)],
