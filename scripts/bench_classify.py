@@ -99,12 +99,29 @@ def run(job: str, store: Path, *args: str, tree: Path | None = None) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def fresh_copy(base: Path, work: Path) -> Path:
+def fresh_copy(base: Path, work: Path, name: str = "run") -> Path:
     """A copy of the generated store's data (no derived arrays) to classify."""
-    dst = work / "run.zarr"
+    dst = work / f"{name}.zarr"
     shutil.rmtree(dst, ignore_errors=True)
     shutil.copytree(base, dst)
     return dst
+
+
+def same_arrays(a: Path, b: Path) -> bool:
+    """Whether the derived arrays of two classified stores hold the same bits (and the
+    same dtypes), compared a few planes at a time."""
+    import numpy as np
+    import zarr
+
+    for name in ("gradient", "opacity", "occupancy", "plane_max"):
+        x, y = zarr.open_array(a / name, mode="r"), zarr.open_array(b / name, mode="r")
+        if x.shape != y.shape or x.dtype != y.dtype:
+            return False
+        for k in range(0, x.shape[0], 32):
+            p, q = np.asarray(x[k:k + 32]), np.asarray(y[k:k + 32])
+            if not np.array_equal(p.view(np.uint8), q.view(np.uint8)):
+                return False
+    return True
 
 
 def load() -> str:
@@ -143,7 +160,7 @@ def main() -> None:
         for i in range(args.repeat):
             for name, tree in trees.items():
                 results.setdefault(name, []).append(
-                    run(JOB_CLASSIFY, fresh_copy(base, work), tree=tree))
+                    run(JOB_CLASSIFY, fresh_copy(base, work, name[-1]), tree=tree))
             store = fresh_copy(base, work)
             run(JOB_CLASSIFY, store)  # real gradient and opacity planes to write
             results.setdefault("pure I/O floor", []).append(run(JOB_IO, store, "default"))
@@ -168,6 +185,8 @@ def main() -> None:
             b = best["classification B"]
             print(f"  ratio B / this = {b['seconds'] / cls['seconds']:.2f}"
                   f" (CPU {b['cpu'] / cls['cpu']:.2f}); g_ref equal: {b['g_ref'] == cls['g_ref']}")
+            print(f"  arrays of this and B equal bit for bit: "
+                  f"{same_arrays(work / 'n.zarr', work / 'B.zarr')}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -177,11 +177,41 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
     window, a = _read_window(store, k0, k1, window_halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
     _write_planes(f"{store}/{targets['opacity']}", k0, ops)
-    open_cached_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
-        [occupancy_rows(p) for p in ops])
-    open_cached_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
-        ops.shape[0], -1).max(axis=1)
-    mark_done(marker, str(k0))
+    # occupancy and plane maxima go with the marker; _write_summaries stores them at the
+    # end in a few large chunks (a tiny chunk written per slab cost ~3 ms a plane)
+    mark_done(marker, str(k0), {"occupancy": np.stack([occupancy_rows(p) for p in ops]),
+                                "plane_max": ops.reshape(ops.shape[0], -1).max(axis=1)})
+
+
+#: bytes of an occupancy chunk (planes × rows × 2 int32), written by _write_summaries
+SUMMARY_CHUNK_BYTES = 1 << 20
+
+
+def _summary_chunk(nz: int, ny: int) -> int:
+    """Planes per chunk of ``occupancy`` and ``plane_max`` (about 1 MiB, at most all)."""
+    return max(1, min(nz, SUMMARY_CHUNK_BYTES // (8 * ny)))
+
+
+def _write_summaries(arrays: dict[str, Any], slabs: list[tuple[int, int]],
+                     marker: str) -> None:
+    """Write ``occupancy`` and ``plane_max`` from the slabs' markers, a chunk of planes a
+    call. A slab marked by an earlier version without them wrote them itself: kept."""
+    occ, pmax = arrays["occupancy"], arrays["plane_max"]
+    step = occ.chunks[0]
+    for c0 in range(0, occ.shape[0], step):
+        c1 = min(c0 + step, occ.shape[0])
+        o = np.asarray(occ[c0:c1])
+        m = np.asarray(pmax[c0:c1])
+        for k0, k1 in slabs:
+            a, b = max(k0, c0), min(k1, c1)
+            if a >= b:
+                continue
+            payload = done_payload(marker, str(k0))
+            if isinstance(payload, dict):
+                o[a - c0:b - c0] = payload["occupancy"][a - k0:b - k0]
+                m[a - c0:b - c0] = payload["plane_max"][a - k0:b - k0]
+        occ[c0:c1] = o
+        pmax[c0:c1] = m
 
 
 def _tree_sum(parts: list[Any]) -> Any:
@@ -374,8 +404,9 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     attrs = {"g_ref": g_ref, "tf": params.tf.text(), "colors": params.tf.to_attrs()["colors"]}
     if fit.percentiles:
         attrs["tf_percentiles"] = fit.percentiles
-    occ_chunk = _resumed_slab(store, key) or size
-    slabs = plan_slabs(nz, 0, size=occ_chunk)
+    slab = _resumed_slab(store, key) or size
+    slabs = plan_slabs(nz, 0, size=slab)
+    occ_chunk = _summary_chunk(nz, ny)
     spec = {
         "opacity": {"shape": (nz, ny, nx),
                     **chunk_layout((nz, ny, nx), params.shard_rows),
@@ -391,7 +422,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     writer = DerivedWriter(store, spec)
     with writer as arrays:
         targets = {name: writer.path_of(name) for name in arrays}
-        arrays["opacity"].attrs["slab"] = occ_chunk
+        arrays["opacity"].attrs["slab"] = slab
         done, marker = writer.done, str(writer.marker_dir)
         todo = [(k0, k1) for k0, k1 in slabs if str(k0) not in done]
         if writer.resumed:
@@ -403,12 +434,13 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         already = sum(k1 - k0 for k0, k1 in slabs if str(k0) in done)
         if parts:
             _compute("classify", todo, "opacity", parts, progress, ex, already)
+        _write_summaries(arrays, slabs, marker)
     return ClassifyResult(g_ref, grad_done, True, key, fit.finding, fit.mapped,
                           params.tf.text())
 
 
 def _resumed_slab(store: VolumeStore, key: str) -> int | None:
-    """The slab size of an interrupted opacity pass of this key (its chunks depend on it)."""
+    """The slab size of an interrupted opacity pass of this key (its markers name slabs)."""
     attrs = interrupted_attrs(store, "opacity", key)
     slab = attrs.get("slab") if attrs else None
     return int(slab) if slab else None

@@ -32,7 +32,7 @@ def _diff(a: float, b: float, steps: int, h: float) -> float:
     return (a - b) / (steps * h) if steps > 0 else 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _gradient_kernel(prev, cur, nxt, k, nz, sz, sy, sx, forward, out):  # noqa: ANN001
     """Central (or forward) differences of plane ``k`` into ``out`` (Y, X, 3), one-sided
     at the borders; float32 arithmetic, serial: Dask runs slabs in parallel."""
@@ -66,7 +66,7 @@ def _gradient_kernel(prev, cur, nxt, k, nz, sz, sy, sx, forward, out):  # noqa: 
             out[j, i, 2] = gz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _magnitude_kernel(grad, out):  # noqa: ANN001
     """``out[j, i] = sqrt(gx² + gy² + gz²)`` of ``grad`` (P, X, 3), in its dtype."""
     ny, nx = out.shape

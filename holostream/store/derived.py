@@ -210,21 +210,35 @@ def interrupted_attrs(store: VolumeStore, name: str, key: str) -> dict[str, Any]
 
 
 def mark_done(marker_dir: str | Path | Location, slab: str,
-              payload: np.ndarray | None = None) -> None:
-    """Record a finished slab (with an optional small result, e.g. a histogram)."""
+              payload: np.ndarray | dict[str, np.ndarray] | None = None) -> None:
+    """Record a finished slab (with an optional small result: a histogram, or several
+    named arrays)."""
     d = locate(marker_dir)
     d.mkdir(exist_ok=True)
     if payload is None:
         (d / slab).write_text("done\n")
         return
     buf = io.BytesIO()
+    if isinstance(payload, dict):
+        np.savez(buf, **payload)
+        write_atomic(d / f"{slab}.npz", buf.getvalue())
+        return
     np.save(buf, payload)
     write_atomic(d / f"{slab}.npy", buf.getvalue())
 
 
-def done_payload(marker_dir: str | Path | Location, slab: str) -> np.ndarray | None:
-    path = locate(marker_dir) / f"{slab}.npy"
-    return np.load(io.BytesIO(path.read_bytes())) if path.is_file() else None
+def done_payload(marker_dir: str | Path | Location, slab: str
+                 ) -> np.ndarray | dict[str, np.ndarray] | None:
+    """The result :func:`mark_done` recorded with a slab, or ``None``."""
+    d = locate(marker_dir)
+    path = d / f"{slab}.npy"
+    if path.is_file():
+        return np.load(io.BytesIO(path.read_bytes()))
+    path = d / f"{slab}.npz"
+    if path.is_file():
+        with np.load(io.BytesIO(path.read_bytes())) as z:
+            return {name: z[name] for name in z.files}
+    return None
 
 
 def _os_error(exc: OSError, where: Path) -> StoreError:
