@@ -14,8 +14,13 @@ import zarr
 from holostream.params import ClassifyParams
 from holostream.raycast import derive
 from holostream.raycast.gradient import gradient_volume, magnitude
-from holostream.raycast.opacity_kernel import has_table, opacity_from_gradient
-from holostream.raycast.transfer import TransferFunction, occupancy_rows, opacity_plane
+from holostream.raycast.opacity_kernel import has_table, mapped_magnitudes, opacity_from_gradient
+from holostream.raycast.transfer import (
+    TransferFunction,
+    gmag_histogram,
+    occupancy_rows,
+    opacity_plane,
+)
 from holostream.store.ingest import write_volume
 from holostream.store.source import ArraySource, Geometry
 from holostream.store.volume import blosc, open_volume
@@ -168,3 +173,19 @@ def test_classified_store_summaries(tmp_path: Path) -> None:
                           np.stack([occupancy_rows(p) for p in ops]))
     assert np.array_equal(store.array("plane_max")[:], ops.reshape(20, -1).max(axis=1))
     assert store.array("occupancy").chunks[0] == 20
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.int16, np.uint8])
+def test_mapped_magnitudes_equal_the_masked_magnitudes(dtype) -> None:
+    rng = np.random.default_rng(11)
+    info = np.iinfo(dtype)
+    values = rng.integers(info.min, info.max, size=(3, 40, 33), endpoint=True).astype(dtype)
+    grad = gradient_volume(values.astype(np.float32), (1.0, 0.8, 0.6))
+    lo, hi = float(info.min), float(info.max)
+    tf = TransferFunction.parse(f"{lo + (hi - lo) * 0.2}:0,{lo + (hi - lo) * 0.6}:1,{hi}:0")
+    got = mapped_magnitudes(values, grad, tf)
+    want = magnitude(grad)[tf(values) > 0]
+    assert 0 < got.size < values.size
+    assert np.array_equal(_bits(got), _bits(want))
+    assert np.array_equal(derive._histogram(values, grad, tf),
+                          gmag_histogram(values, magnitude(grad), tf))

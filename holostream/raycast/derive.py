@@ -25,10 +25,12 @@ from holostream.execute import run_graph
 from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
 from holostream.raycast.gradient import magnitude
+from holostream.raycast.opacity_kernel import has_table, mapped_magnitudes
 from holostream.raycast.slab_plan import plan_slabs, slab_size
 from holostream.raycast.transfer import (
     TransferFunction,
     gmag_histogram,
+    magnitude_histogram,
     occupancy_rows,
     percentile_from_histogram,
 )
@@ -158,7 +160,7 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
     _write_planes(f"{store}/{target}", k0, grads.astype(gparams.dtype, copy=False))
-    hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+    hist = None if tf is None else _histogram(window[k0 - a:k1 - a], grads, tf)
     mark_done(marker, str(k0), hist)
     return hist
 
@@ -167,7 +169,15 @@ def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, floa
                gparams: GradientParams, tf: TransferFunction) -> np.ndarray:
     window, a = _read_window(store, k0, k1, window_halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
-    return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+    return _histogram(window[k0 - a:k1 - a], grads, tf)
+
+
+def _histogram(values: np.ndarray, grads: np.ndarray, tf: TransferFunction) -> np.ndarray:
+    """The g_ref histogram of a slab (:func:`~holostream.raycast.transfer.gmag_histogram`),
+    through the fused kernel where the data have a lookup table."""
+    if has_table(values):
+        return magnitude_histogram(mapped_magnitudes(values, grads, tf))
+    return gmag_histogram(values, magnitude(grads), tf)
 
 
 def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int,

@@ -1,5 +1,6 @@
-"""The classify pass's fused opacity kernel: gradient magnitude, lookup-table mapping,
-Levoy's gradient factor and the clamp in one pass over a plane (plain numba, no storage).
+"""The classify passes' fused kernels (plain numba, no storage): the opacity (gradient
+magnitude, lookup-table mapping, Levoy's gradient factor and the clamp in one pass over a
+plane) and the magnitudes the g_ref histogram counts (those of voxels with ``α_tf > 0``).
 
 For a voxel with gradient ``(gx, gy, gz)`` (float32, value per mm), data value ``d`` and
 the transfer function's table ``α_tf`` (SPEC §3; Levoy 1988)::
@@ -9,8 +10,8 @@ the transfer function's table ``α_tf`` (SPEC §3; Levoy 1988)::
 
 in float32, operation for operation as :func:`~holostream.raycast.gradient.magnitude`
 and :func:`~holostream.raycast.transfer.opacity_plane` compute them with numpy, so the
-results are the same bits (``tests/test_classify.py`` compares them); it only saves
-their five temporary planes. Only integer data of up to 16 bits have a table; other
+results are the same bits (``tests/test_classify_paths.py`` compares them); they only
+save the temporary planes. Only integer data of up to 16 bits have a table; other
 data take the numpy path.
 """
 
@@ -62,3 +63,31 @@ def opacity_from_gradient(values: np.ndarray, grad: np.ndarray, tf: TransferFunc
     _opacity_kernel(g, values, lut, offset, g_ref is not None,
                     np.float32(1.0 if g_ref is None else g_ref), out)
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _mapped_kernel(grad, values, lut, offset, out):  # noqa: ANN001
+    """``|grad|`` of the voxels whose ``lut[value − offset] > 0``, into ``out`` in C order;
+    returns how many."""
+    n = 0
+    planes, ny, nx = values.shape
+    for k in range(planes):
+        for j in range(ny):
+            for i in range(nx):
+                if lut[np.int64(values[k, j, i]) - offset] > 0:
+                    gx, gy, gz = grad[k, j, i, 0], grad[k, j, i, 1], grad[k, j, i, 2]
+                    out[n] = np.sqrt(gx * gx + gy * gy + gz * gz)
+                    n += 1
+    return n
+
+
+def mapped_magnitudes(values: np.ndarray, grad: np.ndarray,
+                      tf: TransferFunction) -> np.ndarray:
+    """``|∇d|`` (float32) of the voxels of ``values`` (P, Y, X) with ``α_tf > 0``, from
+    their gradients ``grad`` (P, Y, X, 3): ``magnitude(grad)[tf(values) > 0]``, the same
+    values in the same order, without the magnitude and mask planes."""
+    lut = tf.lookup_table(values.dtype)
+    offset = int(np.iinfo(values.dtype).min) if values.dtype.kind == "i" else 0
+    out = np.empty(values.size, np.float32)
+    n = _mapped_kernel(np.ascontiguousarray(grad, dtype=np.float32), values, lut, offset, out)
+    return out[:n]

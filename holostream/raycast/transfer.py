@@ -236,7 +236,13 @@ def gmag_histogram(values: np.ndarray, gmag: np.ndarray, tf: TransferFunction) -
     ``1 + floor((log10 m + 6) · 16000/15)``, clipped to the last bin. Histograms of slabs
     add up to the histogram of the volume. Returns int64 ``(16001,)``.
     """
-    sel = gmag[tf(values) > 0].astype(np.float64)
+    return magnitude_histogram(gmag[tf(values) > 0])
+
+
+def magnitude_histogram(gmag: np.ndarray) -> np.ndarray:
+    """Counts of the magnitudes ``gmag`` (any shape) in the bins :data:`GMAG_EDGES`, as
+    :func:`gmag_histogram` bins them. Returns int64 ``(16001,)``."""
+    sel = np.asarray(gmag).ravel().astype(np.float64)
     with np.errstate(divide="ignore"):
         pos = (np.log10(sel) - _LOG_LO) * (_NBINS / (_LOG_HI - _LOG_LO))
     idx = np.clip(np.floor(np.nan_to_num(pos, neginf=-1.0)), -1, _NBINS - 1).astype(np.int64) + 1
