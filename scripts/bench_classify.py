@@ -10,7 +10,8 @@ would include the memory of the process it was started from) and its CPU time (u
 system, all threads). The I/O floor reads every ``data`` plane and writes the same
 number of output bytes (a real gradient plane and a real opacity plane, stored Z times
 with the same chunks and codec, in the same slab tasks on the same Dask scheduler) with
-no computation, through zarr's default write path; the second floor writes with zarr's
+no computation, through zarr's default write path, with the classification's malloc
+settings (``slab_plan.settle_allocator``); the second floor writes with zarr's
 empty-chunk check off (``write_empty_chunks``), as the classification does now, so the
 ratio against it is the cost of the computation alone.
 
@@ -57,6 +58,8 @@ print(json.dumps({"seconds": dt, "cpu": dc, "peak_mib": peak_kib() / 1024, "g_re
 JOB_IO = PEAK + """
 import json, sys, time
 import dask, numpy as np, zarr
+from holostream.raycast.slab_plan import settle_allocator
+settle_allocator()  # the classification's malloc settings
 from holostream.raycast.slab_plan import plan_slabs
 from holostream.store.cached import open_cached_array as open_array
 from holostream.store.volume import open_volume, blosc

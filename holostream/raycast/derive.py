@@ -26,7 +26,7 @@ from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
 from holostream.raycast.gradient import magnitude
 from holostream.raycast.opacity_kernel import has_table, mapped_magnitudes
-from holostream.raycast.slab_plan import plan_slabs, slab_size
+from holostream.raycast.slab_plan import plan_slabs, settle_allocator, slab_size
 from holostream.raycast.transfer import (
     TransferFunction,
     gmag_histogram,
@@ -280,6 +280,8 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
     interrupted pass with the same inputs and parameters resumes where it stopped."""
     ex = execution or Execution()
     params = params or GradientParams()
+    if not ex.cluster:
+        settle_allocator()
     store = open_volume(path, mode="r+")
     key = gradient_key(store, params)
     if not force and store.key_of("gradient") == key and _current(store, "gradient"):
@@ -373,6 +375,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
 
     params = params or ClassifyParams()
     ex = execution or Execution()
+    if not ex.cluster:
+        settle_allocator()
     gparams = gradient or stored_gradient_params(path)
     store = open_volume(path, mode="r+")
     fit = fit_mapping(params, store)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from holostream.errors import ParameterError
-from holostream.memstat import process_base
+from holostream.memstat import process_base, set_malloc
 from holostream.store.limits import human_size
 
 #: bytes a voxel of a slab task holds (data, gradients, magnitudes, opacities, temporaries)
@@ -17,6 +17,22 @@ SLAB_BYTES_PER_VOXEL = 28
 #: what a gradient/classify process adds beyond its slab tasks' working sets (the 8 MiB
 #: of decoded data planes shared by the tasks, ``derive.PLANE_CACHE_BYTES``, included)
 SLAB_RUNTIME_OVERHEAD = 64 << 20
+
+
+#: glibc malloc of a local gradient/classify pass (:func:`settle_allocator`): one heap for
+#: all threads, buffers below 8 MiB (a slab task's planes and temporaries) from the heap
+#: and reused, the heap trimmed above 16 MiB free. With glibc's defaults every plane-sized
+#: temporary was a fresh mmap, page-faulted page by page: 512³, 1.1 million faults and
+#: ~4 s of system time of ~13 s of CPU, and per-thread heaps (perf notes)
+ARENA_MAX = 1
+MMAP_THRESHOLD = 8 << 20
+TRIM_THRESHOLD = 16 << 20
+
+
+def settle_allocator() -> bool:
+    """Set glibc's malloc for a local gradient/classify pass (:data:`ARENA_MAX`,
+    :data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`); False if not glibc."""
+    return set_malloc(ARENA_MAX, MMAP_THRESHOLD, TRIM_THRESHOLD)
 
 
 def slab_size(plane_voxels: int, budget: int = 8 << 20, memory_limit: int | None = None,
