@@ -251,6 +251,8 @@ def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, parts: list[
     except KeyboardInterrupt:
         raise Interrupted(f"{label} interrupted; finished slabs are kept: run the same "
                           "command again to resume") from None
+    finally:
+        _PLANES.clear()  # nothing held between passes
 
 
 # ---------------------------------------------------------------- stages
