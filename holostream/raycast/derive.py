@@ -11,6 +11,8 @@ of the stored float32 gradient.
 from __future__ import annotations
 
 import logging
+import threading
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -23,10 +25,12 @@ from holostream.execute import run_graph
 from holostream.params import ClassifyParams, Execution, GradientParams
 from holostream.progress import Progress
 from holostream.raycast.gradient import magnitude
-from holostream.raycast.slab_plan import plan_slabs, slab_size
+from holostream.raycast.opacity_kernel import has_table, mapped_magnitudes
+from holostream.raycast.slab_plan import plan_slabs, settle_allocator, slab_size
 from holostream.raycast.transfer import (
     TransferFunction,
     gmag_histogram,
+    magnitude_histogram,
     occupancy_rows,
     percentile_from_histogram,
 )
@@ -40,6 +44,7 @@ from holostream.store.derived import (
     mark_done,
 )
 from holostream.store.layout import chunk_layout
+from holostream.store.location import stamp
 from holostream.store.volume import VolumeStore, open_volume
 
 log = logging.getLogger("holostream")
@@ -48,14 +53,99 @@ log = logging.getLogger("holostream")
 F16_MAX = float(np.finfo(np.float16).max)
 
 
+#: bytes of decoded data planes kept for the next slab tasks' halos (:class:`PlaneCache`)
+PLANE_CACHE_BYTES = 8 << 20
+
+
+class PlaneCache:
+    """The data planes slab tasks read last, decoded, shared by the tasks of a process.
+
+    A slab task reads its slab and ``halo`` planes each side; with one-plane slabs every
+    plane was read and decoded ``1 + 2·halo`` times a pass. Tasks run in plane order, so
+    a window's planes other than its last were read by the tasks before it: kept here
+    (the newest planes up to ``limit`` bytes, per array and metadata stamp), a pass
+    decodes each plane about once. The planes are read-only copies of what zarr returns."""
+
+    def __init__(self, limit: int = PLANE_CACHE_BYTES) -> None:
+        self.limit = limit
+        self._lock = threading.Lock()
+        self._planes: OrderedDict[tuple[str, object, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    def read(self, array: Any, key: str, a: int, b: int) -> np.ndarray:
+        """Planes ``a:b`` of ``array`` (named ``key``), the missing ones in one zarr call."""
+        tag = stamp(f"{key}/zarr.json")
+        with self._lock:
+            have = {k: self._planes.get((key, tag, k)) for k in range(a, b)}
+        missing = [k for k, p in have.items() if p is None]
+        if missing:
+            lo, hi = missing[0], missing[-1] + 1
+            fresh = np.asarray(array[lo:hi])
+            fresh.flags.writeable = False
+            for k in range(lo, hi):
+                have[k] = fresh[k - lo]
+            self._keep(key, tag, fresh, lo)
+        return np.stack([have[k] for k in range(a, b)])
+
+    def _keep(self, key: str, tag: object, planes: np.ndarray, lo: int) -> None:
+        size = planes[0].nbytes if len(planes) else 0
+        if not size or 2 * size > self.limit:
+            return
+        with self._lock:
+            for i, plane in enumerate(planes):
+                if self._planes.setdefault((key, tag, lo + i), plane) is plane:
+                    self._bytes += size
+            while self._bytes > self.limit:
+                _, old = self._planes.popitem(last=False)
+                self._bytes -= old.nbytes
+
+    def clear(self) -> None:
+        with self._lock:
+            self._planes.clear()
+            self._bytes = 0
+
+
+_PLANES = PlaneCache()
+
+
 def _read_window(store: str, k0: int, k1: int, halo: int) -> tuple[np.ndarray, int]:
-    data = open_cached_array(f"{store}/data", "r")
+    path = f"{store}/data"
+    data = open_cached_array(path, "r")
     nz = data.shape[0]
     a, b = max(k0 - halo, 0), min(k1 + halo, nz)
     try:
-        return np.asarray(data[a:b]), a
+        return _PLANES.read(data, path, a, b), a
     except (RuntimeError, ValueError, OSError) as exc:  # a corrupt or missing chunk
         raise StoreError(f"cannot read data planes {a}..{b - 1}: {exc}", store) from None
+
+
+#: zarr array config of the slab tasks' plane writes: no empty-chunk check by zarr
+#: (a full fill-value plane and a bitwise comparison per chunk); :func:`_write_planes`
+#: leaves all-zero planes unwritten itself, as zarr did
+WRITE_EVERY_CHUNK = {"write_empty_chunks": True}
+
+
+def _write_planes(path: str, k0: int, planes: np.ndarray) -> None:
+    """Write ``planes`` from plane ``k0`` of the array at ``path``, one chunk a call (zarr
+    holds a few copies of what it encodes). With one plane per chunk (fill value 0), a
+    plane whose bits are all zero is not written: zarr's own empty-chunk check, at a
+    tenth of its cost."""
+    out = open_cached_array(path, "r+")
+    plane_chunks = tuple(out.chunks[1:]) == tuple(out.shape[1:]) and out.shards is None \
+        and out.fill_value == 0
+    if plane_chunks:
+        out = out.with_config(WRITE_EVERY_CHUNK)
+    for i, plane in enumerate(planes):
+        if plane_chunks and not _any_bit(plane):
+            continue
+        out[k0 + i] = plane
+
+
+def _any_bit(plane: np.ndarray) -> bool:
+    """Whether any bit of ``plane`` is set (zarr's test of a chunk against fill value 0:
+    bit patterns, so -0.0 counts as set)."""
+    p = np.ascontiguousarray(plane)
+    return bool(p.view(f"u{p.dtype.itemsize}").any())
 
 
 # ---------------------------------------------------------------- tasks: paths in, small out
@@ -69,10 +159,8 @@ def _gradient_task(store: str, target: str, k0: int, k1: int, nz: int,
     if gparams.dtype == "float16" and float(np.abs(grads).max(initial=0.0)) > F16_MAX:
         raise ParameterError(f"gradients of planes {k0}..{k1 - 1} exceed the float16 range "
                              f"({F16_MAX:g} per mm); use --gradient-dtype float32", store)
-    out = open_cached_array(f"{store}/{target}", "r+")
-    for i in range(k1 - k0):  # one chunk at a time: zarr holds a few copies of what it encodes
-        out[k0 + i] = grads[i].astype(gparams.dtype, copy=False)
-    hist = None if tf is None else gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+    _write_planes(f"{store}/{target}", k0, grads.astype(gparams.dtype, copy=False))
+    hist = None if tf is None else _histogram(window[k0 - a:k1 - a], grads, tf)
     mark_done(marker, str(k0), hist)
     return hist
 
@@ -81,7 +169,15 @@ def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, floa
                gparams: GradientParams, tf: TransferFunction) -> np.ndarray:
     window, a = _read_window(store, k0, k1, window_halo(gparams))
     grads = gradient_window(window, a, k0, k1, nz, spacing, gparams)
-    return gmag_histogram(window[k0 - a:k1 - a], magnitude(grads), tf)
+    return _histogram(window[k0 - a:k1 - a], grads, tf)
+
+
+def _histogram(values: np.ndarray, grads: np.ndarray, tf: TransferFunction) -> np.ndarray:
+    """The g_ref histogram of a slab (:func:`~holostream.raycast.transfer.gmag_histogram`),
+    through the fused kernel where the data have a lookup table."""
+    if has_table(values):
+        return magnitude_histogram(mapped_magnitudes(values, grads, tf))
+    return gmag_histogram(values, magnitude(grads), tf)
 
 
 def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int,
@@ -90,14 +186,42 @@ def _opacity_task(store: str, targets: dict[str, str], k0: int, k1: int, nz: int
 
     window, a = _read_window(store, k0, k1, window_halo(gparams, params))
     ops = opacity_window(window, a, k0, k1, nz, spacing, gparams, params, g_ref)
-    out = open_cached_array(f"{store}/{targets['opacity']}", "r+")
-    for i in range(k1 - k0):
-        out[k0 + i] = ops[i]
-    open_cached_array(f"{store}/{targets['occupancy']}", "r+")[k0:k1] = np.stack(
-        [occupancy_rows(p) for p in ops])
-    open_cached_array(f"{store}/{targets['plane_max']}", "r+")[k0:k1] = ops.reshape(
-        ops.shape[0], -1).max(axis=1)
-    mark_done(marker, str(k0))
+    _write_planes(f"{store}/{targets['opacity']}", k0, ops)
+    # occupancy and plane maxima go with the marker; _write_summaries stores them at the
+    # end in a few large chunks (a tiny chunk written per slab cost ~3 ms a plane)
+    mark_done(marker, str(k0), {"occupancy": np.stack([occupancy_rows(p) for p in ops]),
+                                "plane_max": ops.reshape(ops.shape[0], -1).max(axis=1)})
+
+
+#: bytes of an occupancy chunk (planes × rows × 2 int32), written by _write_summaries
+SUMMARY_CHUNK_BYTES = 1 << 20
+
+
+def _summary_chunk(nz: int, ny: int) -> int:
+    """Planes per chunk of ``occupancy`` and ``plane_max`` (about 1 MiB, at most all)."""
+    return max(1, min(nz, SUMMARY_CHUNK_BYTES // (8 * ny)))
+
+
+def _write_summaries(arrays: dict[str, Any], slabs: list[tuple[int, int]],
+                     marker: str) -> None:
+    """Write ``occupancy`` and ``plane_max`` from the slabs' markers, a chunk of planes a
+    call. A slab marked by an earlier version without them wrote them itself: kept."""
+    occ, pmax = arrays["occupancy"], arrays["plane_max"]
+    step = occ.chunks[0]
+    for c0 in range(0, occ.shape[0], step):
+        c1 = min(c0 + step, occ.shape[0])
+        o = np.asarray(occ[c0:c1])
+        m = np.asarray(pmax[c0:c1])
+        for k0, k1 in slabs:
+            a, b = max(k0, c0), min(k1, c1)
+            if a >= b:
+                continue
+            payload = done_payload(marker, str(k0))
+            if isinstance(payload, dict):
+                o[a - c0:b - c0] = payload["occupancy"][a - k0:b - k0]
+                m[a - c0:b - c0] = payload["plane_max"][a - k0:b - k0]
+        occ[c0:c1] = o
+        pmax[c0:c1] = m
 
 
 def _tree_sum(parts: list[Any]) -> Any:
@@ -127,6 +251,8 @@ def _compute(label: str, slabs: list[tuple[int, int]], prefix: str, parts: list[
     except KeyboardInterrupt:
         raise Interrupted(f"{label} interrupted; finished slabs are kept: run the same "
                           "command again to resume") from None
+    finally:
+        _PLANES.clear()  # nothing held between passes
 
 
 # ---------------------------------------------------------------- stages
@@ -156,6 +282,8 @@ def compute_gradient(path: str | Path, params: GradientParams | None = None, *,
     interrupted pass with the same inputs and parameters resumes where it stopped."""
     ex = execution or Execution()
     params = params or GradientParams()
+    if not ex.cluster:
+        settle_allocator()
     store = open_volume(path, mode="r+")
     key = gradient_key(store, params)
     if not force and store.key_of("gradient") == key and _current(store, "gradient"):
@@ -250,6 +378,8 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
 
     params = params or ClassifyParams()
     ex = execution or Execution()
+    if not ex.cluster:
+        settle_allocator()
     gparams = gradient or stored_gradient_params(path)
     if params.gradient_method is not None:  # the mapping names its gradient estimate
         gparams = replace(gparams, method=params.gradient_method)
@@ -293,8 +423,9 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     attrs = {"g_ref": g_ref, "tf": params.tf.text(), "colors": params.tf.to_attrs()["colors"]}
     if fit.percentiles:
         attrs["tf_percentiles"] = fit.percentiles
-    occ_chunk = _resumed_slab(store, key) or size
-    slabs = plan_slabs(nz, 0, size=occ_chunk)
+    slab = _resumed_slab(store, key) or size
+    slabs = plan_slabs(nz, 0, size=slab)
+    occ_chunk = _summary_chunk(nz, ny)
     spec = {
         "opacity": {"shape": (nz, ny, nx),
                     **chunk_layout((nz, ny, nx), params.shard_rows),
@@ -310,7 +441,7 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
     writer = DerivedWriter(store, spec)
     with writer as arrays:
         targets = {name: writer.path_of(name) for name in arrays}
-        arrays["opacity"].attrs["slab"] = occ_chunk
+        arrays["opacity"].attrs["slab"] = slab
         done, marker = writer.done, str(writer.marker_dir)
         todo = [(k0, k1) for k0, k1 in slabs if str(k0) not in done]
         if writer.resumed:
@@ -322,12 +453,13 @@ def classify(path: str | Path, params: ClassifyParams | None = None,
         already = sum(k1 - k0 for k0, k1 in slabs if str(k0) in done)
         if parts:
             _compute("classify", todo, "opacity", parts, progress, ex, already)
+        _write_summaries(arrays, slabs, marker)
     return ClassifyResult(g_ref, grad_done, True, key, fit.finding, fit.mapped,
                           params.tf.text())
 
 
 def _resumed_slab(store: VolumeStore, key: str) -> int | None:
-    """The slab size of an interrupted opacity pass of this key (its chunks depend on it)."""
+    """The slab size of an interrupted opacity pass of this key (its markers name slabs)."""
     attrs = interrupted_attrs(store, "opacity", key)
     slab = attrs.get("slab") if attrs else None
     return int(slab) if slab else None
