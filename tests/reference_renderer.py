@@ -94,7 +94,10 @@ def _shade(view, grad, pos, shading, centre, values):
         total = total + np.asarray(colour, dtype=float) * term[..., None]
     if shading.get("depth_k") is not None:
         k = shading["depth_k"]
-        d_eye = view.eye_distance(pos[..., 0], pos[..., 2])
+        if hasattr(view, "eye_distance_at"):  # general rays: a function of the 3-D point
+            d_eye = view.eye_distance_at(pos)
+        else:
+            d_eye = view.eye_distance(pos[..., 0], pos[..., 2])
         total = total * ((view.D + k) / (d_eye + k))[..., None]
     total = np.where((mag < EPS)[..., None], 0.0, total)
     colour = np.asarray(shading["ambient"], dtype=float) * shading["k_a"] + total
@@ -183,6 +186,108 @@ def reference_render(
                 dz = sz / S
                 dx = view.x_at(z + dz) - x
                 seg = np.sqrt(dx * dx + dz * dz)[None, :]
+                alpha = 1.0 - (1.0 - alpha) ** (seg / sz)
+            live = cov < a_max
+            gain = np.where(live, (1.0 - cov) * alpha, 0.0)
+            C = C + gain[..., None] * col
+            cov = cov + gain
+        colours.append(C)
+        coverages.append(cov)
+    return np.stack(colours), np.stack(coverages)
+
+
+# ---------------------------------------------------------------- arbitrary straight rays
+
+class RayView:
+    """One view of arbitrary straight rays, from its geometry: per pixel ``(r, c)`` a point
+    ``origin[r, c]`` (mm, on the plane ``z = z_c``) and a direction ``direction[r, c]``
+    (any length, ``d_z > 0``); ``V`` the unit vector toward the eye used for shading;
+    ``eye`` a point (perspective: depth cue ``|p − eye|``) or None (parallel rays: depth
+    cue ``(z − z_c + D)·|d|/d_z``, the distance from the plane ``z = z_c − D``)."""
+
+    def __init__(self, origin: np.ndarray, direction: np.ndarray, V: np.ndarray, D: float,
+                 z_c: float, eye: np.ndarray | None = None) -> None:
+        self.origin = np.asarray(origin, dtype=np.float64)
+        self.direction = np.asarray(direction, dtype=np.float64)
+        self.V = np.asarray(V, dtype=np.float64)
+        self.D = float(D)
+        self.z_c = float(z_c)
+        self.eye = None if eye is None else np.asarray(eye, dtype=np.float64)
+
+    def at(self, z: float) -> np.ndarray:
+        """Every pixel's ray position at depth ``z``: (H, W, 3)."""
+        lam = (z - self.z_c) / self.direction[..., 2]
+        return self.origin + lam[..., None] * self.direction
+
+    def length_per_depth(self) -> np.ndarray:
+        return np.linalg.norm(self.direction, axis=-1) / self.direction[..., 2]
+
+    def eye_distance_at(self, pos: np.ndarray) -> np.ndarray:
+        if self.eye is not None:
+            return np.linalg.norm(pos - self.eye, axis=-1)
+        # a voxel's distance along the view's (parallel) direction from the plane z_c − D
+        unit_len = np.linalg.norm(self.V) / abs(self.V[2])
+        return (pos[..., 2] - (self.z_c - self.D)) * unit_len
+
+
+def reference_render_rays(
+    opacity: np.ndarray,
+    gradient: np.ndarray,
+    spacing,
+    views: list[RayView],
+    shading: dict,
+    samples_per_voxel: int = 2,
+    opacity_correction: bool = True,
+    a_max: float = 0.98,
+    data: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour (V, H, W, 3) and coverage (V, H, W), float64: each pixel's ray marched at the
+    sample depths ``z = (j/S)·sz``, opacity and colour trilinear over the eight voxels
+    around the sample (voxels outside the volume 0; the last plane alone), colours of
+    voxels shaded with the view's ``V``, opacity corrected by the ray's own segment."""
+    opacity = np.asarray(opacity, dtype=np.float64)
+    gradient = np.asarray(gradient, dtype=np.float64)
+    nz, ny, nx = opacity.shape
+    sz, sy, sx = (float(v) for v in spacing)
+    S = samples_per_voxel
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    vals_all = None if data is None else np.asarray(data, dtype=np.float64)
+    colours, coverages = [], []
+    for view in views:
+        shape = view.origin.shape[:2]
+        C = np.zeros((*shape, 3))
+        cov = np.zeros(shape)
+        seg = view.length_per_depth() * (sz / S)
+
+        def voxel(k, j, i, view=view):
+            inside = (j >= 0) & (j < ny) & (i >= 0) & (i < nx)
+            jj, ii = np.clip(j, 0, ny - 1), np.clip(i, 0, nx - 1)
+            a = np.where(inside, opacity[k][jj, ii], 0.0)
+            pos = np.stack([ii * sx, jj * sy, np.full(ii.shape, k * sz)], axis=-1)
+            vals = None if vals_all is None else vals_all[k][jj, ii]
+            c = _shade(view, gradient[k][jj, ii], pos, shading, centre, vals)
+            return a, np.where(inside[..., None], c, 0.0)
+
+        for jd in range((nz - 1) * S + 1):
+            t = jd / S
+            z = t * sz
+            p = view.at(z)
+            fx, fy = p[..., 0] / sx, p[..., 1] / sy
+            i, j = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+            f, g = fx - i, fy - j
+            k = min(int(math.floor(t)), nz - 1)
+            w = t - k
+            planes = [(k, 1.0 - w)] + ([(k + 1, w)] if k + 1 < nz and w > 0 else [])
+            alpha = np.zeros(shape)
+            col = np.zeros((*shape, 3))
+            for kk, wz in planes:
+                for dj, wy in ((0, 1.0 - g), (1, g)):
+                    for di, wx in ((0, 1.0 - f), (1, f)):
+                        a, c = voxel(kk, j + dj, i + di)
+                        weight = wz * wy * wx
+                        alpha = alpha + weight * a
+                        col = col + weight[..., None] * c
+            if opacity_correction:
                 alpha = 1.0 - (1.0 - alpha) ** (seg / sz)
             live = cov < a_max
             gain = np.where(live, (1.0 - cov) * alpha, 0.0)

@@ -1,0 +1,481 @@
+"""The general sweep: advance separable straight rays (:mod:`holostream.raycast.rays`)
+through a slab of planes, front to back, for full-parallax, perspective and hogel cameras.
+
+Sampling is the HPO kernel's (:mod:`holostream.raycast.kernel`): global samples
+``j = 0 … (Z − 1)·S`` at ``z = (j/S)·sz``, plane pair ``k = j // S``, fraction
+``w = (j − k·S)/S``, the last plane alone. At a sample the ray of view ``v``, image row
+``r``, column ``c`` is at ``y = Y0[v, r] + dz·SY[v, r]`` (one value for the whole row) and
+``x = (ax0 + dz·bx0) + c·(ax1 + dz·bx1)`` (``dz = z − z_c``); with ``fy = y/sy``,
+``jy = floor(fy)``, ``g = fy − jy`` and ``fx = x/sx``, ``i = floor(fx)``, ``f = fx − i``,
+opacity and colour are **trilinear** over the eight voxels of rows ``jy, jy + 1``, columns
+``i, i + 1``, planes ``k, k + 1``: bilinear in ``(x, y)`` in each plane, linear in ``z``
+(voxels outside the volume are 0). Opacity correction uses each ray's own path length per
+unit depth, ``α_s = 1 − (1 − α)^(sqrt(1 + SX² + SY²)/S)``; compositing and early
+termination are the HPO kernel's (``C ← C + (1 − A)·α_s·c``, ``A ← A + (1 − A)·α_s``, a
+ray stops at ``A ≥ a_max``), state rounded to float32 after every sample. With ``SY = 0``
+and rows on the volume's rows (``g = 0``) every formula reduces to the HPO kernel's
+arithmetic operation for operation.
+
+Voxel colours (Phong, :mod:`holostream.raycast.phong`, with the view's ``V``; depth cue
+from the eye's distance) are computed on demand for the voxels live rays sample near
+non-zero opacity and cached per item (one view × one image row) for the two planes and two
+rows in use, never as a volume. Work skipped without changing results: samples whose rows
+are empty in both planes (occupancy), columns outside the occupied range, terminated rays
+(the "next live ray" union-find), samples whose eight voxels have zero opacity.
+
+A call holds the state of image rows ``[image_row, image_row + H)`` and the volume rows
+``[first_row, first_row + R)``: the band's rows and their halo (the rows its rays reach,
+:meth:`~holostream.raycast.rays.RayCamera.rows_reached`); the wrapper refuses a slab that
+misses a row a ray samples. Items (view, row) are dealt cyclically to ``prange`` blocks;
+results are bit-identical however the work is split (views, bands, slabs, threads).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from holostream.errors import ParameterError
+from holostream.params import A_MAX, SLAB_PLANES
+from holostream.raycast.kernel import _packed_shading, occupancy_of, sample_count
+from holostream.raycast.phong import (
+    PhongCoefficients,
+    depth_cue,
+    phong_colour,
+    phong_terms,
+    unit_normal,
+)
+from holostream.raycast.rays import RayCamera
+from holostream.raycast.shading import Shading
+
+
+class _Geom(NamedTuple):
+    """Where the slab and the state lie: plane and row offsets, the volume, spacing."""
+
+    first_plane: int
+    first_row: int  # volume row of slab row 0
+    image_row: int  # image row of state row 0
+    planes: int
+    rows: int  # the volume's rows
+    sz: float
+    sy: float
+    sx: float
+    z_c: float
+    x_c: float
+    y_c: float
+    point_eye: bool
+
+
+@njit(cache=True, inline="always")
+def _corrected(alpha: float, expo: float, correct: bool) -> float:
+    """``α_s = 1 − (1 − α)^expo``, or ``α`` without correction (as the HPO kernel)."""
+    if not correct:
+        return alpha
+    if alpha >= 1.0:
+        return 1.0
+    return 1.0 - math.exp(expo * math.log(1.0 - alpha))
+
+
+@njit(cache=True, inline="always")
+def _next_live(nxt: np.ndarray, c: int) -> int:
+    """The first live ray at or right of column ``c`` (``W`` if none), halving the path."""
+    while nxt[c] != c:
+        nxt[c] = nxt[nxt[c]]
+        c = nxt[c]
+    return c
+
+
+@njit(cache=True, inline="always")
+def _opac(opac, kl, ly, i, in_y, nx_vox) -> float:  # noqa: ANN001
+    """Opacity of slab voxel (plane ``kl``, slab row ``ly``, column ``i``), 0 outside."""
+    if in_y and 0 <= i < nx_vox:
+        return np.float64(opac[kl, ly, i])
+    return 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _block(b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue, geom,
+           cam, sh, march):  # noqa: ANN001
+    """The items ``b, b + n_blocks, …`` (an item: one view, one image row)."""
+    ax0, ax1, bx0, bx1, ay0, ay1, by0, by1, veye, eyep, eplane = cam
+    s_per, correct, a_max, j_lo, j_hi = march
+    k0, q0, rimg0 = geom.first_plane, geom.first_row, geom.image_row
+    nz, ny_vol = geom.planes, geom.rows
+    sz, sy, sx, z_c, x_c, y_c = geom.sz, geom.sy, geom.sx, geom.z_c, geom.x_c, geom.y_c
+    amb, head, lkind, lrgb, lvec = sh.ambient, sh.head, sh.kind, sh.rgb, sh.vector
+    phong = PhongCoefficients(sh.k_d, sh.k_s, sh.n, sh.n_int, sh.has_head,
+                              (head[0], head[1], head[2]))
+    n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
+    n_planes, n_srows, nx_vox = opac.shape
+    n_lights = lkind.shape[0]
+    n_items = n_views * n_rows
+    k_first = j_lo // s_per
+    k_last = (j_hi - 1) // s_per
+    # per slot (2·plane parity + row parity): the view's voxel colours, valid where stamp
+    normal = np.zeros((4, nx_vox, 3))
+    diffuse = np.zeros((2, 4, nx_vox, 3))
+    reflect = np.zeros((4, nx_vox, max(n_lights, 1), 3))
+    cc = np.zeros((4, nx_vox, 3))
+    stamp = np.empty((4, nx_vox), dtype=np.int64)
+    nxt = np.empty(width + 1, dtype=np.int64)
+    expo_c = np.empty(width)
+    count = 0
+    for item in range(b, n_items, n_blocks):
+        v = item // n_rows
+        r = item % n_rows
+        rg = rimg0 + r
+        y0v = ay0[v] + rg * ay1[v]
+        syv = by0[v] + rg * by1[v]
+        vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
+        for c in range(width):
+            sxc = bx0[v] + c * bx1[v]
+            expo_c[c] = math.sqrt(1.0 + sxc * sxc + syv * syv) / s_per
+            nxt[c] = c if coverage[v, r, c] < a_max else c + 1
+        nxt[width] = width
+        stamp[:, :] = -1
+        for k in range(k_first, k_last + 1):
+            if _next_live(nxt, 0) >= width:
+                break  # every ray of this row has terminated
+            ka = k - k0
+            single = k == nz - 1
+            kb = ka if single else ka + 1
+            k_b = k if single else k + 1
+            for j in range(max(j_lo, k * s_per), min(j_hi, (k + 1) * s_per)):
+                w = (j - k * s_per) / s_per
+                one = single or w == 0.0
+                z = (j / s_per) * sz
+                dz = z - z_c
+                fy = (y0v + dz * syv) / sy
+                jy = math.floor(fy)
+                g = fy - jy
+                ly1 = jy - q0
+                ly2 = ly1 + 1
+                in1 = 0 <= jy < ny_vol and 0 <= ly1 < n_srows
+                in2 = g != 0.0 and 0 <= jy + 1 < ny_vol and 0 <= ly2 < n_srows
+                # the occupied columns of the (up to) four rows
+                lo, hi = nx_vox, -1
+                for q in range(4):
+                    if q & 1:
+                        if not in2:
+                            continue
+                        ly = ly2
+                    else:
+                        if not in1:
+                            continue
+                        ly = ly1
+                    if q >= 2 and one:
+                        continue
+                    kl = ka if q < 2 else kb
+                    if occ[kl, ly, 0] >= 0:
+                        lo = min(lo, occ[kl, ly, 0])
+                        hi = max(hi, occ[kl, ly, 1])
+                if hi < 0:
+                    continue
+                base = ax0[v] + dz * bx0[v]
+                step = ax1[v] + dz * bx1[v]
+                inv = 1.0 / step
+                c_a = max(0, math.floor(((lo - 1) * sx - base) * inv) - 1)
+                c_b = min(width - 1, math.ceil(((hi + 1) * sx - base) * inv) + 1)
+                if c_b < c_a:
+                    continue
+                nc = _next_live(nxt, c_a)
+                while nc <= c_b:
+                    c = nc
+                    nc = _next_live(nxt, c + 1)
+                    fx = (base + c * step) / sx
+                    i = math.floor(fx)
+                    f = fx - i
+                    a11 = _opac(opac, ka, ly1, i, in1, nx_vox)
+                    a12 = _opac(opac, ka, ly1, i + 1, in1, nx_vox)
+                    a21 = _opac(opac, ka, ly2, i, in2, nx_vox)
+                    a22 = _opac(opac, ka, ly2, i + 1, in2, nx_vox)
+                    b11 = b12 = b21 = b22 = 0.0
+                    if not one:
+                        b11 = _opac(opac, kb, ly1, i, in1, nx_vox)
+                        b12 = _opac(opac, kb, ly1, i + 1, in1, nx_vox)
+                        b21 = _opac(opac, kb, ly2, i, in2, nx_vox)
+                        b22 = _opac(opac, kb, ly2, i + 1, in2, nx_vox)
+                    if (a11 == 0.0 and a12 == 0.0 and a21 == 0.0 and a22 == 0.0
+                            and b11 == 0.0 and b12 == 0.0 and b21 == 0.0 and b22 == 0.0):
+                        continue
+                    alpha = ((1.0 - g) * ((1.0 - f) * a11 + f * a12)
+                             + g * ((1.0 - f) * a21 + f * a22))
+                    if not one:
+                        beta = ((1.0 - g) * ((1.0 - f) * b11 + f * b12)
+                                + g * ((1.0 - f) * b21 + f * b22))
+                        alpha = (1.0 - w) * alpha + w * beta
+                    if not alpha > 0.0:
+                        continue
+                    a_s = _corrected(alpha, expo_c[c], correct)
+                    # colours of the voxels used, once per item and voxel
+                    for q in range(8):
+                        qi = q & 1
+                        qy = (q >> 1) & 1
+                        qz = q >> 2
+                        if qz and one:
+                            continue
+                        if (qy == 0 and not in1) or (qy == 1 and not in2):
+                            continue
+                        col = i + qi
+                        if col < 0 or col >= nx_vox:
+                            continue
+                        kg = k if qz == 0 else k_b
+                        row = jy + qy
+                        sl = 2 * (kg & 1) + (row & 1)
+                        key = kg * (ny_vol + 1) + row
+                        if stamp[sl, col] == key:
+                            continue
+                        stamp[sl, col] = key
+                        kl = ka if qz == 0 else kb
+                        ly = ly1 + qy
+                        has, gnx, gny, gnz = unit_normal(np.float64(grad[kl, ly, col, 0]),
+                                                         np.float64(grad[kl, ly, col, 1]),
+                                                         np.float64(grad[kl, ly, col, 2]))
+                        c0, c1, c2 = amb[0], amb[1], amb[2]
+                        if has:
+                            px, py, pz = col * sx, row * sy, kg * sz
+                            phong_terms(gnx, gny, gnz, px, py, pz, lkind, lrgb, lvec,
+                                        phong.k_d, normal, diffuse, reflect, sl, col)
+                            d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx,
+                                                      vy, vz, lrgb, phong)
+                            if sh.depth_cue:
+                                if geom.point_eye:
+                                    ex = px - eyep[v, 0]
+                                    ey = py - eyep[v, 1]
+                                    ez = pz - eyep[v, 2]
+                                    d_eye = math.sqrt(ex * ex + ey * ey + ez * ez)
+                                else:
+                                    d_eye = (eplane[v, 0] + eplane[v, 1] * (px - x_c)
+                                             + eplane[v, 2] * (py - y_c)
+                                             + eplane[v, 3] * (pz - z_c))
+                                fdc = depth_cue(d_eye, sh.cue_scale, sh.cue_k)
+                                d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+                            c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                        if use_tissue:
+                            tt = t_idx[kl, ly, col]
+                            c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
+                        cc[sl, col, 0] = c0
+                        cc[sl, col, 1] = c1
+                        cc[sl, col, 2] = c2
+                    # composite front to back
+                    in_x1 = 0 <= i < nx_vox
+                    in_x2 = 0 <= i + 1 < nx_vox
+                    sa1 = 2 * (k & 1) + (jy & 1)
+                    sa2 = 2 * (k & 1) + ((jy + 1) & 1)
+                    sb1 = 2 * (k_b & 1) + (jy & 1)
+                    sb2 = 2 * (k_b & 1) + ((jy + 1) & 1)
+                    acc = np.float64(coverage[v, r, c])
+                    t = (1.0 - acc) * a_s
+                    for ch in range(3):
+                        p11 = cc[sa1, i, ch] if in1 and in_x1 else 0.0
+                        p12 = cc[sa1, i + 1, ch] if in1 and in_x2 else 0.0
+                        p21 = cc[sa2, i, ch] if in2 and in_x1 else 0.0
+                        p22 = cc[sa2, i + 1, ch] if in2 and in_x2 else 0.0
+                        cs = ((1.0 - g) * ((1.0 - f) * p11 + f * p12)
+                              + g * ((1.0 - f) * p21 + f * p22))
+                        if not one:
+                            p11 = cc[sb1, i, ch] if in1 and in_x1 else 0.0
+                            p12 = cc[sb1, i + 1, ch] if in1 and in_x2 else 0.0
+                            p21 = cc[sb2, i, ch] if in2 and in_x1 else 0.0
+                            p22 = cc[sb2, i + 1, ch] if in2 and in_x2 else 0.0
+                            cb = ((1.0 - g) * ((1.0 - f) * p11 + f * p12)
+                                  + g * ((1.0 - f) * p21 + f * p22))
+                            cs = (1.0 - w) * cs + w * cb
+                        color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
+                    new_a = np.float32(acc + t)
+                    coverage[v, r, c] = new_a
+                    if new_a >= a_max:
+                        nxt[c] = c + 1
+                    count += 1
+    return count
+
+
+@njit(cache=True, parallel=True)
+def _sweep(color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue, geom, cam, sh, march,
+           n_blocks):  # noqa: ANN001
+    counts = np.zeros(n_blocks, dtype=np.int64)
+    for b in prange(n_blocks):
+        counts[b] = _block(b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb,
+                           use_tissue, geom, cam, sh, march)
+    return counts.sum()
+
+
+def _state(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    if not isinstance(array, np.ndarray) or array.dtype != np.float32:
+        raise ParameterError(f"{name} state must be a float32 array")
+    if array.shape != shape or not array.flags.c_contiguous or not array.flags.writeable:
+        raise ParameterError(f"{name} state must be a writeable C-contiguous array of {shape}")
+    return array
+
+
+def sweep_rays_slab(
+    color: np.ndarray,
+    coverage: np.ndarray,
+    opacity: np.ndarray,
+    gradient: np.ndarray,
+    occupancy: np.ndarray,
+    *,
+    first_plane: int,
+    first_row: int,
+    image_row: int,
+    volume_shape: Sequence[int],
+    spacing: Sequence[float],
+    camera: RayCamera,
+    shading: Shading,
+    samples_per_voxel: int = 2,
+    opacity_correction: bool = True,
+    a_max: float = A_MAX,
+    sample_range: tuple[int, int] | None = None,
+    data: np.ndarray | None = None,
+) -> int:
+    """Advance the state of ``camera``'s views for image rows ``[image_row, image_row + H)``
+    through the planes ``[first_plane, first_plane + P)`` of the volume rows
+    ``[first_row, first_row + R)`` (the band and its halo). Arguments as
+    :func:`holostream.raycast.kernel.sweep_slab`; the formulas are in the module docstring.
+    Returns the number of samples composited. Raises :class:`ParameterError` when the slab
+    misses a volume row that a ray of the band samples."""
+    nz, ny, nx = (int(v) for v in volume_shape)
+    sz, sy, sx = (float(v) for v in spacing)
+    opacity = np.ascontiguousarray(opacity, dtype=np.float32)
+    if opacity.ndim != 3 or opacity.shape[2] != nx:
+        raise ParameterError(f"opacity slab must be (P, R, {nx}), not {opacity.shape}")
+    n_planes, n_srows, _ = opacity.shape
+    if not (first_plane >= 0 and first_plane + n_planes <= nz and n_planes >= 1):
+        raise ParameterError(f"slab planes [{first_plane}, {first_plane + n_planes}) ∉ [0, {nz})")
+    if not (first_row >= 0 and first_row + n_srows <= ny):
+        raise ParameterError(f"slab rows [{first_row}, {first_row + n_srows}) ∉ [0, {ny})")
+    gradient = np.ascontiguousarray(gradient, dtype=np.float32)
+    if gradient.shape != (n_planes, n_srows, nx, 3):
+        raise ParameterError(f"gradient slab must have shape {(n_planes, n_srows, nx, 3)}")
+    occupancy = np.ascontiguousarray(occupancy, dtype=np.int32)
+    if occupancy.shape != (n_planes, n_srows, 2):
+        raise ParameterError(f"occupancy slab must be {(n_planes, n_srows, 2)}")
+    n_views, width = camera.views, camera.width
+    n_rows = coverage.shape[1] if isinstance(coverage, np.ndarray) and coverage.ndim == 3 else 0
+    _state("color", color, (n_views, n_rows, width, 3))
+    _state("coverage", coverage, (n_views, n_rows, width))
+    if not (image_row >= 0 and image_row + n_rows <= camera.height):
+        raise ParameterError(f"image rows [{image_row}, {image_row + n_rows}) ∉ "
+                             f"[0, {camera.height})")
+    s_per = int(samples_per_voxel)
+    if s_per < 1 or s_per != samples_per_voxel:
+        raise ParameterError(
+            f"samples_per_voxel must be a whole number ≥ 1, not {samples_per_voxel!r}")
+    if not (0.0 < a_max <= 1.0):
+        raise ParameterError(f"a_max must lie in (0, 1], not {a_max!r}")
+    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
+    last_plane = first_plane + n_planes - 1
+    j_start = max(int(j_lo), int(first_plane) * s_per)
+    j_stop = min(int(j_hi), last_plane * s_per + (1 if last_plane == nz - 1 else 0))
+    if j_stop <= j_start or n_views == 0 or n_rows == 0:
+        return 0
+    depth = (j_start / s_per * sz, (j_stop - 1) / s_per * sz)
+    q0, q1 = camera.rows_reached(image_row, image_row + n_rows, depth, sy, ny)
+    if q0 < first_row or q1 > first_row + n_srows:
+        raise ParameterError(f"slab rows [{first_row}, {first_row + n_srows}) miss the rows "
+                             f"[{q0}, {q1}) the band's rays reach")
+    camera.check_monotone(depth)
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    if shading.tissue_colours:
+        if data is None:
+            raise ParameterError("tissue colours need the data values of the slab")
+        if np.shape(data) != opacity.shape:
+            raise ParameterError(f"data slab must have shape {opacity.shape}")
+        t_idx = shading.tissue_index(data)
+        t_rgb = shading.tissue_table()[1]
+    else:
+        t_idx = np.zeros((1, 1, 1), dtype=np.int32)
+        t_rgb = np.ones((1, 3))
+    packed = _packed_shading(shading, centre, camera.viewing_distance, shading.depth_cue_k)
+    if shading.depth_cue_k is not None:
+        _check_depth_cue(camera, (nz, ny, nx), (sz, sy, sx), float(shading.depth_cue_k))
+    geom = _Geom(int(first_plane), int(first_row), int(image_row), nz, ny, sz, sy, sx,
+                 float(camera.z_c), float(camera.x_c), float(camera.y_c),
+                 bool(camera.point_eye))
+    f64 = np.ascontiguousarray
+    cam = (f64(camera.ax0, np.float64), f64(camera.ax1, np.float64),
+           f64(camera.bx0, np.float64), f64(camera.bx1, np.float64),
+           f64(camera.ay0, np.float64), f64(camera.ay1, np.float64),
+           f64(camera.by0, np.float64), f64(camera.by1, np.float64),
+           f64(camera.to_eye, np.float64), f64(camera.eye, np.float64),
+           f64(camera.eye_plane, np.float64))
+    march = (s_per, bool(opacity_correction), float(a_max), j_start, j_stop)
+    n_items = n_views * n_rows
+    n_blocks = max(1, min(n_items, 8 * numba.get_num_threads()))
+    return int(_sweep(color, coverage, opacity, gradient, occupancy, t_idx, t_rgb,
+                      bool(shading.tissue_colours), geom, cam, packed, march, n_blocks))
+
+
+def _check_depth_cue(camera: RayCamera, shape: Sequence[int], spacing: Sequence[float],
+                     k: float) -> None:
+    """Refuse depth cueing where the volume reaches an eye (``d_eye + K ≤ 0``)."""
+    nz, ny, nx = shape
+    sz, sy, sx = spacing
+    corners = np.array([[x, y, z] for x in (0.0, (nx - 1) * sx) for y in (0.0, (ny - 1) * sy)
+                        for z in (0.0, (nz - 1) * sz)])
+    rel = corners - np.array([camera.x_c, camera.y_c, camera.z_c])
+    if camera.point_eye:
+        near = np.zeros(camera.views)  # a distance is ≥ 0
+    else:
+        near = (camera.eye_plane[:, 0] + rel @ camera.eye_plane[:, 1:].T).min(axis=0)
+    if np.any(near + k <= 0):
+        raise ParameterError("depth cueing: the volume reaches the eye; increase viewing_distance")
+
+
+def render_rays_in_memory(
+    opacity: np.ndarray,
+    gradient: np.ndarray,
+    occupancy: np.ndarray | None,
+    spacing: Sequence[float],
+    camera: RayCamera,
+    shading: Shading,
+    samples_per_voxel: int = 2,
+    opacity_correction: bool = True,
+    a_max: float = A_MAX,
+    rows: tuple[int, int] | None = None,
+    views: Sequence[int] | None = None,
+    slab: int | None = SLAB_PLANES,
+    data: np.ndarray | None = None,
+    sample_range: tuple[int, int] | None = None,
+    halo_only: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Render a volume held in memory with the general sweep, slab by slab (overlapping by
+    one plane), for image rows ``rows`` (default all) of ``views`` (default all); each call
+    gets only the band's rows and halo when ``halo_only``. Returns colour
+    ``(V, H, W, 3)`` (premultiplied) and coverage ``(V, H, W)``, float32."""
+    opacity = np.asarray(opacity)
+    nz, ny, nx = opacity.shape
+    sz, sy, sx = (float(v) for v in spacing)
+    if occupancy is None:
+        occupancy = occupancy_of(opacity)
+    r0, r1 = (0, camera.height) if rows is None else (int(rows[0]), int(rows[1]))
+    if not 0 <= r0 < r1 <= camera.height:
+        raise ParameterError(f"row band {rows!r} must lie within [0, {camera.height})")
+    cam = camera if views is None else camera.select(views)
+    shape = (cam.views, r1 - r0, cam.width)
+    color = np.zeros((*shape, 3), dtype=np.float32)
+    coverage = np.zeros(shape, dtype=np.float32)
+    q0, q1 = cam.rows_reached(r0, r1, (0.0, (nz - 1) * sz), sy, ny) if halo_only else (0, ny)
+    step = nz if slab is None else int(slab)
+    s_per = int(samples_per_voxel)
+    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
+    k0 = 0
+    while True:
+        k1 = min(nz, k0 + step)
+        last = (k1 - 1) * s_per + (1 if k1 == nz else 0)
+        if k0 * s_per < j_hi and last > j_lo:
+            sweep_rays_slab(
+                color, coverage, opacity[k0:k1, q0:q1], gradient[k0:k1, q0:q1],
+                occupancy[k0:k1, q0:q1], first_plane=k0, first_row=q0, image_row=r0,
+                volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
+                samples_per_voxel=s_per, opacity_correction=opacity_correction, a_max=a_max,
+                sample_range=(j_lo, j_hi), data=None if data is None else data[k0:k1, q0:q1])
+        if k1 == nz:
+            break
+        k0 = k1 - 1
+    return color, coverage
