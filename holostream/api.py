@@ -33,6 +33,7 @@ from holostream.params import (
     ClassifyParams,
     Execution,
     GradientParams,
+    HogelGeometry,
     IngestParams,
     PrinterGeometry,
     RenderParams,
@@ -163,15 +164,35 @@ def load_printer_geometry(path: str | Path) -> PrinterGeometry:
     return load_printer(path).geometry
 
 
+def one_step_hogels(path: str | Path) -> HogelGeometry | None:
+    """The ``[hogels]`` table of a one-step printer description, or None if the file has
+    none (a flat-format printer's)."""
+    from holostream.config import load_toml
+
+    doc = load_toml(path, "printer description")
+    if "hogels" not in doc:
+        return None
+    try:
+        return HogelGeometry.from_dict(doc["hogels"])
+    except ParameterError as exc:
+        raise ParameterError(str(exc), path) from None
+
+
 def render_params(preset: str | None = None, config: str | Path | None = None, *,
                   printer: PrinterGeometry | str | Path | None = None,
                   views: int | None = None, **flags: Any
                   ) -> tuple[RenderParams, ClassifyParams | None]:
     """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ ``flags``
     (:func:`holostream.params.render_params`); ``printer`` may be a printer description
-    file, whose camera track is used."""
+    file, whose camera track is used, or a one-step printer's (a ``[hogels]`` table),
+    whose hogels give the hogel camera."""
     if printer is not None and not isinstance(printer, PrinterGeometry):
-        printer = load_printer_geometry(printer)
+        hogels = one_step_hogels(printer)
+        if hogels is not None:
+            flags["hogels"] = hogels
+            printer = None
+        else:
+            printer = load_printer_geometry(printer)
     return _render_params(preset, config, printer=printer, views=views, **flags)
 
 

@@ -362,6 +362,12 @@ class RenderParams:
     planes: tuple[int, int] | None = None
     slab: int = SLAB_PLANES
     prefetch: int = PREFETCH
+    #: a full-parallax view grid ``(M, N)``: M rows of N views (``--views NxM``); None HPO
+    grid: tuple[int, int] | None = None
+    #: the grid's view family: ``sheared`` (orthographic) or ``perspective`` (off-axis)
+    camera: str = "sheared"
+    #: a one-step printer's hogels (``--printer one-step.toml``): the hogel camera
+    hogels: HogelGeometry | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.samples_per_voxel, bool) or int(self.samples_per_voxel) != \
@@ -375,6 +381,14 @@ class RenderParams:
             raise ParameterError(f"[render] width must be 1..32768 columns, not {self.width!r}")
         if self.slab < 2 or self.prefetch < 0:
             raise ParameterError("[render] slab must be ≥ 2 planes and prefetch ≥ 0")
+        if self.camera not in ("sheared", "perspective"):
+            raise ParameterError(f"[render] camera must be sheared or perspective, not "
+                                 f"{self.camera!r}")
+        if self.grid is not None and (len(self.grid) != 2 or min(self.grid) < 1):
+            raise ParameterError(f"[render] grid must be [rows, columns] of views ≥ 1, not "
+                                 f"{self.grid!r}")
+        if sum(v is not None for v in (self.grid, self.hogels, self.turntable)) > 1:
+            raise ParameterError("[render] give one of a view grid, hogels or a turntable")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RenderParams:
@@ -385,7 +399,9 @@ class RenderParams:
             d["printer"] = PrinterGeometry.from_dict(d["printer"])
         if "shading" in d:
             d["shading"] = Shading.from_dict(d["shading"])
-        for key in ("turntable", "planes"):
+        if d.get("hogels") is not None and not isinstance(d["hogels"], HogelGeometry):
+            d["hogels"] = HogelGeometry.from_dict(d["hogels"])
+        for key in ("turntable", "planes", "grid"):
             if d.get(key) is not None:
                 d[key] = tuple(d[key])
         for key, kind in (("samples_per_voxel", int), ("a_max", float), ("slab", int),
@@ -398,6 +414,9 @@ class RenderParams:
     def to_attrs(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["shading"] = jsonable(d["shading"])
+        if self.grid is None and self.hogels is None and self.camera == "sheared":
+            for key in ("grid", "camera", "hogels"):  # an HPO render's attrs as before
+                del d[key]
         return jsonable(d)
 
 

@@ -269,7 +269,7 @@ def test_a_slab_missing_the_halo_is_refused(split_case) -> None:
 def test_parse_views_and_eyes_inside_the_volume() -> None:
     assert parse_views("100") == 100
     assert parse_views("16x8") == (8, 16)
-    for bad in ("0", "4x", "ax3", "2x0"):
+    for bad in ("4x", "ax3", "2x0", "1x2x3"):
         with pytest.raises(ParameterError):
             parse_views(bad)
     near = PrinterGeometry(views=3, viewing_distance=3.0)

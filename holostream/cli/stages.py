@@ -242,8 +242,12 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", choices=PRESET_NAMES, help="the thesis's mapping and shading")
     p.add_argument("--config", help="TOML parameter file ([classify], [render] tables)")
     p.add_argument("--printer", metavar="PRINTER.toml", help="take the camera geometry from "
-                   "the printer description that will expose the frames")
-    p.add_argument("--views", type=int, help="number of views (printer geometry)")
+                   "the printer description that will expose the frames (a one-step "
+                   "printer's [hogels] table gives the hogel camera)")
+    p.add_argument("--views", metavar="N|NxM", help="number of views (printer geometry), or "
+                   "a full-parallax grid of N horizontal x M vertical views")
+    p.add_argument("--camera", choices=("sheared", "perspective"),
+                   help="the view family of a --views NxM grid (default sheared)")
     p.add_argument("--width", type=int, help="image columns (default: the H2 width)")
     p.add_argument("--samples-per-voxel", type=int)
     p.add_argument("--no-opacity-correction", action="store_true",
@@ -277,8 +281,16 @@ def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
     if args.planes:
         planes = _ints(args.planes.replace(":", ","), (2,), "--planes") if \
             not args.planes.startswith("0:") else (0, int(args.planes.split(":")[1]))
+    views = grid = None
+    if getattr(args, "views", None) is not None:
+        from holostream.raycast.rays import parse_views
+
+        views = parse_views(str(args.views))
+        if isinstance(views, tuple):
+            views, grid = None, views
     return api.render_params(
-        args.preset, args.config, printer=getattr(args, "printer", None), views=args.views,
+        args.preset, args.config, printer=getattr(args, "printer", None), views=views,
+        grid=grid, camera=getattr(args, "camera", None),
         width=args.width,
         samples_per_voxel=args.samples_per_voxel, a_max=args.a_max,
         shear_plane=args.shear_plane,

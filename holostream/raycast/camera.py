@@ -245,8 +245,14 @@ def _width(width: int | None, default: float) -> int:
 
 def make_camera(store: Any, params: RenderParams) -> Camera:
     """The camera of a render of ``store`` (anything with ``shape`` and ``spacing``):
-    the turntable's if ``params.turntable``, else the printer's stereogram."""
+    the turntable's if ``params.turntable``, else the printer's stereogram; a view grid or
+    hogels give a :class:`~holostream.raycast.rays.RayCamera` (:func:`~holostream.raycast.
+    rays.ray_camera`)."""
     shape, spacing = store.shape, store.spacing
+    if params.grid is not None or params.hogels is not None:
+        from holostream.raycast.rays import ray_camera
+
+        return ray_camera(shape, spacing, params)  # type: ignore[return-value]
     if params.turntable is not None:
         return Camera.turntable(params.turntable, shape, spacing, width=params.width,
                                 z_c=params.shear_plane,

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from holostream.errors import ParameterError
-from holostream.params import HogelGeometry, PrinterGeometry, jsonable
+from holostream.params import HogelGeometry, PrinterGeometry, RenderParams, jsonable
 
 KINDS = ("sheared-grid", "perspective", "hogel")
 """The ray families (``camera_attrs(...)["kind"]`` of their frame stores)."""
@@ -290,6 +290,19 @@ def hogel_images(direction_views: np.ndarray, hogels: HogelGeometry) -> np.ndarr
     return out.reshape(rows * cols, n_v, n_h, *tail)
 
 
+def ray_camera(shape: Sequence[int], spacing: Sequence[float], params: RenderParams
+               ) -> RayCamera:
+    """The camera of a render with a view grid (``params.grid``, ``params.camera``) or
+    hogels (``params.hogels``: the direction views, see :func:`hogel_directions`)."""
+    if params.hogels is not None:
+        return hogel_directions(params.hogels, shape, spacing, z_c=params.shear_plane,
+                                viewing_distance=params.printer.viewing_distance)
+    if params.grid is None:
+        raise ParameterError("a ray camera needs a view grid or hogels")
+    return view_grid(params.printer, params.grid, shape, spacing, family=params.camera,
+                     width=params.width, z_c=params.shear_plane)
+
+
 def parse_views(text: str) -> tuple[int, int] | int:
     """``"N"`` (HPO views) or ``"NxM"`` (N horizontal × M vertical: returns ``(M, N)``)."""
     parts = text.lower().split("x")
@@ -297,8 +310,8 @@ def parse_views(text: str) -> tuple[int, int] | int:
         values = [int(p) for p in parts]
     except ValueError:
         raise ParameterError(f"--views must be N or NxM whole numbers, not {text!r}") from None
-    if len(values) == 1 and values[0] >= 1:
-        return values[0]
+    if len(values) == 1:
+        return values[0]  # the HPO view count, checked with the printer geometry
     if len(values) == 2 and min(values) >= 1:
         return values[1], values[0]
     raise ParameterError(f"--views must be N or NxM whole numbers ≥ 1, not {text!r}")

@@ -32,9 +32,12 @@ from holostream.raycast.camera import Camera, camera_attrs, make_camera
 from holostream.raycast.derive import classify, require_classified
 from holostream.raycast.kernel import sweep_slab
 from holostream.raycast.labels import label_shading
+from holostream.raycast.rays import RayCamera
 from holostream.raycast.render_graph import build_graph, render_key
+from holostream.raycast.render_hogels import render_hogels
 from holostream.raycast.render_plan import CHECKPOINT_EVERY, Plan, plan_render
 from holostream.raycast.render_tasks import KERNEL_LOCK, load_slab, settle_process
+from holostream.raycast.sweep_rays import sweep_rays_slab
 from holostream.store.frames import FrameStore, FrameWriter, open_frames
 from holostream.store.location import locate
 from holostream.store.volume import VolumeStore, open_volume
@@ -49,7 +52,8 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
            init_from: str | Path | None = None, overwrite: bool = False,
            restart: bool = False, progress: bool = True, group: int | None = None,
            band: int | None = None, threads: int = 2, workers: int | None = None,
-           scheduler: str | None = None, checkpoint_every: int = CHECKPOINT_EVERY) -> FrameStore:
+           scheduler: str | None = None, checkpoint_every: int = CHECKPOINT_EVERY,
+           hogel_directions: bool = False) -> FrameStore:
     """Render every view of a stereogram (or turntable) in one streaming sweep per view
     group, into the frame store ``out``.
 
@@ -58,7 +62,11 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     inputs and parameters resumes: finished chains are kept, unfinished ones continue
     from their last checkpoint; a different one in the way is refused unless
     ``restart``. ``workers`` starts a local cluster of that many processes;
-    ``scheduler`` is the address of a running Dask scheduler.
+    ``scheduler`` is the address of a running Dask scheduler. A view grid
+    (``params.grid``) renders with the general sweep; hogels (``params.hogels``) render
+    their direction views and write hogel images
+    (:func:`~holostream.raycast.render_hogels.render_hogels`; ``hogel_directions``: stop
+    at the direction views).
     """
     _phase("started", process_age())  # a new process: interpreter start-up and imports
     start = time.perf_counter()
@@ -74,6 +82,11 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
     if nz < 2:
         raise StoreError("a volume needs at least two planes to render", store_path)
     camera = make_camera(store, params)
+    if params.hogels is not None and not hogel_directions:  # direction views, then hogels
+        return render_hogels(store_path, out, params, camera, memory_limit=memory_limit,
+                             overwrite=overwrite, restart=restart, progress=progress,
+                             group=group, band=band, threads=threads, workers=workers,
+                             scheduler=scheduler, checkpoint_every=checkpoint_every)
     init = None if init_from is None else str(init_from)
     if init is not None:
         _check_init(init, camera)
@@ -95,9 +108,11 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
                         "shape": list(store.shape), "spacing": list(store.spacing)},
              "init_from": init, "software": __version__,
              "preset": matching_preset(params.shading, store.array("opacity").attrs)}
+    if isinstance(camera, RayCamera):
+        attrs["grid"] = list(camera.grid)  # rows × columns of views, row-major from top-left
     if restart:
         FrameWriter.discard_partial(out)
-    writer = FrameWriter(out, camera.views, ny, camera.width, plan.band, attrs,
+    writer = FrameWriter(out, camera.views, camera.height, camera.width, plan.band, attrs,
                          overwrite=overwrite, resume=True)
     if writer.resumed:
         plan = Plan(**writer.group.attrs["plan"])  # the split the store was made with
@@ -151,18 +166,25 @@ def _plan(store: VolumeStore, camera: Camera, params: RenderParams, *,
     chunk_rows = int(store.array("gradient").chunks[1])  # inner chunks, if sharded
     import numba
 
-    plan = plan_render(camera.views, ny, camera.width, nx, slab=params.slab,
+    rows = {}
+    if isinstance(camera, RayCamera):  # a band loads its halo too
+        depth = (0.0, (nz - 1) * store.spacing[0])
+        rows = {"halo": camera.halo(depth, store.spacing[1]),
+                "row_scale": camera.row_scale(store.spacing[1]), "volume_rows": ny}
+    plan = plan_render(camera.views, camera.height, camera.width, nx, slab=params.slab,
                        prefetch=params.prefetch, threads=threads, memory_limit=memory_limit,
                        with_data=bool(params.shading.tissue_colours), group=group, band=band,
                        nz=nz, chunk_rows=chunk_rows, processes=processes,
                        numba_threads=worker_threads(processes) if cluster
-                       else numba.get_num_threads())
+                       else numba.get_num_threads(), **rows)
     return plan, warm
 
 
 def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> float:
     """Load two planes of one row and sweep them for one view (compiles the kernel, or
     loads numba's cache); the frames are not touched. Returns the sweep's seconds."""
+    if isinstance(camera, RayCamera):
+        return _warm_up_rays(store, camera, params)
     slab = load_slab(str(store.path), 0, 2, 0, 1, bool(params.shading.tissue_colours))
     spv = int(params.samples_per_voxel)
     start = time.perf_counter()
@@ -174,6 +196,25 @@ def _warm_up(store: VolumeStore, camera: Camera, params: RenderParams) -> float:
                    camera=camera.select([0]), shading=params.shading, samples_per_voxel=spv,
                    opacity_correction=bool(params.opacity_correction),
                    a_max=float(params.a_max), sample_range=(0, spv), data=slab.get("data"))
+    return time.perf_counter() - start
+
+
+def _warm_up_rays(store: VolumeStore, camera: RayCamera, params: RenderParams) -> float:
+    """:func:`_warm_up` for a general-ray camera: one row of one view, its first samples."""
+    spv = int(params.samples_per_voxel)
+    cam = camera.select([0])
+    q0, q1 = cam.rows_reached(0, 1, (0.0, store.spacing[0]), store.spacing[1], store.shape[1])
+    slab = load_slab(str(store.path), 0, 2, q0, q1, bool(params.shading.tissue_colours))
+    start = time.perf_counter()
+    with KERNEL_LOCK:
+        sweep_rays_slab(np.zeros((1, 1, camera.width, 3), np.float32),
+                        np.zeros((1, 1, camera.width), np.float32), slab["opacity"],
+                        slab["gradient"], slab["occupancy"], first_plane=0, first_row=q0,
+                        image_row=0, volume_shape=store.shape, spacing=store.spacing,
+                        camera=cam, shading=params.shading, samples_per_voxel=spv,
+                        opacity_correction=bool(params.opacity_correction),
+                        a_max=float(params.a_max), sample_range=(0, spv),
+                        data=slab.get("data"))
     return time.perf_counter() - start
 
 

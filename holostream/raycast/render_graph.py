@@ -73,15 +73,20 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
                              a_max=float(params.a_max), samples=(k_lo * spv, j_hi))
     pmax = np.asarray(store.array("plane_max")[:])
     slabs = slabs_for(nz, params.slab, (k_lo, k_hi))
-    units["total"] = camera.views * -(-ny // plan.band) * (k_hi - k_lo)
+    height = camera.height  # image rows: the volume's for HPO cameras
+    units["total"] = camera.views * -(-height // plan.band) * (k_hi - k_lo)
     src = str(store.path)
     tasks, writes, lasts = [], [], []
     lanes = plan.lanes if cluster or plan.concurrent else 0  # 0: plans made before lanes
     for v0 in range(0, camera.views, plan.group):
         v1 = min(v0 + plan.group, camera.views)
         cam = camera.select(np.arange(v0, v1))
-        for y0 in range(0, ny, plan.band):
-            y1 = min(y0 + plan.band, ny)
+        for y0 in range(0, height, plan.band):
+            y1 = min(y0 + plan.band, height)
+            # the volume rows the chain loads: the band, and for general rays its halo
+            q0, q1 = (y0, y1) if isinstance(cam, Camera) else cam.rows_reached(
+                y0, y1, (k_lo * store.spacing[0], k_hi * store.spacing[0]),
+                store.spacing[1], ny)
             name = f"v{v0:05d}-{v1:05d}_y{y0:05d}-{y1:05d}"
             tasks.append({"name": name, "v0": v0, "v1": v1, "y0": y0, "y1": y1})
             if name in done:
@@ -109,11 +114,11 @@ def build_graph(store: VolumeStore, frames_path: str | Path | Location, camera: 
                     j = i - 1 - params.prefetch
                     after = tokens[j] if j > resume_at else gate
                     slab = dask.delayed(load_slab, pure=True)(
-                        src, k0, k1, y0, y1, with_data, after,
+                        src, k0, k1, q0, q1, with_data, after,
                         dask_key_name=f"load-{name}-{k0}")
                 state = dask.delayed(sweep_step, pure=True)(
                     state, slab, k0=k0, y0=y0, camera=cam, settings=settings, name=name,
-                    dask_key_name=f"step-{name}-{k0}")
+                    slab_row=q0, dask_key_name=f"step-{name}-{k0}")
                 units[f"step-{name}-{k0}"] = (v1 - v0) * (k1 - k0 - 1)
                 units[f"write-{name}"] = units.get(f"write-{name}", 0) + units[
                     f"step-{name}-{k0}"]

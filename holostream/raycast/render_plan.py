@@ -27,6 +27,11 @@ With ``--workers N`` the limit is per worker process (as Dask's ``LocalCluster``
 own base: :data:`WORKER_OVERHEAD` more than the render process's) and the graph runs
 ``N`` chains at once, one a worker.
 
+A general-ray camera (:mod:`holostream.raycast.rays`: full-parallax, perspective, hogel
+direction views) loads for a band of ``b`` image rows the volume rows its rays reach:
+``ceil(b·row_scale) + halo`` rows (:func:`loaded_rows`), which replace the band's rows in
+the slabs and decodes; the rest of the model is the same.
+
 The render sets glibc's malloc first (:func:`settle_allocator`) so that freed buffers do
 not stay resident in per-thread heaps. The planner prefers fewer passes over the volume:
 all views in one group with bands shortened down to frame chunks of
@@ -197,16 +202,27 @@ def planes_per_read(chunk_bytes: int, slab: int) -> int:
     return max(1, min(slab, READ_BYTES // max(chunk_bytes, 1)))
 
 
+def loaded_rows(band: int, halo: int = 0, row_scale: float = 1.0,
+                volume_rows: int | None = None) -> int:
+    """Volume rows a chain of ``band`` image rows loads: the band (``row_scale`` volume
+    rows an image row) and its ``halo``, at most the volume's rows; ``band`` for HPO."""
+    if halo == 0 and row_scale == 1.0:
+        return band
+    rows = math.ceil(band * row_scale) + halo
+    return min(rows, volume_rows) if volume_rows else rows
+
+
 def chain_bytes(group: int, band: int, width: int, nx: int, ny: int, slab: int,
-                prefetch: int, with_data: bool) -> int:
+                prefetch: int, with_data: bool, rows: int | None = None) -> int:
     """Bytes one chain holds at its peak: its state (a step updates it in place, on a
     cluster too), the slabs it holds (swept + prefetched), the tissue index of the swept
     slab, and a frame write (``WRITE_BYTES`` or one view, and the encoding) or a
     checkpoint's buffer."""
     state = group * band * width * 16  # colour (3 x float32) + coverage (float32)
-    voxels = band * nx
+    rows = band if rows is None else rows  # volume rows loaded (band and halo)
+    voxels = rows * nx
     per_voxel = SLAB_VOXEL + (DATA_VOXEL if with_data else 0)
-    slabs = (prefetch + 1) * slab * (voxels * per_voxel + band * 8)
+    slabs = (prefetch + 1) * slab * (voxels * per_voxel + rows * 8)
     tissue = slab * voxels * TISSUE_VOXEL if with_data else 0
     write = 2 * min(state, max(WRITE_BYTES, band * width * 16))
     checkpoint = min(state, CHECKPOINT_BUFFER)
@@ -237,19 +253,23 @@ def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
 def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
               band: int, slab: int, *, prefetch: int, threads: int, base: int,
               with_data: bool, chunk_rows: int | None = None, numba_threads: int = 2,
-              concurrent: int | None = None, with_graph: bool = True) -> Footprint:
+              concurrent: int | None = None, with_graph: bool = True, halo: int = 0,
+              row_scale: float = 1.0, volume_rows: int | None = None) -> Footprint:
     """The planned peak of a render (process) split into groups of ``group`` views and
     bands of ``band`` rows, with ``threads`` Dask threads and ``concurrent`` (default
     ``threads``) chains holding state at once; ``with_graph`` False for a worker process
     (the graph lives in the render process and the scheduler)."""
     chains = math.ceil(views / group) * math.ceil(height / band)
     slabs = max(1, math.ceil((nz - 1) / max(slab - 1, 1)))
+    rows = loaded_rows(band, halo, row_scale, volume_rows)
+    vol_rows = volume_rows or height
     return Footprint(
         base=base,
-        chain=chain_bytes(group, band, width, nx, height, slab, prefetch, with_data),
+        chain=chain_bytes(group, band, width, nx, height, slab, prefetch, with_data, rows),
         chains=min(concurrent or threads, chains),
-        decode=decode_bytes(nx, max(decoded_rows(height, chunk_rows or height, y, min(
-            y + band, height)) for y in range(0, height, band)), slab),
+        decode=decode_bytes(nx, max(decoded_rows(vol_rows, chunk_rows or vol_rows, y, min(
+            y + rows, vol_rows)) for y in range(0, vol_rows, max(1, min(rows, vol_rows)))),
+            slab),
         loads=threads,
         kernel=kernel_bytes(group, width, nx, numba_threads),
         graph=TASK_BYTES * max(0, chains * (4 * slabs + 3) - GRAPH_TASKS) if with_graph
@@ -289,8 +309,8 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
                 with_data: bool = False, group: int | None = None,
                 band: int | None = None, nz: int | None = None,
                 chunk_rows: int | None = None, numba_threads: int | None = None,
-                processes: int = 1, base: int | None = None
-                ) -> Plan:
+                processes: int = 1, base: int | None = None, halo: int = 0,
+                row_scale: float = 1.0, volume_rows: int | None = None) -> Plan:
     """Choose view-group size, band height and chains at once so the whole process
     stays within ``memory_limit`` (bytes; default half the available memory; with
     ``processes`` > 1 worker processes of ``threads`` Dask threads each, the limit and
@@ -300,8 +320,9 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
     ``group``/``band`` force a split (tests, tuning). ``nz`` is the volume's planes
     (graph size), ``chunk_rows`` the rows zarr decodes to read a band of a plane
     (default: whole planes). ``base`` replaces the measured process (planning on
-    paper). Raises :class:`ParameterError` saying the minimum when even one row of one
-    view does not fit."""
+    paper). ``halo``, ``row_scale``, ``volume_rows``: the rows a band of a general-ray
+    camera loads (:func:`loaded_rows`). Raises :class:`ParameterError` saying the minimum
+    when even one row of one view does not fit."""
     limit = memory_limit or default_limit()
     if base is None:
         base = process_base(RUNTIME_OVERHEAD, BASE_OVERHEAD)
@@ -317,7 +338,8 @@ def plan_render(views: int, height: int, width: int, nx: int, *, slab: int = SLA
         return footprint(views, height, width, nx, nz, g, b, s, prefetch=prefetch,
                          threads=threads, base=base, with_data=with_data,
                          chunk_rows=chunk_rows, numba_threads=numba_threads,
-                         concurrent=c, with_graph=processes == 1)
+                         concurrent=c, with_graph=processes == 1, halo=halo,
+                         row_scale=row_scale, volume_rows=volume_rows)
 
     if group is not None or band is not None:
         g, b, s = group or views, band or height, slab

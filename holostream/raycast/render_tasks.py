@@ -18,6 +18,7 @@ import numpy as np
 
 from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import sweep_slab
+from holostream.raycast.rays import RayCamera
 from holostream.raycast.render_plan import (
     CHECKPOINT_RATIO,
     WRITE_BYTES,
@@ -26,6 +27,7 @@ from holostream.raycast.render_plan import (
     settle_allocator,
 )
 from holostream.raycast.shading import Shading
+from holostream.raycast.sweep_rays import sweep_rays_slab
 from holostream.store.cached import open_cached_array
 from holostream.store.checkpoint import remove_checkpoints, save_checkpoint
 from holostream.store.frames import frame_arrays, mark_task_done, open_frames
@@ -111,16 +113,27 @@ class SweepSettings:
 
 
 def sweep_step(state: tuple[np.ndarray, np.ndarray], slab: dict[str, np.ndarray] | None, *,
-               k0: int, y0: int, camera: Camera, settings: SweepSettings, name: str = ""
-               ) -> tuple[np.ndarray, np.ndarray]:
+               k0: int, y0: int, camera: Camera | RayCamera, settings: SweepSettings,
+               name: str = "", slab_row: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Sweep a chain's state through one slab (planes from ``k0``, rows from ``y0``), in
-    place; a skipped (empty) slab is ``None``."""
+    place; a skipped (empty) slab is ``None``. For a general-ray camera the slab's rows
+    start at ``slab_row`` (the band's halo) and the general sweep runs."""
     log_task(f"step {name} {k0}")
     if slab is None:
         return state
     color, coverage = state
     settle_process()
     s = settings
+    if isinstance(camera, RayCamera):
+        with KERNEL_LOCK:
+            sweep_rays_slab(color, coverage, slab["opacity"], slab["gradient"],
+                            slab["occupancy"], first_plane=k0, first_row=slab_row,
+                            image_row=y0, volume_shape=s.shape, spacing=s.spacing,
+                            camera=camera, shading=s.shading,
+                            samples_per_voxel=s.samples_per_voxel,
+                            opacity_correction=s.opacity_correction, a_max=s.a_max,
+                            sample_range=s.samples, data=slab.get("data"))
+        return color, coverage
     with KERNEL_LOCK:
         sweep_slab(color, coverage, slab["opacity"], slab["gradient"], slab["occupancy"],
                    first_plane=k0, first_row=y0, volume_shape=s.shape, spacing=s.spacing,
