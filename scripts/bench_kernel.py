@@ -126,7 +126,10 @@ def bench_against(path, opacity, grad, spacing, cam, shading, slab, repeat) -> N
           f"{'bit-identical' if same else 'DIFFER'} ({path})")
 
 
-def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
+def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat, place_view=None, views=None):
+    """VTK's renders of ``cam``'s views (see the module docstring); ``place_view(camera, v)``
+    and ``views`` replace the parallel sheared placement (scripts/bench_parallax.py:
+    perspective views)."""
     try:
         import vtk
         from vtk.util import numpy_support
@@ -188,20 +191,26 @@ def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
     d = cam.viewing_distance
 
     def place(v: int) -> None:
+        if place_view is not None:
+            camera.ParallelProjectionOff()
+            place_view(camera, v)
+            ren.ResetCameraClippingRange()
+            return
         phi = math.atan(cam.shear[v])
         camera.SetFocalPoint(*centre)
         camera.SetPosition(*(centre + d * np.array([math.sin(phi), 0.0, -math.cos(phi)])))
         camera.SetViewUp(0.0, -1.0, 0.0)
         ren.ResetCameraClippingRange()
 
-    place(cam.views // 2)
+    n_views = cam.views if views is None else views
+    place(n_views // 2)
     t0 = time.perf_counter()
     window.Render()
     first = time.perf_counter() - t0
     elapsed, cpu = math.inf, math.inf
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
-        for v in range(cam.views):
+        for v in range(n_views):
             place(v)
             window.Render()
         elapsed = min(elapsed, time.perf_counter() - t0)

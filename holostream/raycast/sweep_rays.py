@@ -19,9 +19,11 @@ arithmetic operation for operation.
 Voxel colours (Phong, :mod:`holostream.raycast.phong`, with the view's ``V``; depth cue
 from the eye's distance) are computed on demand for the voxels live rays sample near
 non-zero opacity and cached per item (one view × one image row) for the two planes and two
-rows in use, never as a volume. Work skipped without changing results: samples whose rows
-are empty in both planes (occupancy), columns outside the occupied range, terminated rays
-(the "next live ray" union-find), samples whose eight voxels have zero opacity.
+rows in use, never as a volume. Work skipped without changing results: samples whose
+rows hold no non-empty voxel in either plane, columns whose rays pass no run of non-empty
+voxels (:func:`pair_runs`, per plane pair and row pair of the slab, shared by every view of
+a call; the occupancy bounds its scan), terminated rays (the "next live ray" union-find),
+samples whose eight voxels have zero opacity.
 
 A call holds the state of image rows ``[image_row, image_row + H)`` and the volume rows
 ``[first_row, first_row + R)``: the band's rows and their halo (the rows its rays reach,
@@ -42,7 +44,12 @@ from numba import njit, prange
 
 from holostream.errors import ParameterError
 from holostream.params import A_MAX, SLAB_PLANES
-from holostream.raycast.kernel import _packed_shading, occupancy_of, sample_count
+from holostream.raycast.kernel import (
+    COLOUR_CACHE_BYTES,
+    _packed_shading,
+    occupancy_of,
+    sample_count,
+)
 from holostream.raycast.phong import (
     PhongCoefficients,
     depth_cue,
@@ -82,26 +89,21 @@ def _corrected(alpha: float, expo: float, correct: bool) -> float:
 
 
 @njit(cache=True, inline="always")
-def _next_live(nxt: np.ndarray, c: int) -> int:
-    """The first live ray at or right of column ``c`` (``W`` if none), halving the path."""
-    while nxt[c] != c:
-        nxt[c] = nxt[nxt[c]]
-        c = nxt[c]
+def _next_live(nxt: np.ndarray, vl: int, c: int) -> int:
+    """The first live ray of view ``vl`` at or right of column ``c`` (``W`` if none),
+    halving the path."""
+    while nxt[vl, c] != c:
+        nxt[vl, c] = nxt[vl, nxt[vl, c]]
+        c = nxt[vl, c]
     return c
 
 
-@njit(cache=True, inline="always")
-def _opac(opac, kl, ly, i, in_y, nx_vox) -> float:  # noqa: ANN001
-    """Opacity of slab voxel (plane ``kl``, slab row ``ly``, column ``i``), 0 outside."""
-    if in_y and 0 <= i < nx_vox:
-        return np.float64(opac[kl, ly, i])
-    return 0.0
-
-
 @njit(cache=True, error_model="numpy")
-def _block(b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue, geom,
-           cam, sh, march):  # noqa: ANN001
-    """The items ``b, b + n_blocks, …`` (an item: one view, one image row)."""
+def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, use_tissue,
+           geom, cam, sh, march, vchunk):  # noqa: ANN001
+    """The items ``b, b + n_blocks, …`` (an item: one image row, a group of ``vchunk``
+    views, swept plane pair by plane pair with the views inside: views of one row sample
+    nearby volume rows, which stay in the cache)."""
     ax0, ax1, bx0, bx1, ay0, ay1, by0, by1, veye, eyep, eplane = cam
     s_per, correct, a_max, j_lo, j_hi = march
     k0, q0, rimg0 = geom.first_plane, geom.first_row, geom.image_row
@@ -110,198 +112,267 @@ def _block(b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb, use_tiss
     amb, head, lkind, lrgb, lvec = sh.ambient, sh.head, sh.kind, sh.rgb, sh.vector
     phong = PhongCoefficients(sh.k_d, sh.k_s, sh.n, sh.n_int, sh.has_head,
                               (head[0], head[1], head[2]))
+    cue_on, cue_scale, cue_k = sh.depth_cue, sh.cue_scale, sh.cue_k
+    amb0, amb1, amb2 = amb[0], amb[1], amb[2]
+    point_eye = geom.point_eye
     n_views, n_rows, width = color.shape[0], color.shape[1], color.shape[2]
     n_planes, n_srows, nx_vox = opac.shape
     n_lights = lkind.shape[0]
-    n_items = n_views * n_rows
+    n_groups = (n_views + vchunk - 1) // vchunk
+    n_items = n_rows * n_groups
     k_first = j_lo // s_per
     k_last = (j_hi - 1) // s_per
-    # per slot (2·plane parity + row parity): the view's voxel colours, valid where stamp
+    # the voxels' view-independent terms (normal, diffuse sums, reflection vectors;
+    # phong.phong_terms) shared by the group's views, per slot (2·plane parity + row
+    # parity), valid where t_stamp = the voxel's key; lit = 0 where only ambient applies
     normal = np.zeros((4, nx_vox, 3))
     diffuse = np.zeros((2, 4, nx_vox, 3))
     reflect = np.zeros((4, nx_vox, max(n_lights, 1), 3))
-    cc = np.zeros((4, nx_vox, 3))
-    stamp = np.empty((4, nx_vox), dtype=np.int64)
-    nxt = np.empty(width + 1, dtype=np.int64)
-    expo_c = np.empty(width)
+    lit = np.zeros((4, nx_vox), dtype=np.int8)
+    t_stamp = np.empty((4, nx_vox), dtype=np.int64)
+    # per view of the group: voxel colours of the two planes and rows in use (valid where
+    # stamp = the voxel's key), the "next live ray" union-find, exponents per column
+    cc = np.zeros((vchunk, 4, nx_vox, 3))
+    stamp = np.empty((vchunk, 4, nx_vox), dtype=np.int64)
+    nxt = np.empty((vchunk, width + 1), dtype=np.int64)
+    expo_c = np.empty((vchunk, width))
+    cand = np.empty(width, dtype=np.int64)
     count = 0
     for item in range(b, n_items, n_blocks):
-        v = item // n_rows
-        r = item % n_rows
+        r = item // n_groups
+        va = (item % n_groups) * vchunk
+        vb = min(n_views, va + vchunk)
         rg = rimg0 + r
-        y0v = ay0[v] + rg * ay1[v]
-        syv = by0[v] + rg * by1[v]
-        vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
-        for c in range(width):
-            sxc = bx0[v] + c * bx1[v]
-            expo_c[c] = math.sqrt(1.0 + sxc * sxc + syv * syv) / s_per
-            nxt[c] = c if coverage[v, r, c] < a_max else c + 1
-        nxt[width] = width
-        stamp[:, :] = -1
+        t_stamp[:, :] = -1
+        for v in range(va, vb):
+            vl = v - va
+            syv = by0[v] + rg * by1[v]
+            for c in range(width):
+                sxc = bx0[v] + c * bx1[v]
+                expo_c[vl, c] = math.sqrt(1.0 + sxc * sxc + syv * syv) / s_per
+                nxt[vl, c] = c if coverage[v, r, c] < a_max else c + 1
+            nxt[vl, width] = width
+            stamp[vl, :, :] = -1
         for k in range(k_first, k_last + 1):
-            if _next_live(nxt, 0) >= width:
-                break  # every ray of this row has terminated
             ka = k - k0
             single = k == nz - 1
             kb = ka if single else ka + 1
             k_b = k if single else k + 1
-            for j in range(max(j_lo, k * s_per), min(j_hi, (k + 1) * s_per)):
-                w = (j - k * s_per) / s_per
-                one = single or w == 0.0
-                z = (j / s_per) * sz
-                dz = z - z_c
-                fy = (y0v + dz * syv) / sy
-                jy = math.floor(fy)
-                g = fy - jy
-                ly1 = jy - q0
-                ly2 = ly1 + 1
-                in1 = 0 <= jy < ny_vol and 0 <= ly1 < n_srows
-                in2 = g != 0.0 and 0 <= jy + 1 < ny_vol and 0 <= ly2 < n_srows
-                # the occupied columns of the (up to) four rows
-                lo, hi = nx_vox, -1
-                for q in range(4):
-                    if q & 1:
-                        if not in2:
-                            continue
-                        ly = ly2
-                    else:
-                        if not in1:
-                            continue
-                        ly = ly1
-                    if q >= 2 and one:
+            any_live = False
+            for v in range(va, vb):
+                vl = v - va
+                if _next_live(nxt, vl, 0) >= width:
+                    continue  # every ray of this view and row has terminated
+                any_live = True
+                y0v = ay0[v] + rg * ay1[v]
+                syv = by0[v] + rg * by1[v]
+                vx, vy, vz = veye[v, 0], veye[v, 1], veye[v, 2]
+                for j in range(max(j_lo, k * s_per), min(j_hi, (k + 1) * s_per)):
+                    w = (j - k * s_per) / s_per
+                    one = single or w == 0.0
+                    z = (j / s_per) * sz
+                    dz = z - z_c
+                    fy = (y0v + dz * syv) / sy
+                    jy = math.floor(fy)
+                    g = fy - jy
+                    ly1 = jy - q0
+                    ly2 = ly1 + 1
+                    in1 = 0 <= jy < ny_vol and 0 <= ly1 < n_srows
+                    in2 = g != 0.0 and 0 <= jy + 1 < ny_vol and 0 <= ly2 < n_srows
+                    # the live rays near the runs of non-empty voxels of rows jy, jy + 1
+                    lyi = ly1 + 1
+                    if lyi < 0 or lyi > n_srows:
                         continue
-                    kl = ka if q < 2 else kb
-                    if occ[kl, ly, 0] >= 0:
-                        lo = min(lo, occ[kl, ly, 0])
-                        hi = max(hi, occ[kl, ly, 1])
-                if hi < 0:
-                    continue
-                base = ax0[v] + dz * bx0[v]
-                step = ax1[v] + dz * bx1[v]
-                inv = 1.0 / step
-                c_a = max(0, math.floor(((lo - 1) * sx - base) * inv) - 1)
-                c_b = min(width - 1, math.ceil(((hi + 1) * sx - base) * inv) + 1)
-                if c_b < c_a:
-                    continue
-                nc = _next_live(nxt, c_a)
-                while nc <= c_b:
-                    c = nc
-                    nc = _next_live(nxt, c + 1)
-                    fx = (base + c * step) / sx
-                    i = math.floor(fx)
-                    f = fx - i
-                    a11 = _opac(opac, ka, ly1, i, in1, nx_vox)
-                    a12 = _opac(opac, ka, ly1, i + 1, in1, nx_vox)
-                    a21 = _opac(opac, ka, ly2, i, in2, nx_vox)
-                    a22 = _opac(opac, ka, ly2, i + 1, in2, nx_vox)
-                    b11 = b12 = b21 = b22 = 0.0
-                    if not one:
-                        b11 = _opac(opac, kb, ly1, i, in1, nx_vox)
-                        b12 = _opac(opac, kb, ly1, i + 1, in1, nx_vox)
-                        b21 = _opac(opac, kb, ly2, i, in2, nx_vox)
-                        b22 = _opac(opac, kb, ly2, i + 1, in2, nx_vox)
-                    if (a11 == 0.0 and a12 == 0.0 and a21 == 0.0 and a22 == 0.0
-                            and b11 == 0.0 and b12 == 0.0 and b21 == 0.0 and b22 == 0.0):
+                    nr = n_run[ka, lyi]
+                    if nr == 0:
                         continue
-                    alpha = ((1.0 - g) * ((1.0 - f) * a11 + f * a12)
-                             + g * ((1.0 - f) * a21 + f * a22))
-                    if not one:
-                        beta = ((1.0 - g) * ((1.0 - f) * b11 + f * b12)
-                                + g * ((1.0 - f) * b21 + f * b22))
-                        alpha = (1.0 - w) * alpha + w * beta
-                    if not alpha > 0.0:
-                        continue
-                    a_s = _corrected(alpha, expo_c[c], correct)
-                    # colours of the voxels used, once per item and voxel
-                    for q in range(8):
-                        qi = q & 1
-                        qy = (q >> 1) & 1
-                        qz = q >> 2
-                        if qz and one:
+                    base = ax0[v] + dz * bx0[v]
+                    step = ax1[v] + dz * bx1[v]
+                    inv = 1.0 / step
+                    n_cand = 0
+                    c_done = 0
+                    for run in range(nr):
+                        c_a = max(c_done, math.floor((runs[ka, lyi, run, 0] - base) * inv) - 1)
+                        c_b = min(width - 1, math.ceil((runs[ka, lyi, run, 1] - base) * inv) + 1)
+                        if c_b < c_a:
                             continue
-                        if (qy == 0 and not in1) or (qy == 1 and not in2):
-                            continue
-                        col = i + qi
-                        if col < 0 or col >= nx_vox:
-                            continue
-                        kg = k if qz == 0 else k_b
-                        row = jy + qy
-                        sl = 2 * (kg & 1) + (row & 1)
-                        key = kg * (ny_vol + 1) + row
-                        if stamp[sl, col] == key:
-                            continue
-                        stamp[sl, col] = key
-                        kl = ka if qz == 0 else kb
-                        ly = ly1 + qy
-                        has, gnx, gny, gnz = unit_normal(np.float64(grad[kl, ly, col, 0]),
-                                                         np.float64(grad[kl, ly, col, 1]),
-                                                         np.float64(grad[kl, ly, col, 2]))
-                        c0, c1, c2 = amb[0], amb[1], amb[2]
-                        if has:
-                            px, py, pz = col * sx, row * sy, kg * sz
-                            phong_terms(gnx, gny, gnz, px, py, pz, lkind, lrgb, lvec,
-                                        phong.k_d, normal, diffuse, reflect, sl, col)
-                            d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx,
-                                                      vy, vz, lrgb, phong)
-                            if sh.depth_cue:
-                                if geom.point_eye:
-                                    ex = px - eyep[v, 0]
-                                    ey = py - eyep[v, 1]
-                                    ez = pz - eyep[v, 2]
-                                    d_eye = math.sqrt(ex * ex + ey * ey + ez * ez)
-                                else:
-                                    d_eye = (eplane[v, 0] + eplane[v, 1] * (px - x_c)
-                                             + eplane[v, 2] * (py - y_c)
-                                             + eplane[v, 3] * (pz - z_c))
-                                fdc = depth_cue(d_eye, sh.cue_scale, sh.cue_k)
-                                d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
-                            c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
-                        if use_tissue:
-                            tt = t_idx[kl, ly, col]
-                            c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
-                        cc[sl, col, 0] = c0
-                        cc[sl, col, 1] = c1
-                        cc[sl, col, 2] = c2
-                    # composite front to back
-                    in_x1 = 0 <= i < nx_vox
-                    in_x2 = 0 <= i + 1 < nx_vox
-                    sa1 = 2 * (k & 1) + (jy & 1)
-                    sa2 = 2 * (k & 1) + ((jy + 1) & 1)
-                    sb1 = 2 * (k_b & 1) + (jy & 1)
-                    sb2 = 2 * (k_b & 1) + ((jy + 1) & 1)
-                    acc = np.float64(coverage[v, r, c])
-                    t = (1.0 - acc) * a_s
-                    for ch in range(3):
-                        p11 = cc[sa1, i, ch] if in1 and in_x1 else 0.0
-                        p12 = cc[sa1, i + 1, ch] if in1 and in_x2 else 0.0
-                        p21 = cc[sa2, i, ch] if in2 and in_x1 else 0.0
-                        p22 = cc[sa2, i + 1, ch] if in2 and in_x2 else 0.0
-                        cs = ((1.0 - g) * ((1.0 - f) * p11 + f * p12)
-                              + g * ((1.0 - f) * p21 + f * p22))
+                        c_done = c_b + 1
+                        nc = _next_live(nxt, vl, c_a)
+                        while nc <= c_b:
+                            cand[n_cand] = nc
+                            n_cand += 1
+                            nc = _next_live(nxt, vl, nc + 1)
+                    for h in range(n_cand):
+                        c = cand[h]
+                        fx = (base + c * step) / sx
+                        i = math.floor(fx)
+                        f = fx - i
+                        in_x1 = 0 <= i < nx_vox
+                        in_x2 = 0 <= i + 1 < nx_vox
+                        u11, u12 = in1 and in_x1, in1 and in_x2
+                        u21, u22 = in2 and in_x1, in2 and in_x2
+                        a11 = np.float64(opac[ka, ly1, i]) if u11 else 0.0
+                        a12 = np.float64(opac[ka, ly1, i + 1]) if u12 else 0.0
+                        a21 = np.float64(opac[ka, ly2, i]) if u21 else 0.0
+                        a22 = np.float64(opac[ka, ly2, i + 1]) if u22 else 0.0
+                        b11 = b12 = b21 = b22 = 0.0
                         if not one:
-                            p11 = cc[sb1, i, ch] if in1 and in_x1 else 0.0
-                            p12 = cc[sb1, i + 1, ch] if in1 and in_x2 else 0.0
-                            p21 = cc[sb2, i, ch] if in2 and in_x1 else 0.0
-                            p22 = cc[sb2, i + 1, ch] if in2 and in_x2 else 0.0
-                            cb = ((1.0 - g) * ((1.0 - f) * p11 + f * p12)
+                            b11 = np.float64(opac[kb, ly1, i]) if u11 else 0.0
+                            b12 = np.float64(opac[kb, ly1, i + 1]) if u12 else 0.0
+                            b21 = np.float64(opac[kb, ly2, i]) if u21 else 0.0
+                            b22 = np.float64(opac[kb, ly2, i + 1]) if u22 else 0.0
+                        if (a11 == 0.0 and a12 == 0.0 and a21 == 0.0 and a22 == 0.0
+                                and b11 == 0.0 and b12 == 0.0 and b21 == 0.0 and b22 == 0.0):
+                            continue
+                        alpha = ((1.0 - g) * ((1.0 - f) * a11 + f * a12)
+                                 + g * ((1.0 - f) * a21 + f * a22))
+                        if not one:
+                            beta = ((1.0 - g) * ((1.0 - f) * b11 + f * b12)
+                                    + g * ((1.0 - f) * b21 + f * b22))
+                            alpha = (1.0 - w) * alpha + w * beta
+                        if not alpha > 0.0:
+                            continue
+                        a_s = _corrected(alpha, expo_c[vl, c], correct)
+                        # colours of the voxels used, once per item and voxel
+                        for q in range(8):
+                            qi = q & 1
+                            qy = (q >> 1) & 1
+                            qz = q >> 2
+                            if qz and one:
+                                continue
+                            if (qy == 0 and not in1) or (qy == 1 and not in2):
+                                continue
+                            col = i + qi
+                            if col < 0 or col >= nx_vox:
+                                continue
+                            kg = k if qz == 0 else k_b
+                            row = jy + qy
+                            sl = 2 * (kg & 1) + (row & 1)
+                            key = kg * (ny_vol + 1) + row
+                            if stamp[vl, sl, col] == key:
+                                continue
+                            stamp[vl, sl, col] = key
+                            kl = ka if qz == 0 else kb
+                            ly = ly1 + qy
+                            px, py, pz = col * sx, row * sy, kg * sz
+                            if t_stamp[sl, col] != key:  # the view-independent terms
+                                t_stamp[sl, col] = key
+                                has, gnx, gny, gnz = unit_normal(
+                                    np.float64(grad[kl, ly, col, 0]),
+                                    np.float64(grad[kl, ly, col, 1]),
+                                    np.float64(grad[kl, ly, col, 2]))
+                                lit[sl, col] = has
+                                if has:
+                                    phong_terms(gnx, gny, gnz, px, py, pz, lkind, lrgb, lvec,
+                                                phong.k_d, normal, diffuse, reflect, sl, col)
+                            c0, c1, c2 = amb0, amb1, amb2
+                            if lit[sl, col]:
+                                d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx,
+                                                          vy, vz, lrgb, phong)
+                                if cue_on:
+                                    if point_eye:
+                                        ex = px - eyep[v, 0]
+                                        ey = py - eyep[v, 1]
+                                        ez = pz - eyep[v, 2]
+                                        d_eye = math.sqrt(ex * ex + ey * ey + ez * ez)
+                                    else:
+                                        d_eye = (eplane[v, 0] + eplane[v, 1] * (px - x_c)
+                                                 + eplane[v, 2] * (py - y_c)
+                                                 + eplane[v, 3] * (pz - z_c))
+                                    fdc = depth_cue(d_eye, cue_scale, cue_k)
+                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                            if use_tissue:
+                                tt = t_idx[kl, ly, col]
+                                c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
+                            cc[vl, sl, col, 0] = c0
+                            cc[vl, sl, col, 1] = c1
+                            cc[vl, sl, col, 2] = c2
+                        # composite front to back
+                        sa1 = 2 * (k & 1) + (jy & 1)
+                        sa2 = 2 * (k & 1) + ((jy + 1) & 1)
+                        sb1 = 2 * (k_b & 1) + (jy & 1)
+                        sb2 = 2 * (k_b & 1) + ((jy + 1) & 1)
+                        acc = np.float64(coverage[v, r, c])
+                        t = (1.0 - acc) * a_s
+                        for ch in range(3):
+                            p11 = cc[vl, sa1, i, ch] if u11 else 0.0
+                            p12 = cc[vl, sa1, i + 1, ch] if u12 else 0.0
+                            p21 = cc[vl, sa2, i, ch] if u21 else 0.0
+                            p22 = cc[vl, sa2, i + 1, ch] if u22 else 0.0
+                            cs = ((1.0 - g) * ((1.0 - f) * p11 + f * p12)
                                   + g * ((1.0 - f) * p21 + f * p22))
-                            cs = (1.0 - w) * cs + w * cb
-                        color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
-                    new_a = np.float32(acc + t)
-                    coverage[v, r, c] = new_a
-                    if new_a >= a_max:
-                        nxt[c] = c + 1
-                    count += 1
+                            if not one:
+                                p11 = cc[vl, sb1, i, ch] if u11 else 0.0
+                                p12 = cc[vl, sb1, i + 1, ch] if u12 else 0.0
+                                p21 = cc[vl, sb2, i, ch] if u21 else 0.0
+                                p22 = cc[vl, sb2, i + 1, ch] if u22 else 0.0
+                                cb = ((1.0 - g) * ((1.0 - f) * p11 + f * p12)
+                                      + g * ((1.0 - f) * p21 + f * p22))
+                                cs = (1.0 - w) * cs + w * cb
+                            color[v, r, c, ch] = np.float32(color[v, r, c, ch] + t * cs)
+                        new_a = np.float32(acc + t)
+                        coverage[v, r, c] = new_a
+                        if new_a >= a_max:
+                            nxt[vl, c] = c + 1
+                        count += 1
+            if not any_live:
+                break  # every ray of the group and row has terminated
     return count
 
 
+@njit(cache=True)
+def pair_runs(opac: np.ndarray, occ: np.ndarray, sx: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per slab plane pair ``(kl, kl + 1)`` (the last plane alone) and row pair
+    ``(li − 1, li)`` (``li = 0 … R``; rows outside the slab are empty), the runs of columns
+    with opacity > 0 in any of the four rows (gaps ≤ 2 columns merged), as x ranges in mm
+    widened by a column each side: a sample at ``x`` reads a run's voxels only inside it.
+    Returns the counts ``(P, R + 1)`` and the runs ``(P, R + 1, n, 2)``; the occupancy
+    bounds the columns scanned."""
+    n_planes, n_rows, nx = opac.shape
+    counts = np.zeros((n_planes, n_rows + 1), dtype=np.int64)
+    runs = np.empty((n_planes, n_rows + 1, 1, 2))
+    for fill in range(2):
+        for kl in range(n_planes):
+            kb = kl + 1 if kl + 1 < n_planes else kl
+            for li in range(n_rows + 1):
+                lo, hi = nx, -1
+                for k in (kl, kb):
+                    for ly in (li - 1, li):
+                        if 0 <= ly < n_rows and occ[k, ly, 0] >= 0:
+                            lo = min(lo, occ[k, ly, 0])
+                            hi = max(hi, occ[k, ly, 1])
+                n = 0
+                last = -10
+                for ii in range(lo, hi + 1):
+                    nonzero = False
+                    for k in (kl, kb):
+                        for ly in (li - 1, li):
+                            if 0 <= ly < n_rows and opac[k, ly, ii] > 0:
+                                nonzero = True
+                    if nonzero:
+                        if n > 0 and ii - last <= 3:
+                            if fill:
+                                runs[kl, li, n - 1, 1] = (ii + 1) * sx
+                        else:
+                            if fill:
+                                runs[kl, li, n, 0] = (ii - 1) * sx
+                                runs[kl, li, n, 1] = (ii + 1) * sx
+                            n += 1
+                        last = ii
+                counts[kl, li] = n
+        if not fill:
+            runs = np.empty((n_planes, n_rows + 1, max(1, counts.max()), 2))
+    return counts, runs
+
+
 @njit(cache=True, parallel=True)
-def _sweep(color, coverage, opac, grad, occ, t_idx, t_rgb, use_tissue, geom, cam, sh, march,
-           n_blocks):  # noqa: ANN001
+def _sweep(color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, use_tissue, geom, cam, sh,
+           march, vchunk, n_blocks):  # noqa: ANN001
     counts = np.zeros(n_blocks, dtype=np.int64)
     for b in prange(n_blocks):
-        counts[b] = _block(b, n_blocks, color, coverage, opac, grad, occ, t_idx, t_rgb,
-                           use_tissue, geom, cam, sh, march)
+        counts[b] = _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx,
+                           t_rgb, use_tissue, geom, cam, sh, march, vchunk)
     return counts.sum()
 
 
@@ -405,10 +476,17 @@ def sweep_rays_slab(
            f64(camera.to_eye, np.float64), f64(camera.eye, np.float64),
            f64(camera.eye_plane, np.float64))
     march = (s_per, bool(opacity_correction), float(a_max), j_start, j_stop)
-    n_items = n_views * n_rows
-    n_blocks = max(1, min(n_items, 8 * numba.get_num_threads()))
-    return int(_sweep(color, coverage, opacity, gradient, occupancy, t_idx, t_rgb,
-                      bool(shading.tissue_colours), geom, cam, packed, march, n_blocks))
+    threads = numba.get_num_threads()
+    per_row = max(1, (n_views * n_rows) // (8 * threads))
+    vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
+    # per view: colours of 4 slots × 3 float64 plus their int64 stamps = 128 bytes a column
+    vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (128 * nx)))
+    n_items = n_rows * -(-n_views // vchunk)
+    n_blocks = max(1, min(n_items, 8 * threads))
+    n_run, runs = pair_runs(opacity, occupancy, sx)
+    return int(_sweep(color, coverage, opacity, gradient, n_run, runs, t_idx, t_rgb,
+                      bool(shading.tissue_colours), geom, cam, packed, march, vchunk,
+                      n_blocks))
 
 
 def _check_depth_cue(camera: RayCamera, shape: Sequence[int], spacing: Sequence[float],
