@@ -420,6 +420,20 @@ class RenderParams:
         return jsonable(d)
 
 
+def parse_views(text: str) -> tuple[int, int] | int:
+    """``"N"`` (HPO views) or ``"NxM"`` (N horizontal × M vertical: returns ``(M, N)``)."""
+    parts = text.lower().split("x")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        raise ParameterError(f"--views must be N or NxM whole numbers, not {text!r}") from None
+    if len(values) == 1:
+        return values[0]  # the HPO view count, checked with the printer geometry
+    if len(values) == 2 and min(values) >= 1:
+        return values[1], values[0]
+    raise ParameterError(f"--views must be N or NxM whole numbers ≥ 1, not {text!r}")
+
+
 def jsonable(obj: Any) -> Any:
     """``obj`` as plain JSON values (arrays as lists, anything else as text)."""
     return json.loads(json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist")

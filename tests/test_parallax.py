@@ -12,10 +12,10 @@ from reference_renderer import RayView, reference_render_rays
 from test_kernel import RICH, SHADINGS, random_volume, ref_shading
 
 from holostream.errors import ParameterError
-from holostream.params import HogelGeometry, PrinterGeometry
+from holostream.params import HogelGeometry, PrinterGeometry, parse_views
 from holostream.raycast.camera import Camera
 from holostream.raycast.kernel import render_in_memory
-from holostream.raycast.rays import hogel_directions, hogel_images, parse_views, view_grid
+from holostream.raycast.rays import hogel_directions, hogel_images, view_grid
 from holostream.raycast.shading import Shading
 from holostream.raycast.sweep_rays import render_rays_in_memory, sweep_rays_slab
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from test_render import _arrays, _params, store  # noqa: F401 (fixture)
 
+from holostream.errors import ParameterError
 from holostream.params import HogelGeometry
 from holostream.raycast.camera import make_camera
 from holostream.raycast.rays import hogel_images
@@ -74,6 +75,8 @@ def test_hogel_render_writes_hogel_images(store: Path, tmp_path: Path) -> None: 
     assert np.array_equal(frames.coverage[:], hogel_images(cov, hogels))
     assert cov.max() > 0.3
     assert not Path(directions_path(out)).exists()
+    with pytest.raises(ParameterError, match="init-from"):
+        render(store, tmp_path / "i.zarr", params, init_from=out, progress=False)
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:

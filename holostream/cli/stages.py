@@ -283,7 +283,7 @@ def render_params_from_args(args: argparse.Namespace) -> tuple[Any, Any]:
             not args.planes.startswith("0:") else (0, int(args.planes.split(":")[1]))
     views = grid = None
     if getattr(args, "views", None) is not None:
-        from holostream.raycast.rays import parse_views
+        from holostream.params import parse_views
 
         views = parse_views(str(args.views))
         if isinstance(views, tuple):

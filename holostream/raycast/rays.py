@@ -301,17 +301,3 @@ def ray_camera(shape: Sequence[int], spacing: Sequence[float], params: RenderPar
         raise ParameterError("a ray camera needs a view grid or hogels")
     return view_grid(params.printer, params.grid, shape, spacing, family=params.camera,
                      width=params.width, z_c=params.shear_plane)
-
-
-def parse_views(text: str) -> tuple[int, int] | int:
-    """``"N"`` (HPO views) or ``"NxM"`` (N horizontal × M vertical: returns ``(M, N)``)."""
-    parts = text.lower().split("x")
-    try:
-        values = [int(p) for p in parts]
-    except ValueError:
-        raise ParameterError(f"--views must be N or NxM whole numbers, not {text!r}") from None
-    if len(values) == 1:
-        return values[0]  # the HPO view count, checked with the printer geometry
-    if len(values) == 2 and min(values) >= 1:
-        return values[1], values[0]
-    raise ParameterError(f"--views must be N or NxM whole numbers ≥ 1, not {text!r}")

@@ -83,7 +83,10 @@ def render(store_path: str | Path, out: str | Path, params: RenderParams | None 
         raise StoreError("a volume needs at least two planes to render", store_path)
     camera = make_camera(store, params)
     if params.hogels is not None and not hogel_directions:  # direction views, then hogels
-        return render_hogels(store_path, out, params, camera, memory_limit=memory_limit,
+        if init_from is not None:
+            raise ParameterError("--init-from does not apply to a hogel render", init_from)
+        return render_hogels(store_path, out, params, camera, render,
+                             memory_limit=memory_limit,
                              overwrite=overwrite, restart=restart, progress=progress,
                              group=group, band=band, threads=threads, workers=workers,
                              scheduler=scheduler, checkpoint_every=checkpoint_every)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -25,14 +26,18 @@ import numpy as np
 from holostream.errors import StoreError
 from holostream.params import RenderParams
 from holostream.raycast.rays import RayCamera, hogel_images
+from holostream.raycast.render_graph import render_key
 from holostream.store.frames import KIND, FrameStore, FrameWriter, open_frames
 from holostream.store.location import Location, locate, partial_place, rmtree
 from holostream.store.volume import check_output, open_volume
 
 log = logging.getLogger("holostream")
 
-#: bytes of direction-view rows read at once by the transposing pass
-TRANSPOSE_BYTES = 64 << 20
+#: bytes of direction-view rows held at once by the transposing pass (and their copy as
+#: hogel images)
+TRANSPOSE_BYTES = 32 << 20
+#: bytes of whole chunks one zarr read or write of the transposing pass decodes or encodes
+CALL_BYTES = 8 << 20
 
 
 def directions_path(out: str | Path | Location) -> Path | Location:
@@ -44,16 +49,14 @@ def directions_path(out: str | Path | Location) -> Path | Location:
 
 
 def render_hogels(store_path: str | Path, out: str | Path | Location, params: RenderParams,
-                  camera: RayCamera, *, overwrite: bool = False, restart: bool = False,
-                  **render_args: Any) -> FrameStore:
+                  camera: RayCamera, render: Callable[..., FrameStore], *,
+                  overwrite: bool = False, restart: bool = False, **render_args: Any
+                  ) -> FrameStore:
     """Render ``params.hogels``'s direction views (``camera``) into a frame store beside
-    ``out`` with :func:`holostream.raycast.render.render` (``render_args`` are its
-    execution arguments: memory limit, threads, workers, …), then write the hogel images
-    to ``out`` and remove the direction views. A finished direction store of the same
-    render is reused (a run interrupted while transposing resumes there)."""
-    from holostream.raycast.render import render
-    from holostream.raycast.render_graph import render_key
-
+    ``out`` with ``render`` (:func:`holostream.raycast.render.render`; ``render_args`` are
+    its execution arguments: memory limit, threads, workers, …), then write the hogel
+    images to ``out`` and remove the direction views. A finished direction store of the
+    same render is reused (a run interrupted while transposing resumes there)."""
     hogels = params.hogels
     assert hogels is not None
     out = locate(out)
@@ -72,14 +75,28 @@ def render_hogels(store_path: str | Path, out: str | Path | Location, params: Re
         f"hogel-images {dirs.attrs['render_key']}".encode()).hexdigest()[:32],
         grid=[rows, cols], hogels=hogels.to_dict(), directions_grid=[n_v, n_h])
     writer = FrameWriter(out, rows * cols, n_v, n_h, n_v, attrs, overwrite=overwrite)
+    # hogel rows a block; each block read and written a few views (hogels) a zarr call:
+    # zarr decodes a call's chunks at once, and a call across every view would hold them
     per_row = n_v * n_h * cols * 16
     step = max(1, min(rows, TRANSPOSE_BYTES // max(per_row, 1)))
+    views = n_v * n_h
+    call = max(1, CALL_BYTES // max(rows * cols * 16, 1))
     for r0 in range(0, rows, step):
         r1 = min(rows, r0 + step)
-        color = np.asarray(dirs.color[:, r0:r1])
-        coverage = np.asarray(dirs.coverage[:, r0:r1])
-        writer.color[r0 * cols:r1 * cols] = hogel_images(color, hogels)
-        writer.coverage[r0 * cols:r1 * cols] = hogel_images(coverage, hogels)
+        color = np.empty((views, r1 - r0, cols, 3), np.float32)
+        coverage = np.empty((views, r1 - r0, cols), np.float32)
+        for v0 in range(0, views, call):
+            v1 = min(views, v0 + call)
+            color[v0:v1] = dirs.color[v0:v1, r0:r1]
+            coverage[v0:v1] = dirs.coverage[v0:v1, r0:r1]
+        h_color, h_coverage = hogel_images(color, hogels), hogel_images(coverage, hogels)
+        del color, coverage
+        h0 = r0 * cols
+        hcall = max(1, CALL_BYTES // max(views * 16, 1))
+        for i in range(0, h_color.shape[0], hcall):
+            e = min(h_color.shape[0], i + hcall)
+            writer.color[h0 + i:h0 + e] = h_color[i:e]
+            writer.coverage[h0 + i:h0 + e] = h_coverage[i:e]
     frames = writer.publish()
     rmtree(dirs_path)
     log.info("hogel images: %d hogels of %d x %d directions into %s", rows * cols, n_h, n_v,
