@@ -19,11 +19,14 @@ slices, 0.8 mm isotropic: 173 × 253 × 253) and classified with ``thesis-skull`
    angle: a symmetric frustum, which costs VTK as much as the off-axis one). Printed: both
    times (wall and process CPU, all threads) and the ratio holostream / VTK (aim ≤ 0.5).
 2. **Growth**: the sweep's time for 8 × 4 = 32, 16 × 8 = 128 and 32 × 16 = 512 views, and
-   each one's ratio to the 32-view time (linear would be 4 and 16).
+   each one's ratio to the 32-view time, wall and CPU (linear would be 4 and 16). In memory
+   the volume is not read, so this shows the kernel's work per view; the CPU column is
+   the steadier one on a loaded machine.
 3. **Hogels**: ``holostream render STORE -o FRAMES --printer one-step.toml --memory-limit
    1GiB`` in a child process for a plate of 64 × 64 hogels of 64 × 64 directions (pitch
    3.2 mm: the plate covers the head; 40° × 40° field of view): wall time, and the
-   child's peak RSS as the OS reports it (``getrusage(RUSAGE_CHILDREN).ru_maxrss``).
+   render process's peak RSS as the OS reports it (``getrusage(RUSAGE_CHILDREN).ru_maxrss``
+   in a small process that starts it: see ``PEAK_OF_CHILD``).
 
 The machine is shared: compare the ratios within one run, not absolute times. ``vtk`` is not
 a project dependency (``pip install vtk``); without it the VTK lines are skipped.
@@ -58,6 +61,11 @@ from holostream.store.volume import open_volume  # noqa: E402
 
 SPV = 2
 MIB = 1 << 20
+#: run a command and print its peak RSS as the OS reports it (ru_maxrss, kB). A small
+#: process forks the render: a child forked from this one (which holds the 512-view
+#: frames) would report this process's memory at the fork as its own peak.
+PEAK_OF_CHILD = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]).returncode; "
+                 "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); sys.exit(r)")
 
 
 def sweep(arrays, spacing, cam, shading) -> tuple[float, float, tuple[np.ndarray, np.ndarray]]:
@@ -95,14 +103,14 @@ def hogel_render(store: Path, workdir: Path, hogels: int, directions: int, pitch
     out = workdir / "hogels.zarr"
     shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "holostream.cli", "-q", "render", str(store),
-                           "-o", str(out), "--printer", str(printer), "--preset",
-                           "thesis-skull", "--memory-limit", "1GiB"],
-                          capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-c", PEAK_OF_CHILD, sys.executable, "-m",
+                           "holostream.cli", "-q", "render", str(store), "-o", str(out),
+                           "--printer", str(printer), "--preset", "thesis-skull",
+                           "--memory-limit", "1GiB"], capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         sys.exit(f"bench_parallax: hogel render failed: {proc.stderr.strip()}")
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024  # kB on Linux
+    peak = int(proc.stdout.split()[-1]) * 1024  # kB on Linux
     return wall, peak, str(out)
 
 
@@ -168,12 +176,13 @@ def main() -> None:
             rows.append((f"{n}×{m}", w, c))
         rows.sort(key=lambda r: int(r[0].split("×")[0]))
         print("growth of the sweep with the views (perspective, one sweep each):")
-        print(f"  {'views':>12s} {'wall s':>8s} {'CPU s':>8s} {'ms/view':>8s} {'× 32-view':>9s}")
-        base = rows[0][1]
+        print(f"  {'views':>12s} {'wall s':>8s} {'CPU s':>8s} {'CPU ms/view':>11s} "
+              f"{'wall × 32':>9s} {'CPU × 32':>9s}")
+        base, base_cpu = rows[0][1], rows[0][2]
         for name, w, c in rows:
             n, m = (int(v) for v in name.split("×"))
             print(f"  {name + ' = ' + str(n * m):>12s} {w:8.1f} {c:8.1f} "
-                  f"{w / (n * m) * 1e3:8.0f} {w / base:9.2f}")
+                  f"{c / (n * m) * 1e3:11.0f} {w / base:9.2f} {c / base_cpu:9.2f}")
     if not args.no_hogels:
         pitch = round(nx * spacing[2] / args.hogels, 3)
         w, peak, out = hogel_render(path, workdir, args.hogels, args.directions, pitch)
