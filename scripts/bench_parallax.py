@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import resource
 import shutil
 import subprocess
 import sys
