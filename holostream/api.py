@@ -33,6 +33,7 @@ from holostream.params import (
     ClassifyParams,
     Execution,
     GradientParams,
+    HogelGeometry,
     IngestParams,
     PrinterGeometry,
     RenderParams,
@@ -167,18 +168,34 @@ def load_printer_geometry(path: str | Path) -> PrinterGeometry:
     return printer.geometry
 
 
+def one_step_hogels(path: str | Path) -> HogelGeometry | None:
+    """The hogels of a one-step printer description (its ``[hogels]`` table), or None for
+    a flat-format printer's; the whole description is read and checked
+    (:func:`holostream.hw.printer.load_printer`)."""
+    from holostream.hw.printer import OneStepPrinter, load_printer
+
+    printer = load_printer(path)
+    return printer.hogels if isinstance(printer, OneStepPrinter) else None
+
+
 def render_params(preset: str | None = None, config: str | Path | None = None, *,
                   printer: PrinterGeometry | str | Path | None = None,
                   views: int | None = None, **flags: Any
                   ) -> tuple[RenderParams, ClassifyParams | None]:
     """``(RenderParams, ClassifyParams or None)`` from preset ⊕ config ⊕ ``flags``
     (:func:`holostream.params.render_params`); ``printer`` may be a printer description
-    file, whose camera track is used. Framing flags: ``scale`` (mm of plate per mm of
+    file, whose camera track is used, or a one-step printer's (a ``[hogels]`` table),
+    whose hogels give the hogel camera. Framing flags: ``scale`` (mm of plate per mm of
     object, or ``"fit"``: the largest that shows the whole object in every view) and
     ``supersample`` (rays a column, box-filtered), e.g.
     ``render_params("thesis-skull", scale="fit", supersample=2)``."""
     if printer is not None and not isinstance(printer, PrinterGeometry):
-        printer = load_printer_geometry(printer)
+        hogels = one_step_hogels(printer)
+        if hogels is not None:
+            flags["hogels"] = hogels
+            printer = None
+        else:
+            printer = load_printer_geometry(printer)
     return _render_params(preset, config, printer=printer, views=views, **flags)
 
 

@@ -377,6 +377,12 @@ class RenderParams:
     scale: float | str = 1.0
     #: rays per image column, box-filtered into it on write (against jagged silhouettes)
     supersample: int = 1
+    #: a full-parallax view grid ``(M, N)``: M rows of N views (``--views NxM``); None HPO
+    grid: tuple[int, int] | None = None
+    #: the grid's view family: ``sheared`` (orthographic) or ``perspective`` (off-axis)
+    camera: str = "sheared"
+    #: a one-step printer's hogels (``--printer one-step.toml``): the hogel camera
+    hogels: HogelGeometry | None = None
 
     def __post_init__(self) -> None:
         _check_scale(self)
@@ -391,6 +397,14 @@ class RenderParams:
             raise ParameterError(f"[render] width must be 1..32768 columns, not {self.width!r}")
         if self.slab < 2 or self.prefetch < 0:
             raise ParameterError("[render] slab must be ≥ 2 planes and prefetch ≥ 0")
+        if self.camera not in ("sheared", "perspective"):
+            raise ParameterError(f"[render] camera must be sheared or perspective, not "
+                                 f"{self.camera!r}")
+        if self.grid is not None and (len(self.grid) != 2 or min(self.grid) < 1):
+            raise ParameterError(f"[render] grid must be [rows, columns] of views ≥ 1, not "
+                                 f"{self.grid!r}")
+        if sum(v is not None for v in (self.grid, self.hogels, self.turntable)) > 1:
+            raise ParameterError("[render] give one of a view grid, hogels or a turntable")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RenderParams:
@@ -401,7 +415,9 @@ class RenderParams:
             d["printer"] = PrinterGeometry.from_dict(d["printer"])
         if "shading" in d:
             d["shading"] = Shading.from_dict(d["shading"])
-        for key in ("turntable", "planes"):
+        if d.get("hogels") is not None and not isinstance(d["hogels"], HogelGeometry):
+            d["hogels"] = HogelGeometry.from_dict(d["hogels"])
+        for key in ("turntable", "planes", "grid"):
             if d.get(key) is not None:
                 d[key] = tuple(d[key])
         for key, kind in (("samples_per_voxel", int), ("a_max", float), ("slab", int),
@@ -421,6 +437,9 @@ class RenderParams:
             del d["scale"]
         if d["supersample"] == 1:
             del d["supersample"]
+        if self.grid is None and self.hogels is None and self.camera == "sheared":
+            for key in ("grid", "camera", "hogels"):  # an HPO render's attrs as before
+                del d[key]
         return jsonable(d)
 
 
@@ -448,6 +467,20 @@ def _check_scale(params: RenderParams) -> None:
         raise ParameterError(f"[render] supersample must be a whole number 1..{MAX_SUPERSAMPLE}"
                              f", not {n!r}")
     object.__setattr__(params, "supersample", int(n))
+
+
+def parse_views(text: str) -> tuple[int, int] | int:
+    """``"N"`` (HPO views) or ``"NxM"`` (N horizontal × M vertical: returns ``(M, N)``)."""
+    parts = text.lower().split("x")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        raise ParameterError(f"--views must be N or NxM whole numbers, not {text!r}") from None
+    if len(values) == 1:
+        return values[0]  # the HPO view count, checked with the printer geometry
+    if len(values) == 2 and min(values) >= 1:
+        return values[1], values[0]
+    raise ParameterError(f"--views must be N or NxM whole numbers ≥ 1, not {text!r}")
 
 
 def jsonable(obj: Any) -> Any:

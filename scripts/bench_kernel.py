@@ -129,10 +129,12 @@ def bench_against(path, opacity, grad, spacing, cam, shading, slab, repeat) -> N
           f"{'bit-identical' if same else 'DIFFER'} ({path})")
 
 
-def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
+def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat, place_view=None, views=None):
     """VTK's ray caster (``vtk_scene.scene``) on the same views: best of ``repeat`` wall and
     CPU times of the views, the first render's time (with VTK's gradients), the last view,
-    VTK's version and threads; ``None`` without ``vtk``."""
+    VTK's version and threads; ``None`` without ``vtk``. ``place_view(camera, v)`` and
+    ``views`` replace the parallel sheared placement (scripts/bench_parallax.py:
+    perspective views)."""
     m = shading.material
     sc = scene(vol, spacing, g_ref, size, tf=list(zip(TF_VALUES, TF_OPACITY, strict=True)),
                colours=None, material=(m.k_a, m.k_d, m.k_s, m.n), background=shading.background,
@@ -140,15 +142,27 @@ def bench_vtk(vol, spacing, g_ref, cam, shading, size, repeat):
                sample_distance=0.4)
     if sc is None:
         return None
-    sc.place(cam.shear[cam.views // 2])
+    n_views = cam.views if views is None else views
+    renderer = sc.window.GetRenderers().GetFirstRenderer()
+
+    def place(v: int) -> None:
+        if place_view is None:
+            sc.place(cam.shear[v])
+            return
+        camera = renderer.GetActiveCamera()
+        camera.ParallelProjectionOff()
+        place_view(camera, v)
+        renderer.ResetCameraClippingRange()
+
+    place(n_views // 2)
     t0 = time.perf_counter()
     sc.window.Render()
     first = time.perf_counter() - t0
     elapsed, cpu = math.inf, math.inf
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
-        for v in range(cam.views):
-            sc.place(cam.shear[v])
+        for v in range(n_views):
+            place(v)
             sc.window.Render()
         elapsed = min(elapsed, time.perf_counter() - t0)
         cpu = min(cpu, time.process_time() - c0)

@@ -277,6 +277,13 @@ def view_ranges(views: Sequence[int]) -> str:
     return text[0] if len(text) == 1 else ", ".join(text[:-1]) + " and " + text[-1]
 
 
+def unframed(camera: Any, pitch: float) -> Framing:
+    """The :class:`Framing` of a camera the framing checks do not cover (view grids and
+    hogels): scale 1, the camera's frame, no object extent and no finding."""
+    return Framing(1.0, False, float(pitch), int(camera.width), int(camera.height), None,
+                   [], [], False, False, None)
+
+
 def frame_render(store: Any, params: RenderParams) -> tuple[RenderParams, Framing]:
     """Resolve ``scale = "fit"`` and check the object against the frame of every view:
     the parameters to render with (a numeric scale) and the :class:`Framing`."""
