@@ -19,6 +19,12 @@ resampled to 0.8 mm with the default interpolation, turned to face the viewer
   Phong coefficients, lights, background, sample distance and parallel camera. VTK is
   used by this script only (``pip install vtk``); it is not a holostream dependency, and
   the figure is skipped without it;
+- docs/ct-head-grid.png: the contact sheet (corner, edge and centre views) of a 9 × 5 grid
+  of perspective views of the same head (``--views 9x5 --camera perspective``, eyes 26 mm
+  apart at the 500 mm viewing distance: ``[render.printer] slit_width = 20``);
+- docs/ct-head-quilt.png: a Looking Glass Portrait quilt (8 × 6 tiles, aspect 0.75) of 48
+  perspective views across a 40° cone (``--views 48x1 --camera perspective --width 130``,
+  eyes ``2·500·tan 20° / 47`` mm apart), reduced to a quarter of its 3360² pixels;
 - docs/demo-views.png: the views ``holostream demo`` writes;
 - docs/viewer-desktop.png, docs/viewer-phone.png: the demo's viewer page in Debian's
   chromium (Playwright) at 1440 x 900 and at 390 x 844 (twice the pixels, as a phone).
@@ -239,6 +245,34 @@ def vtk_centre_view(store: Path, width: int) -> np.ndarray | None:
     return shot.reshape(ny, width, -1)[::-1, :, :3].astype(np.float32) / 255.0
 
 
+def parallax_figures(head: Path, work: Path, docs: Path) -> None:
+    """The full-parallax contact sheet and the Looking Glass quilt (module docstring)."""
+    import math
+
+    wide = work / "grid-eyes.toml"
+    wide.write_text("[render.printer]\nslit_width = 20.0\n")
+    grid = work / "head-grid.zarr"
+    cli("render", str(head), "-o", str(grid), "--preset", PRESET, "--config", str(wide),
+        "--views", "9x5", "--camera", "perspective", "--width", str(WIDTH))
+    cli("export", str(grid), "--format", "contact-sheet", "-o", str(docs / "ct-head-grid.png"))
+    sidecar = docs / "ct-head-grid.png.json"
+    if sidecar.exists():
+        sidecar.unlink()  # the export's record of itself: not a README picture
+    spacing = 2.0 * 500.0 * math.tan(math.radians(20.0)) / 47.0  # eyes across 40°
+    cone = work / "quilt-eyes.toml"
+    cone.write_text(f"[render.printer]\nslit_width = {spacing / 1.3:.6f}\n"
+                    "magnification = 1.3\nviewing_distance = 500.0\n")
+    row = work / "head-row.zarr"
+    cli("render", str(head), "-o", str(row), "--preset", PRESET, "--config", str(cone),
+        "--views", "48x1", "--camera", "perspective", "--width", "130")
+    cli("export", str(row), "--format", "quilt", "--display", "portrait", "-o",
+        str(work / "quilt.png"))
+    quilt = next(work.glob("quilt_qs*.png"))
+    with Image.open(quilt) as im:
+        im.resize((im.width // 4, im.height // 4), Image.Resampling.LANCZOS).save(
+            docs / "ct-head-quilt.png", optimize=True)
+
+
 def viewer_screenshots(index: Path, docs: Path) -> None:
     """The viewer page at a desktop's and a phone's size, on its opening (centre) view."""
     from playwright.sync_api import sync_playwright
@@ -287,6 +321,7 @@ def main() -> None:
         else:
             ours = centre_view(work / "head-frames.zarr")
             Image.fromarray(to_u8(side_by_side([ours, theirs]))).save(docs / "ct-head-vtk.png")
+    parallax_figures(head, work, docs)
     cli("demo", "--out", str(work / "demo"))
     (docs / "demo-views.png").write_bytes((work / "demo" / "views.png").read_bytes())
     viewer_screenshots(work / "demo" / "viewer" / "index.html", docs)
