@@ -14,6 +14,7 @@ import zarr
 from holostream.params import ClassifyParams
 from holostream.raycast import derive
 from holostream.raycast.gradient import gradient_volume, magnitude
+from holostream.raycast.labels import LabelTable
 from holostream.raycast.opacity_kernel import has_table, mapped_magnitudes, opacity_from_gradient
 from holostream.raycast.transfer import (
     TransferFunction,
@@ -43,7 +44,7 @@ def test_fused_opacity_equals_numpy_bit_for_bit(dtype, g_ref) -> None:
     # breakpoints with opacity 1 (the clamp), a "-0" opacity (np.clip keeps -0.0)
     at = [lo + (hi - lo) * f for f in (0.3, 0.5, 0.6, 0.8)]
     tf = TransferFunction.parse(f"{lo}:0,{at[0]}:-0,{at[1]}:1,{at[2]}:1,{at[3]}:0.4,{hi}:0")
-    assert has_table(values)
+    assert has_table(values, tf)
     got = opacity_from_gradient(values, grad, tf, g_ref)
     want = opacity_plane(values, magnitude(grad), tf, g_ref)
     assert got.dtype == want.dtype == np.float32
@@ -51,9 +52,12 @@ def test_fused_opacity_equals_numpy_bit_for_bit(dtype, g_ref) -> None:
     assert (got == 1).any() and (got == 0).any() and ((got > 0) & (got < 1)).any()
 
 
-def test_float_data_have_no_table() -> None:
-    assert not has_table(np.zeros((2, 2), np.float32))
-    assert not has_table(np.zeros((2, 2), np.uint32))
+def test_float_data_and_label_tables_have_no_table() -> None:
+    tf = TransferFunction.parse("0:0,100:1")
+    assert not has_table(np.zeros((2, 2), np.float32), tf)
+    assert not has_table(np.zeros((2, 2), np.uint32), tf)
+    labels = LabelTable.from_mapping({"1": {"opacity": 1.0, "colour": [1.0, 0.0, 0.0]}})
+    assert not has_table(np.zeros((2, 2), np.uint8), labels)  # labels map by their own lookup
 
 
 def _volume_store(tmp_path: Path, nz: int = 20) -> Path:

@@ -60,13 +60,13 @@ def test_capped_ingest_stays_under_the_limit(tmp_path: Path) -> None:
     raw = make_raw(tmp_path / "v.raw", shape, repeat=8)
     out = tmp_path / "out"
     out.mkdir()
-    limit = 120 << 20
+    limit = 100 << 20  # below what 8-plane stacks need on top of the process's base
     rc, peak, _, err = run_with_peak(
         tmp_path / "report", module="holostream.cli",
-        args=["ingest", *raw_args(raw, shape), "--axes", "y,z,x", "--memory-limit", "120MiB",
+        args=["ingest", *raw_args(raw, shape), "--axes", "y,z,x", "--memory-limit", "100MiB",
               "-o", str(out / "v.zarr")])
     assert rc == 0, err
-    assert peak < limit, f"peak {peak / 2**20:.1f} MiB over the 120 MiB cap"
+    assert peak < limit, f"peak {peak / 2**20:.1f} MiB over the 100 MiB cap"
     g = zarr.open_group(out / "v.zarr", mode="r")
     stage = [s for s in g.attrs["provenance"]["params"]["preprocess_stages"]
              if s["stage"] == "reorient"][0]

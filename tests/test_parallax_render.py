@@ -13,11 +13,13 @@ import pytest
 from test_render import _arrays, _params, store  # noqa: F401 (fixture)
 
 from holostream.errors import ParameterError
+from holostream.memstat import process_base
 from holostream.params import HogelGeometry
 from holostream.raycast.camera import make_camera
 from holostream.raycast.rays import hogel_images
 from holostream.raycast.render import render
 from holostream.raycast.render_hogels import directions_path
+from holostream.raycast.render_plan import BASE_OVERHEAD, RUNTIME_OVERHEAD
 from holostream.raycast.sweep_rays import render_rays_in_memory
 from holostream.store.frames import open_frames
 
@@ -52,8 +54,9 @@ def test_grid_render_under_a_memory_limit_and_on_two_workers(store: Path,  # noq
                                                              tmp_path: Path) -> None:
     params = _params(grid=[3, 3], camera="perspective", slab=4)
     _, (color, cov) = _memory(store, params)
-    capped = render(store, tmp_path / "m.zarr", params, memory_limit=400 << 20,
-                    progress=False)
+    # the limit over what this (long-lived test) process already holds, as the planner sees it
+    limit = process_base(RUNTIME_OVERHEAD, BASE_OVERHEAD) + (48 << 20)
+    capped = render(store, tmp_path / "m.zarr", params, memory_limit=limit, progress=False)
     assert np.array_equal(capped.color[:], color) and np.array_equal(capped.coverage[:], cov)
     par = render(store, tmp_path / "w.zarr", params, group=4, band=5, workers=2,
                  progress=False)

@@ -175,7 +175,7 @@ def _hist_task(store: str, k0: int, k1: int, nz: int, spacing: tuple[float, floa
 def _histogram(values: np.ndarray, grads: np.ndarray, tf: TransferFunction) -> np.ndarray:
     """The g_ref histogram of a slab (:func:`~holostream.raycast.transfer.gmag_histogram`),
     through the fused kernel where the data have a lookup table."""
-    if has_table(values):
+    if has_table(values, tf):
         return magnitude_histogram(mapped_magnitudes(values, grads, tf))
     return gmag_histogram(values, magnitude(grads), tf)
 

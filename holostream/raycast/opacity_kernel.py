@@ -46,9 +46,12 @@ def _opacity_kernel(grad, values, lut, offset, inv, g_ref, out):  # noqa: ANN001
             out[j, i] = a
 
 
-def has_table(values: np.ndarray) -> bool:
-    """Whether data of this dtype map through a lookup table (integers of ≤ 16 bits)."""
-    return values.dtype.kind in "ui" and values.dtype.itemsize <= 2
+def has_table(values: np.ndarray, tf: object) -> bool:
+    """Whether data of this dtype map through ``tf``'s lookup table: integers of ≤ 16 bits
+    and a :class:`~holostream.raycast.transfer.TransferFunction` (a label table maps
+    labels through its own lookup, :mod:`holostream.raycast.labels`)."""
+    return isinstance(tf, TransferFunction) and values.dtype.kind in "ui" and \
+        values.dtype.itemsize <= 2
 
 
 def opacity_from_gradient(values: np.ndarray, grad: np.ndarray, tf: TransferFunction,

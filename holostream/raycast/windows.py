@@ -46,7 +46,7 @@ def opacity_window(window: np.ndarray, a: int, k0: int, k1: int, nz: int,
     ro = (params.smooth_opacity or 1) // 2
     lo, hi = max(k0 - ro, 0), min(k1 + ro, nz)
     grads = gradient_window(window, a, lo, hi, nz, spacing, gparams)
-    if has_table(window):  # the fused kernel: the same bits, no temporary planes
+    if has_table(window, params.tf):  # the fused kernel: the same bits, no temporary planes
         ops = {k: opacity_from_gradient(window[k - a], grads[k - lo], params.tf, g_ref)
                for k in range(lo, hi)}
     else:
