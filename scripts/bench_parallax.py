@@ -18,10 +18,17 @@ slices, 0.8 mm isotropic: 173 × 253 × 253) and classified with ``thesis-skull`
    perspective camera at each eye aimed at the image centre with the frustum's vertical
    angle: a symmetric frustum, which costs VTK as much as the off-axis one). Printed: both
    times (wall and process CPU, all threads) and the ratio holostream / VTK (aim ≤ 0.5).
-2. **Growth**: the sweep's time for 8 × 4 = 32, 16 × 8 = 128 and 32 × 16 = 512 views, and
-   each one's ratio to the 32-view time, wall and CPU (linear would be 4 and 16). In memory
-   the volume is not read, so this shows the kernel's work per view; the CPU column is
-   the steadier one on a loaded machine.
+2. **Growth**: the time for 8 × 4 = 32, 16 × 8 = 128 and 32 × 16 = 512 views, and each
+   one's ratio to the 32-view time, wall and CPU (linear would be 4 and 16), measured two
+   ways. *In memory*: the general sweep over arrays already read (the kernel's work per
+   view; the volume is not read). *Whole processes*: what a user runs, ``holostream render
+   STORE -o FRAMES --views NxM --camera perspective --preset thesis-skull --width W`` as
+   a new process from the classified store (the README's way; cold start: interpreter,
+   imports, numba's cache, reading the volume once, planning, writing the frame store),
+   so the fixed cost shows (numba's on-disk cache is filled first by a 2 × 2 render, as
+   by any earlier run); CPU is the child's user + system time
+   (``getrusage(RUSAGE_CHILDREN)``). The OS file cache is not dropped (it is shared).
+   The CPU column is the steadier one on a loaded machine.
 3. **Hogels**: ``holostream render STORE -o FRAMES --printer one-step.toml --memory-limit
    1GiB`` in a child process for a plate of 64 × 64 hogels of 64 × 64 directions (pitch
    3.2 mm: the plate covers the head; 40° × 40° field of view): wall time, and the
@@ -31,14 +38,15 @@ slices, 0.8 mm isotropic: 173 × 253 × 253) and classified with ``thesis-skull`
 The machine is shared: compare the ratios within one run, not absolute times. ``vtk`` is not
 a project dependency (``pip install vtk``); without it the VTK lines are skipped.
 
-    python scripts/bench_parallax.py [--workdir DIR] [--no-vtk] [--no-growth] [--no-hogels]
-        [--hogels 64] [--directions 64] [--width 256]
+    python scripts/bench_parallax.py [--workdir DIR] [--no-vtk] [--no-growth] [--no-cli]
+        [--no-hogels] [--hogels 64] [--directions 64] [--width 256]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import resource
 import shutil
 import subprocess
 import sys
@@ -92,6 +100,39 @@ def vtk_perspective(data, spacing, g_ref, cam, shading):
                      place_view=place, views=cam.views)
 
 
+def cli_render(store: Path, workdir: Path, n: int, m: int, width: int) -> tuple[float, float]:
+    """``holostream render --views NxM --camera perspective`` as a new process: wall
+    seconds and the child's CPU seconds (user + system)."""
+    out = workdir / f"grid-{n}x{m}.zarr"
+    shutil.rmtree(out, ignore_errors=True)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "holostream.cli", "-q", "render", str(store),
+                           "-o", str(out), "--views", f"{n}x{m}", "--camera", "perspective",
+                           "--preset", "thesis-skull", "--width", str(width)],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        sys.exit(f"bench_parallax: render --views {n}x{m} failed: {proc.stderr.strip()}")
+    shutil.rmtree(out, ignore_errors=True)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
+
+
+def growth_table(title: str, rows: list[tuple[str, float, float]]) -> None:
+    """Print times for 32, 128, 512 views and their ratios to the 32-view time."""
+    print(title)
+    print(f"  {'views':>12s} {'wall s':>8s} {'CPU s':>8s} {'CPU ms/view':>11s} "
+          f"{'wall × 32':>9s} {'CPU × 32':>9s}")
+    rows = sorted(rows, key=lambda r: int(r[0].split("×")[0]))
+    base, base_cpu = rows[0][1], rows[0][2]
+    for name, w, c in rows:
+        n, m = (int(v) for v in name.split("×"))
+        print(f"  {name + ' = ' + str(n * m):>12s} {w:8.1f} {c:8.1f} "
+              f"{c / (n * m) * 1e3:11.0f} {w / base:9.2f} {c / base_cpu:9.2f}")
+
+
 def hogel_render(store: Path, workdir: Path, hogels: int, directions: int, pitch: float
                  ) -> tuple[float, int, str]:
     """The CLI's hogel render in a child process: wall seconds, the child's peak RSS."""
@@ -119,6 +160,8 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--no-vtk", action="store_true")
     ap.add_argument("--no-growth", action="store_true")
+    ap.add_argument("--no-cli", action="store_true",
+                    help="skip the growth measured as whole render processes")
     ap.add_argument("--no-hogels", action="store_true")
     ap.add_argument("--hogels", type=int, default=64, help="hogels per side")
     ap.add_argument("--directions", type=int, default=64, help="directions per side")
@@ -173,15 +216,16 @@ def main() -> None:
         for n, m in ((8, 4), (32, 16)):
             w, c, _ = sweep(arrays, spacing, grid(n, m), shading)
             rows.append((f"{n}×{m}", w, c))
-        rows.sort(key=lambda r: int(r[0].split("×")[0]))
-        print("growth of the sweep with the views (perspective, one sweep each):")
-        print(f"  {'views':>12s} {'wall s':>8s} {'CPU s':>8s} {'CPU ms/view':>11s} "
-              f"{'wall × 32':>9s} {'CPU × 32':>9s}")
-        base, base_cpu = rows[0][1], rows[0][2]
-        for name, w, c in rows:
-            n, m = (int(v) for v in name.split("×"))
-            print(f"  {name + ' = ' + str(n * m):>12s} {w:8.1f} {c:8.1f} "
-                  f"{c / (n * m) * 1e3:11.0f} {w / base:9.2f} {c / base_cpu:9.2f}")
+        growth_table("growth, in memory (the general sweep over arrays already read; "
+                     "perspective, one sweep each):", rows)
+    if not args.no_growth and not args.no_cli:
+        cli_render(path, workdir, 2, 2, 16)  # fills numba's cache (as any earlier run has)
+        cli_rows = []
+        for n, m in ((8, 4), (16, 8), (32, 16)):
+            w, c = cli_render(path, workdir, n, m, args.width)
+            cli_rows.append((f"{n}×{m}", w, c))
+        growth_table("growth, whole processes (holostream render STORE --views NxM --camera "
+                     "perspective, cold start from the classified store):", cli_rows)
     if not args.no_hogels:
         pitch = round(nx * spacing[2] / args.hogels, 3)
         w, peak, out = hogel_render(path, workdir, args.hogels, args.directions, pitch)
