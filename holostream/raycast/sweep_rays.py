@@ -137,6 +137,12 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
     nxt = np.empty((vchunk, width + 1), dtype=np.int64)
     expo_c = np.empty((vchunk, width))
     cand = np.empty(width, dtype=np.int64)
+    l_c = np.empty(width, dtype=np.int64)  # the live samples of a view and depth
+    l_i = np.empty(width, dtype=np.int64)
+    l_f = np.empty(width)
+    l_a = np.empty(width)
+    e_col = np.empty(8 * width, dtype=np.int64)  # the colours to evaluate
+    e_q = np.empty(8 * width, dtype=np.int64)
     count = 0
     for item in range(b, n_items, n_blocks):
         r = item // n_groups
@@ -202,6 +208,7 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
                             cand[n_cand] = nc
                             n_cand += 1
                             nc = _next_live(nxt, vl, nc + 1)
+                    n_live = 0
                     for h in range(n_cand):
                         c = cand[h]
                         fx = (base + c * step) / sx
@@ -232,8 +239,19 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
                             alpha = (1.0 - w) * alpha + w * beta
                         if not alpha > 0.0:
                             continue
-                        a_s = _corrected(alpha, expo_c[vl, c], correct)
-                        # colours of the voxels used, once per item and voxel
+                        l_c[n_live] = c
+                        l_i[n_live] = i
+                        l_f[n_live] = f
+                        l_a[n_live] = alpha
+                        n_live += 1
+                    # three passes over the live samples (independent work in a row):
+                    # corrected opacities, the voxel colours they use, compositing
+                    for h in range(n_live):
+                        l_a[h] = _corrected(l_a[h], expo_c[vl, l_c[h]], correct)
+                    n_eval = 0
+                    for h in range(n_live):
+                        i = l_i[h]
+                        # the voxels used whose colours are not cached yet (once per item)
                         for q in range(8):
                             qi = q & 1
                             qy = (q >> 1) & 1
@@ -252,42 +270,59 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
                             if stamp[vl, sl, col] == key:
                                 continue
                             stamp[vl, sl, col] = key
-                            kl = ka if qz == 0 else kb
-                            ly = ly1 + qy
-                            px, py, pz = col * sx, row * sy, kg * sz
-                            if t_stamp[sl, col] != key:  # the view-independent terms
-                                t_stamp[sl, col] = key
-                                has, gnx, gny, gnz = unit_normal(
-                                    np.float64(grad[kl, ly, col, 0]),
-                                    np.float64(grad[kl, ly, col, 1]),
-                                    np.float64(grad[kl, ly, col, 2]))
-                                lit[sl, col] = has
-                                if has:
-                                    phong_terms(gnx, gny, gnz, px, py, pz, lkind, lrgb, lvec,
-                                                phong.k_d, normal, diffuse, reflect, sl, col)
-                            c0, c1, c2 = amb0, amb1, amb2
-                            if lit[sl, col]:
-                                d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx,
-                                                          vy, vz, lrgb, phong)
-                                if cue_on:
-                                    if point_eye:
-                                        ex = px - eyep[v, 0]
-                                        ey = py - eyep[v, 1]
-                                        ez = pz - eyep[v, 2]
-                                        d_eye = math.sqrt(ex * ex + ey * ey + ez * ez)
-                                    else:
-                                        d_eye = (eplane[v, 0] + eplane[v, 1] * (px - x_c)
-                                                 + eplane[v, 2] * (py - y_c)
-                                                 + eplane[v, 3] * (pz - z_c))
-                                    fdc = depth_cue(d_eye, cue_scale, cue_k)
-                                    d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
-                                c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
-                            if use_tissue:
-                                tt = t_idx[kl, ly, col]
-                                c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
-                            cc[vl, sl, col, 0] = c0
-                            cc[vl, sl, col, 1] = c1
-                            cc[vl, sl, col, 2] = c2
+                            e_col[n_eval] = col
+                            e_q[n_eval] = q >> 1
+                            n_eval += 1
+                    for h in range(n_eval):  # the colours missing, voxel by voxel
+                        col = e_col[h]
+                        qy = e_q[h] & 1
+                        qz = e_q[h] >> 1
+                        kg = k if qz == 0 else k_b
+                        row = jy + qy
+                        sl = 2 * (kg & 1) + (row & 1)
+                        key = kg * (ny_vol + 1) + row
+                        kl = ka if qz == 0 else kb
+                        ly = ly1 + qy
+                        px, py, pz = col * sx, row * sy, kg * sz
+                        if t_stamp[sl, col] != key:  # the view-independent terms
+                            t_stamp[sl, col] = key
+                            has, gnx, gny, gnz = unit_normal(
+                                np.float64(grad[kl, ly, col, 0]),
+                                np.float64(grad[kl, ly, col, 1]),
+                                np.float64(grad[kl, ly, col, 2]))
+                            lit[sl, col] = has
+                            if has:
+                                phong_terms(gnx, gny, gnz, px, py, pz, lkind, lrgb, lvec,
+                                            phong.k_d, normal, diffuse, reflect, sl, col)
+                        c0, c1, c2 = amb0, amb1, amb2
+                        if lit[sl, col]:
+                            d0, d1, d2 = phong_colour(normal, diffuse, reflect, sl, col, vx,
+                                                      vy, vz, lrgb, phong)
+                            if cue_on:
+                                if point_eye:
+                                    ex = px - eyep[v, 0]
+                                    ey = py - eyep[v, 1]
+                                    ez = pz - eyep[v, 2]
+                                    d_eye = math.sqrt(ex * ex + ey * ey + ez * ez)
+                                else:
+                                    d_eye = (eplane[v, 0] + eplane[v, 1] * (px - x_c)
+                                             + eplane[v, 2] * (py - y_c)
+                                             + eplane[v, 3] * (pz - z_c))
+                                fdc = depth_cue(d_eye, cue_scale, cue_k)
+                                d0, d1, d2 = d0 * fdc, d1 * fdc, d2 * fdc
+                            c0, c1, c2 = c0 + d0, c1 + d1, c2 + d2
+                        if use_tissue:
+                            tt = t_idx[kl, ly, col]
+                            c0, c1, c2 = c0 * t_rgb[tt, 0], c1 * t_rgb[tt, 1], c2 * t_rgb[tt, 2]
+                        cc[vl, sl, col, 0] = c0
+                        cc[vl, sl, col, 1] = c1
+                        cc[vl, sl, col, 2] = c2
+                    for h in range(n_live):
+                        c, i, f, a_s = l_c[h], l_i[h], l_f[h], l_a[h]
+                        in_x1 = 0 <= i < nx_vox
+                        in_x2 = 0 <= i + 1 < nx_vox
+                        u11, u12 = in1 and in_x1, in1 and in_x2
+                        u21, u22 = in2 and in_x1, in2 and in_x2
                         # composite front to back
                         sa1 = 2 * (k & 1) + (jy & 1)
                         sa2 = 2 * (k & 1) + ((jy + 1) & 1)
