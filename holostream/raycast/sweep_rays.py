@@ -23,7 +23,10 @@ rows in use, never as a volume. Work skipped without changing results: samples w
 rows hold no non-empty voxel in either plane, columns whose rays pass no run of non-empty
 voxels (:func:`pair_runs`, per plane pair and row pair of the slab, shared by every view of
 a call; the occupancy bounds its scan), terminated rays (the "next live ray" union-find),
-samples whose eight voxels have zero opacity.
+samples whose eight voxels have zero opacity. Per view and depth the live samples are
+listed first (opacity interpolated), then handled in three passes, each a loop of
+independent iterations: corrected opacities, the voxel colours not yet cached (listed,
+then evaluated), compositing.
 
 A call holds the state of image rows ``[image_row, image_row + H)`` and the volume rows
 ``[first_row, first_row + R)``: the band's rows and their halo (the rows its rays reach,
