@@ -29,13 +29,17 @@ import numba
 import numpy as np
 
 from holostream.params import PrinterGeometry
+from holostream.raycast import sweep_rays
 from holostream.raycast.rays import view_grid
 from holostream.raycast.shading import Shading
 from holostream.store.volume import open_volume
 
 
 def load(path: Path) -> ModuleType:
-    """Import a copy of sweep_rays.py under a name of its own."""
+    """Import a copy of sweep_rays.py under a name of its own (the package's own file as
+    ``holostream.raycast.sweep_rays``: numba's cache records the module's name)."""
+    if path.resolve() == Path(sweep_rays.__file__).resolve():
+        return sweep_rays
     name = "sweep_variant_" + path.stem
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
