@@ -61,7 +61,7 @@ not in the thesis (SPEC §5).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import NamedTuple
 
 import numba
@@ -697,6 +697,31 @@ def _check_depth_cue(camera: Camera, nz: int, sz: float, nx: int, sx: float, k: 
         raise ParameterError("depth cueing: the volume reaches the eye; increase viewing_distance")
 
 
+def slab_walk(nz: int, step: int, samples_per_voxel: int,
+              sample_range: tuple[int, int] | None = None
+              ) -> Iterator[tuple[int, int, tuple[int, int]]]:
+    """The slabs ``[k0, k1)`` of ``step`` planes, overlapping by one plane, front to back,
+    that hold samples of ``sample_range`` (default all, :func:`sample_count`), each with
+    that range: how an in-memory render visits the volume.
+
+    Examples
+    --------
+    >>> [(k0, k1) for k0, k1, _ in slab_walk(10, 4, 2)]
+    [(0, 4), (3, 7), (6, 10)]
+    """
+    j_lo, j_hi = (0, sample_count(nz, samples_per_voxel)) if sample_range is None \
+        else sample_range
+    k0 = 0
+    while True:
+        k1 = min(nz, k0 + step)
+        last = (k1 - 1) * samples_per_voxel + (1 if k1 == nz else 0)
+        if k0 * samples_per_voxel < j_hi and last > j_lo:
+            yield k0, k1, (j_lo, j_hi)
+        if k1 == nz:
+            return
+        k0 = k1 - 1
+
+
 def render_in_memory(
     opacity: np.ndarray,
     gradient: np.ndarray,
@@ -784,25 +809,16 @@ def render_in_memory(
     step = nz if slab is None else int(slab)
     if step < 2 and nz > 1:
         raise ParameterError(f"slab must hold at least 2 planes, not {slab!r}")
-    s_per = int(samples_per_voxel)
-    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
-    k0 = 0
     composited = 0
-    while True:
-        k1 = min(nz, k0 + step)
-        last = (k1 - 1) * s_per + (1 if k1 == nz else 0)
-        if k0 * s_per < j_hi and last > j_lo:
-            composited += sweep_slab(
-                color, coverage, opacity[k0:k1, r0:r1], gradient[k0:k1, r0:r1],
-                occupancy[k0:k1, r0:r1], first_plane=k0, first_row=r0,
-                volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
-                samples_per_voxel=samples_per_voxel, opacity_correction=opacity_correction,
-                a_max=a_max, sample_range=(j_lo, j_hi),
-                data=None if data is None else data[k0:k1, r0:r1],
-            )
-        if k1 == nz:
-            break
-        k0 = k1 - 1
+    for k0, k1, samples in slab_walk(nz, step, int(samples_per_voxel), sample_range):
+        composited += sweep_slab(
+            color, coverage, opacity[k0:k1, r0:r1], gradient[k0:k1, r0:r1],
+            occupancy[k0:k1, r0:r1], first_plane=k0, first_row=r0,
+            volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
+            samples_per_voxel=samples_per_voxel, opacity_correction=opacity_correction,
+            a_max=a_max, sample_range=samples,
+            data=None if data is None else data[k0:k1, r0:r1],
+        )
     if stats is not None:
         stats["samples"] = composited
     return color, coverage

@@ -52,6 +52,7 @@ from holostream.raycast.kernel import (
     _packed_shading,
     occupancy_of,
     sample_count,
+    slab_walk,
 )
 from holostream.raycast.phong import (
     PhongCoefficients,
@@ -579,19 +580,11 @@ def render_rays_in_memory(
     q0, q1 = cam.rows_reached(r0, r1, (0.0, (nz - 1) * sz), sy, ny) if halo_only else (0, ny)
     step = nz if slab is None else int(slab)
     s_per = int(samples_per_voxel)
-    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
-    k0 = 0
-    while True:
-        k1 = min(nz, k0 + step)
-        last = (k1 - 1) * s_per + (1 if k1 == nz else 0)
-        if k0 * s_per < j_hi and last > j_lo:
-            sweep_rays_slab(
-                color, coverage, opacity[k0:k1, q0:q1], gradient[k0:k1, q0:q1],
-                occupancy[k0:k1, q0:q1], first_plane=k0, first_row=q0, image_row=r0,
-                volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
-                samples_per_voxel=s_per, opacity_correction=opacity_correction, a_max=a_max,
-                sample_range=(j_lo, j_hi), data=None if data is None else data[k0:k1, q0:q1])
-        if k1 == nz:
-            break
-        k0 = k1 - 1
+    for k0, k1, samples in slab_walk(nz, step, s_per, sample_range):
+        sweep_rays_slab(
+            color, coverage, opacity[k0:k1, q0:q1], gradient[k0:k1, q0:q1],
+            occupancy[k0:k1, q0:q1], first_plane=k0, first_row=q0, image_row=r0,
+            volume_shape=opacity.shape, spacing=spacing, camera=cam, shading=shading,
+            samples_per_voxel=s_per, opacity_correction=opacity_correction, a_max=a_max,
+            sample_range=samples, data=None if data is None else data[k0:k1, q0:q1])
     return color, coverage
