@@ -43,6 +43,7 @@ import numpy as np
 from PIL import Image
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))  # vtk_scene
 HEAD = ROOT.parent / "shared" / "data" / "ct-head-quarter"
 INGEST = ["--format", "raw-slices", "--shape", "64,64", "--dtype", "uint16",
           "--input-spacing", "1.5,3.2,3.2", "--isotropic", "0.8", "--rescale", "1,-1024",
@@ -148,101 +149,34 @@ def linear_cubic_png(work: Path, out: Path) -> None:
 
 
 def vtk_centre_view(store: Path, width: int) -> np.ndarray | None:
-    """The centre view of ``store`` by VTK's CPU ray caster with the store's ct-bone
-    classification translated to VTK's transfer functions (None without vtk)."""
-    try:
-        import vtk
-        from vtk.util import numpy_support
-    except ImportError:
-        return None
-    vtk.vtkObject.GlobalWarningDisplayOff()  # e.g. "bad X server connection" off screen
+    """The centre view of ``store`` by VTK's CPU ray caster (``vtk_scene.scene``) with the
+    store's ct-bone classification translated to VTK's transfer functions (None without
+    vtk)."""
+    from vtk_scene import scene
+
     from holostream.raycast.shading import Shading
     from holostream.raycast.transfer import TransferFunction
     from holostream.store.volume import open_volume
 
     s = open_volume(store)
     nz, ny, nx = s.shape
-    sz, sy, sx = s.spacing
     data = np.stack([s.read_plane(k) for k in range(nz)]).astype(np.int16)
     opacity_attrs = s.group["opacity"].attrs
-    g_ref = float(opacity_attrs["g_ref"])
-    tf = TransferFunction.parse(str(opacity_attrs["tf"])).points
+    tf = list(TransferFunction.parse(str(opacity_attrs["tf"])).points)
+    tf.append((tf[-1][0] + 1e-3, 0.0))  # holostream's mapping is 0 above it; VTK's clamps
     shading = Shading.preset(PRESET)
-    img = vtk.vtkImageData()
-    img.SetDimensions(nx, ny, nz)
-    img.SetSpacing(sx, sy, sz)
-    img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(
-        data.ravel(), deep=True, array_type=vtk.VTK_SHORT))
-    opacity_tf = vtk.vtkPiecewiseFunction()
-    for v, a in tf:  # holostream's mapping is 0 outside its breakpoints; VTK's clamps
-        opacity_tf.AddPoint(v, a)
-    opacity_tf.AddPoint(tf[-1][0] + 1e-3, 0.0)
-    gradient_tf = vtk.vtkPiecewiseFunction()
-    gradient_tf.AddPoint(0.0, 0.0)
-    gradient_tf.AddPoint(g_ref, 1.0)
-    gradient_tf.AddPoint(100.0 * g_ref, 1.0)
-    colour_tf = vtk.vtkColorTransferFunction()
-    entries = list(shading.tissue_colours or [(-32768.0, (1.0, 1.0, 1.0))])
-    for n, (value, rgb) in enumerate(entries):  # piecewise constant, as holostream's
-        colour_tf.AddRGBPoint(value, *rgb)
-        end = entries[n + 1][0] - 1e-3 if n + 1 < len(entries) else 32767.0
-        colour_tf.AddRGBPoint(end, *rgb)
-    prop = vtk.vtkVolumeProperty()
-    prop.SetScalarOpacity(opacity_tf)
-    prop.SetGradientOpacity(gradient_tf)
-    prop.SetColor(colour_tf)
-    prop.SetInterpolationTypeToLinear()
-    prop.ShadeOn()
     m = shading.material
-    prop.SetAmbient(m.k_a)
-    prop.SetDiffuse(m.k_d)
-    prop.SetSpecular(m.k_s)
-    prop.SetSpecularPower(m.n)
-    mapper = vtk.vtkFixedPointVolumeRayCastMapper()
-    mapper.SetInputData(img)
-    mapper.SetAutoAdjustSampleDistances(0)
-    mapper.SetLockSampleDistanceToInputSpacing(0)
-    mapper.SetSampleDistance(sz / 2.0)  # S = 2 samples per voxel, as the render
-    mapper.SetImageSampleDistance(1.0)
-    volume = vtk.vtkVolume()
-    volume.SetMapper(mapper)
-    volume.SetProperty(prop)
-    ren = vtk.vtkRenderer()
-    ren.AddVolume(volume)
-    ren.SetBackground(*shading.background)
-    ren.RemoveAllLights()
-    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
-    for lamp in shading.lights:  # headlights at the eye; directional lights fixed in the scene
-        light = vtk.vtkLight()
-        light.SetColor(*lamp.colour)
-        if lamp.kind == "headlight":
-            light.SetLightTypeToHeadlight()
-        elif lamp.kind == "directional":  # holostream's vector points toward the light
-            toward = np.asarray(lamp.vector, float) / np.linalg.norm(lamp.vector)
-            light.SetLightTypeToSceneLight()
-            light.SetPositional(False)
-            light.SetFocalPoint(*centre)
-            light.SetPosition(*(centre + 1000.0 * toward))
-        else:
-            raise SystemExit(f"make_figures: no VTK counterpart for a {lamp.kind} light")
-        ren.AddLight(light)
-    window = vtk.vtkRenderWindow()
-    window.SetOffScreenRendering(1)
-    window.SetSize(width, ny)
-    window.AddRenderer(ren)
-    camera = ren.GetActiveCamera()
-    camera.ParallelProjectionOn()
-    camera.SetParallelScale(ny * sy / 2.0)
-    camera.SetFocalPoint(*centre)
-    camera.SetPosition(*(centre - np.array([0.0, 0.0, 500.0])))
-    camera.SetViewUp(0.0, -1.0, 0.0)
-    ren.ResetCameraClippingRange()
-    window.Render()
-    grab = vtk.vtkWindowToImageFilter()
-    grab.SetInput(window)
-    grab.Update()
-    shot = numpy_support.vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars())
-    return shot.reshape(ny, width, -1)[::-1, :, :3].astype(np.float32) / 255.0
+    sc = scene(data, s.spacing, float(opacity_attrs["g_ref"]), (width, ny), tf=tf,
+               colours=list(shading.tissue_colours or []), material=(m.k_a, m.k_d, m.k_s, m.n),
+               background=shading.background, light_colour=(1.0, 1.0, 1.0),
+               viewing_distance=500.0, sample_distance=s.spacing[0] / 2.0,  # S = 2
+               lights=[(light.kind, light.colour, light.vector) for light in shading.lights])
+    if sc is None:
+        return None
+    sc.vtk.vtkObject.GlobalWarningDisplayOff()  # e.g. "bad X server connection" off screen
+    sc.place(0.0)
+    sc.window.Render()
+    return sc.grab()[:, :, :3].astype(np.float32) / 255.0
 
 
 def parallax_figures(head: Path, work: Path, docs: Path) -> None:

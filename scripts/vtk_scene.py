@@ -54,11 +54,15 @@ class Scene:
 def scene(vol: np.ndarray, spacing, g_ref: float | None, size: tuple[int, int], *,
           tf: list[tuple[float, float]], colours: list[tuple[float, tuple]] | None,
           material: tuple[float, float, float, float], background, light_colour,
-          viewing_distance: float, sample_distance: float) -> Scene | None:
+          viewing_distance: float, sample_distance: float,
+          lights: list[tuple[str, tuple, tuple | None]] | None = None) -> Scene | None:
     """VTK's ray caster on ``vol`` (Z, Y, X) with spacing ``(sz, sy, sx)`` mm, or ``None``
     when ``vtk`` is not installed. ``tf``: the opacity mapping's points; ``colours``: tissue
     colours ``(value, rgb)``, each from its value up (piecewise constant; default white);
-    ``material``: ``(k_a, k_d, k_s, n)``; ``g_ref`` None: no gradient opacity."""
+    ``material``: ``(k_a, k_d, k_s, n)``; ``g_ref`` None: no gradient opacity; ``lights``
+    (default one headlight of ``light_colour``): ``(kind, colour, vector)`` as holostream's
+    shading gives them, headlights at the eye and directional lights fixed in the scene
+    (``vector`` toward the light)."""
     try:
         import vtk
         from vtk.util import numpy_support
@@ -118,10 +122,21 @@ def scene(vol: np.ndarray, spacing, g_ref: float | None, size: tuple[int, int], 
     ren = vtk.vtkRenderer()
     ren.AddVolume(volume)
     ren.SetBackground(*background)
-    light = vtk.vtkLight()
-    light.SetLightTypeToHeadlight()
-    light.SetColor(*light_colour)
-    ren.AddLight(light)
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    for kind, colour, vector in lights or [("headlight", light_colour, None)]:
+        light = vtk.vtkLight()
+        light.SetColor(*colour)
+        if kind == "headlight":
+            light.SetLightTypeToHeadlight()
+        elif kind == "directional":
+            toward = np.asarray(vector, float) / np.linalg.norm(vector)
+            light.SetLightTypeToSceneLight()
+            light.SetPositional(False)
+            light.SetFocalPoint(*centre)
+            light.SetPosition(*(centre + 1000.0 * toward))
+        else:
+            raise SystemExit(f"vtk_scene: no VTK counterpart for a {kind} light")
+        ren.AddLight(light)
     window = vtk.vtkRenderWindow()
     window.SetOffScreenRendering(1)
     window.SetSize(*size)
@@ -129,7 +144,6 @@ def scene(vol: np.ndarray, spacing, g_ref: float | None, size: tuple[int, int], 
     camera = ren.GetActiveCamera()
     camera.ParallelProjectionOn()
     camera.SetParallelScale(size[1] * sy / 2.0)
-    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
     d = viewing_distance
 
     def place(shear: float) -> None:
