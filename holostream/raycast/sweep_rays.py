@@ -47,9 +47,12 @@ from numba import njit, prange
 
 from holostream.errors import ParameterError
 from holostream.params import A_MAX, SLAB_PLANES
-from holostream.raycast.kernel import (
+from holostream.raycast.kernel import (  # the HPO kernel's helpers, shared as they are
     COLOUR_CACHE_BYTES,
+    _corrected_opacity,
+    _next_live,
     _packed_shading,
+    _state,
     occupancy_of,
     sample_count,
     slab_walk,
@@ -80,26 +83,6 @@ class _Geom(NamedTuple):
     x_c: float
     y_c: float
     point_eye: bool
-
-
-@njit(cache=True, inline="always")
-def _corrected(alpha: float, expo: float, correct: bool) -> float:
-    """``α_s = 1 − (1 − α)^expo``, or ``α`` without correction (as the HPO kernel)."""
-    if not correct:
-        return alpha
-    if alpha >= 1.0:
-        return 1.0
-    return 1.0 - math.exp(expo * math.log(1.0 - alpha))
-
-
-@njit(cache=True, inline="always")
-def _next_live(nxt: np.ndarray, vl: int, c: int) -> int:
-    """The first live ray of view ``vl`` at or right of column ``c`` (``W`` if none),
-    halving the path."""
-    while nxt[vl, c] != c:
-        nxt[vl, c] = nxt[vl, nxt[vl, c]]
-        c = nxt[vl, c]
-    return c
 
 
 @njit(cache=True, error_model="numpy")
@@ -251,7 +234,7 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
                     # three passes over the live samples (independent work in a row):
                     # corrected opacities, the voxel colours they use, compositing
                     for h in range(n_live):
-                        l_a[h] = _corrected(l_a[h], expo_c[vl, l_c[h]], correct)
+                        l_a[h] = _corrected_opacity(l_a[h], expo_c[vl, l_c[h]], correct)
                     n_eval = 0
                     for h in range(n_live):
                         i = l_i[h]
@@ -413,14 +396,6 @@ def _sweep(color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, use_tissue, g
         counts[b] = _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx,
                            t_rgb, use_tissue, geom, cam, sh, march, vchunk)
     return counts.sum()
-
-
-def _state(name: str, array: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    if not isinstance(array, np.ndarray) or array.dtype != np.float32:
-        raise ParameterError(f"{name} state must be a float32 array")
-    if array.shape != shape or not array.flags.c_contiguous or not array.flags.writeable:
-        raise ParameterError(f"{name} state must be a writeable C-contiguous array of {shape}")
-    return array
 
 
 def sweep_rays_slab(
