@@ -8,6 +8,7 @@ the (row, column) shown. Same browser set-up as ``test_viewer_browser.py`` (Debi
 chromium driven by Playwright); skips only when chromium is absent.
 """
 
+# ruff: noqa: F811 (the tests take the browser test's `page` fixture, imported below)
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,7 +17,14 @@ from typing import Any
 import numpy as np
 import pytest
 from PIL import Image
-from test_viewer_browser import ARGS, CHROMIUM, box, on_screen, shown_view
+from test_viewer_browser import (  # noqa: F401 (fixtures: the same browser and pages)
+    CHROMIUM,
+    box,
+    browser,
+    on_screen,
+    page,
+    shown_view,
+)
 
 from holostream.outputs import export, write_viewer
 from holostream.outputs.source import open_frame_source
@@ -24,7 +32,6 @@ from holostream.store.frames import FrameWriter
 
 M, N = 3, 4
 V, H, W = M * N, 150, 240
-SIZES = {"phone": (390, 844), "desktop": (1440, 900)}
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed "
                                 "(apt-get install chromium): the browser test needs it")
@@ -64,34 +71,6 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     frames, views = open_frame_source(store)
     index = write_viewer(frames, views, root / "viewer", progress=False)
     return index, export(store, "png", root / "png", progress=False)
-
-
-@pytest.fixture(scope="module")
-def browser() -> Any:
-    from playwright.sync_api import sync_playwright  # a missing package fails, never skips
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
-
-
-@pytest.fixture(scope="module", params=sorted(SIZES))
-def page(request: pytest.FixtureRequest, browser: Any, site: tuple[Path, Path]) -> Any:
-    width, height = SIZES[request.param]
-    phone = request.param == "phone"
-    context = browser.new_context(viewport={"width": width, "height": height},
-                                  device_scale_factor=1, has_touch=True, is_mobile=phone)
-    pg = context.new_page()
-    errors: list[str] = []
-    pg.on("pageerror", lambda exc: errors.append(str(exc)))
-    pg.on("console", lambda msg: errors.append(msg.text) if msg.type in ("error", "warning")
-          else None)
-    pg.goto(site[0].as_uri())
-    pg.wait_for_selector("body[data-ready=yes]")
-    yield pg
-    context.close()
-    assert errors == [], f"errors in the page ({request.param}): {errors}"
 
 
 def screen_view(page: Any, pngs: Path) -> int:
