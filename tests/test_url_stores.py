@@ -347,6 +347,9 @@ def test_sigkill_on_s3_then_resume_gives_identical_frames(volume_url: str,
     with pytest.raises(StoreError, match="incomplete frames store"):
         open_frames(url)
     written = {line.split()[1] for line in _lines(log1) if line.startswith("write ")}
+    # a chain marked done in the store just before the kill has no "write" line yet
+    done = f"{BUCKET}/killed.zarr/_done"
+    written |= {p.rsplit("/", 1)[-1] for p in fs.ls(done)} if fs.exists(done) else set()
     env["HOLOSTREAM_TASK_LOG"] = str(log2)
     r = subprocess.run(_render_cmd(volume_url, url, tmp_path), env=env, capture_output=True,
                        text=True, timeout=300)
