@@ -71,6 +71,7 @@ from numba import njit, prange
 from holostream.errors import ParameterError
 from holostream.params import A_MAX, SLAB_PLANES
 from holostream.raycast.camera import Camera
+from holostream.raycast.opacity_correction import corrected_opacity
 from holostream.raycast.phong import (
     PackedShading,
     PhongCoefficients,
@@ -247,22 +248,14 @@ def _interpolated_opacity(a1: float, a2: float, b1: float, b2: float, f: float, 
 
 
 @njit(cache=True, inline="always")
-def _corrected_opacity(alpha: float, expo: float, correct: bool) -> float:
-    """``α_s = 1 − (1 − α)^expo`` (``expo`` = path / S), or ``α`` without correction."""
-    if not correct:
-        return alpha
-    if alpha >= 1.0:
-        return 1.0
-    return 1.0 - math.exp(expo * math.log(1.0 - alpha))
-
-
-@njit(cache=True, inline="always")
 def _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac, pair, r, w, one, sx,
                   expo, correct, hit_c, hit_i, hit_f, hit_a) -> int:  # noqa: ANN001
     """Pass 1 of a sample depth: the live rays of view ``vl`` near a non-empty run whose
     sample has opacity > 0. Column ``c``'s ray is at ``x = base + c·step`` mm. Writes each
     hit's column, voxel column ``i``, fraction ``f`` and corrected opacity ``α_s`` to
-    ``hit_c, hit_i, hit_f, hit_a`` and returns their number."""
+    ``hit_c, hit_i, hit_f, hit_a`` and returns their number. The correction
+    (:func:`~holostream.raycast.opacity_correction.corrected_opacity`) is a loop of its
+    own over the hits, which LLVM vectorises."""
     width = nxt.shape[1] - 1
     nx_vox = opac.shape[2]
     inv_step = 1.0 / step
@@ -293,8 +286,11 @@ def _live_samples(nxt, vl, run_lo, run_hi, n_runs, base, step, opac, pair, r, w,
                     hit_c[n_hit] = c
                     hit_i[n_hit] = i
                     hit_f[n_hit] = f
-                    hit_a[n_hit] = _corrected_opacity(alpha, expo, correct)
+                    hit_a[n_hit] = alpha
                     n_hit += 1
+    if correct:
+        for h in range(n_hit):
+            hit_a[h] = corrected_opacity(hit_a[h], expo)
     return n_hit
 
 
@@ -776,6 +772,7 @@ def render_in_memory(
     One plane of opacity 0.5 seen head-on, without opacity correction:
 
     >>> from holostream.raycast.camera import Camera
+from holostream.raycast.opacity_correction import corrected_opacity
     >>> from holostream.raycast.shading import Shading
     >>> op = np.full((1, 2, 3), 0.5, np.float32)
     >>> cam = Camera.turntable(0.0, op.shape, (1.0, 1.0, 1.0), width=3)

@@ -59,7 +59,6 @@ from numba import njit, prange
 from holostream.errors import ParameterError
 from holostream.params import A_MAX, SLAB_PLANES
 from holostream.raycast.kernel import (  # the HPO kernel's helpers, shared as they are
-    _corrected_opacity,
     _interpolated_opacity,
     _next_live,
     _packed_shading,
@@ -68,6 +67,7 @@ from holostream.raycast.kernel import (  # the HPO kernel's helpers, shared as t
     sample_count,
     slab_walk,
 )
+from holostream.raycast.opacity_correction import corrected_opacity
 from holostream.raycast.phong import (
     PhongCoefficients,
     depth_cue,
@@ -322,8 +322,9 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
                         n_live += 1
                     # three passes over the live samples (independent work in a row):
                     # corrected opacities, the voxel colours they use, compositing
-                    for h in range(n_live):
-                        l_a[h] = _corrected_opacity(l_a[h], expo_c[vl, l_c[h]], correct)
+                    if correct:
+                        for h in range(n_live):
+                            l_a[h] = corrected_opacity(l_a[h], expo_c[vl, l_c[h]])
                     n_eval = 0
                     ld = fam_lo[vl]
                     u_lo, n_fam = ld, fam_hi[vl] - ld
