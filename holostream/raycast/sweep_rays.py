@@ -165,6 +165,7 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
     l_i = np.empty(width, dtype=np.int64)
     l_f = np.empty(width)
     l_a = np.empty(width)
+    l_e = np.empty(width)  # their opacity-correction exponents
     e_col = np.empty(8 * width, dtype=np.int64)  # the colours to evaluate
     e_q = np.empty(8 * width, dtype=np.int64)
     # per view of the group: V, and the first and last + 1 view of its "y family" (the
@@ -322,9 +323,11 @@ def _block(b, n_blocks, color, coverage, opac, grad, n_run, runs, t_idx, t_rgb, 
                         n_live += 1
                     # three passes over the live samples (independent work in a row):
                     # corrected opacities, the voxel colours they use, compositing
-                    if correct:
+                    if correct:  # contiguous exponents first: LLVM vectorises the second loop
                         for h in range(n_live):
-                            l_a[h] = corrected_opacity(l_a[h], expo_c[vl, l_c[h]])
+                            l_e[h] = expo_c[vl, l_c[h]]
+                        for h in range(n_live):
+                            l_a[h] = corrected_opacity(l_a[h], l_e[h])
                     n_eval = 0
                     ld = fam_lo[vl]
                     u_lo, n_fam = ld, fam_hi[vl] - ld
