@@ -284,25 +284,30 @@ def render(store: str | Path, out: str | Path, params: RenderParams | None = Non
 def plan(shape: Sequence[int], views: int, width: int, *, height: int | None = None,
          memory_limit: int | None = None, workers: int | None = None,
          slab: int | None = None, cores: int | None = None,
-         band_rows: int | None = None) -> str:
+         chunk_rows: int | None = None) -> str:
     """The memory planner's split of a render of a ``shape`` (Z, Y, X) volume into
     ``views`` frames of ``height`` (default Y) × ``width``, without a store: view
-    groups, row bands, chains and tasks, bytes read, the planned peak by part."""
+    groups, row bands, chains and tasks, bytes read, the planned peak by part.
+    ``chunk_rows``: the rows of the store's chunks (default: those of a store classified
+    with the default layout, :func:`~holostream.store.layout.default_shard_rows`)."""
     from holostream.paper_plan import describe_plan, paper_plan
     from holostream.params import SLAB_PLANES
+    from holostream.store.layout import default_shard_rows
 
     shape3 = tuple(int(v) for v in shape)
     for name, value in (("views", views), ("width", width), ("height", height),
-                        ("workers", workers), ("cores", cores), ("band_rows", band_rows)):
+                        ("workers", workers), ("cores", cores), ("chunk_rows", chunk_rows)):
         if value is not None and value < 1:
             raise ParameterError(f"--{name.replace('_', '-')} must be at least 1, not {value}")
     slab = SLAB_PLANES if slab is None else slab
     if slab < 2:
         raise ParameterError(f"--slab must be at least 2, not {slab}")
+    if chunk_rows is None:
+        chunk_rows = default_shard_rows(shape3[1], shape3[2])
     p = paper_plan(shape3, views, width, height=height, memory_limit=memory_limit,  # type: ignore[arg-type]
                    workers=workers, slab=slab, cores=cores or os.cpu_count() or 1,
-                   chunk_rows=band_rows)
-    return "\n".join(describe_plan(p, shape3, width, chunk_rows=band_rows))  # type: ignore[arg-type]
+                   chunk_rows=chunk_rows)
+    return "\n".join(describe_plan(p, shape3, width, chunk_rows=chunk_rows))  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------- outputs

@@ -18,7 +18,9 @@ from holostream.raycast.derive import classify
 from holostream.raycast.render import render
 from holostream.raycast.transfer import TransferFunction
 from holostream.store.ingest import write_volume
+from holostream.store.layout import chunk_layout
 from holostream.store.source import ArraySource, Geometry
+from holostream.store.volume import blosc
 
 MiB = 1 << 20
 
@@ -88,17 +90,58 @@ def test_worker_plans_give_every_worker_a_chain() -> None:
     assert "per worker" in plan.describe()
 
 
+@pytest.mark.parametrize("chunk_rows", [None, 128])
+def test_decode_allowance_covers_what_a_band_read_holds(tmp_path: Path,
+                                                        chunk_rows: int | None) -> None:
+    """A load's read of a band of gradient planes (as ``load_slab`` makes it) holds, beyond
+    the slab it fills, at most the planner's decode allowance, whole-plane chunks or
+    sharded row chunks (whose reads hold a second copy of the band), and not much less."""
+    import tracemalloc
+
+    import zarr
+
+    rng = np.random.default_rng(16)
+    nz, ny, nx, band = 6, 512, 512, 128
+    g = np.round(rng.normal(0, 60, (nz, ny, nx, 3)) / 40).astype(np.float32) * 40
+    g[:, :, :100] = 0  # compressible, as gradients are
+    arr = zarr.create_array(tmp_path / "g.zarr", shape=g.shape, dtype="float32",
+                            compressors=blosc("lz4", 4), **chunk_layout(g.shape, chunk_rows))
+    arr[:] = g
+    rows = planner.decoded_rows(ny, chunk_rows or ny, band, 2 * band)
+    n = planner.planes_per_read(rows * nx * 12, nz)
+    planned = planner.decode_bytes(nx, rows, nz, band, sharded=chunk_rows is not None)
+    out = np.empty((n, band, nx, 3), np.float32)
+    out[:] = arr[0:n, band:2 * band]  # warm: codecs, the event loop
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        out[:] = arr[0:n, band:2 * band]
+        held = tracemalloc.get_traced_memory()[1] - before
+    finally:
+        tracemalloc.stop()
+    assert np.array_equal(out, g[0:n, band:2 * band])
+    assert n >= 2 and 0.8 * planned <= held <= planned, (held / MiB, planned / MiB)
+
+
 def test_plan_command(capsys) -> None:
     assert main(["plan", "--shape", "1024,1024,1024", "--views", "100", "--width", "1024",
                  "--memory-limit", "1GiB"]) == 0
     out = capsys.readouterr().out
     assert "1 view group(s) of 100, 4 row band(s) of 256" in out
     assert "1 chain(s) at once" in out and "planned peak: " in out
-    assert "decodes 1024 rows a plane" in out  # one-plane chunks: whole planes
+    # classify's default layout for 1024² planes: 256-row chunks, so a band decodes its rows
+    assert "decodes 256 rows a plane" in out and "2 x 19.5 MiB decode" in out
     assert main(["plan", "--shape", "1024,1024,1024", "--views", "100", "--width", "1024",
-                 "--memory-limit", "1GiB", "--workers", "2", "--band-rows", "64"]) == 0
+                 "--memory-limit", "1GiB", "--chunk-rows", "1024"]) == 0
+    out = capsys.readouterr().out  # one chunk a plane: every band decodes whole planes
+    assert "decodes 1024 rows a plane" in out and "4.0 passes over the volume" in out
+    assert main(["plan", "--shape", "1024,1024,1024", "--views", "100", "--width", "1024",
+                 "--memory-limit", "1GiB", "--workers", "2", "--chunk-rows", "64"]) == 0
     out = capsys.readouterr().out
     assert "2 at once" in out and "per worker" in out and "decodes 256 rows" in out
+    assert main(["plan", "--shape", "512,512,512", "--views", "100", "--width", "512",
+                 "--memory-limit", "1GiB"]) == 0
+    assert "decodes 512 rows a plane" in capsys.readouterr().out  # 512²: one chunk a plane
     assert main(["plan", "--shape", "1024,1024,1024", "--views", "100", "--width", "1024",
                  "--memory-limit", "200MiB"]) == 2
     assert "too small" in capsys.readouterr().err
@@ -110,7 +153,10 @@ def test_planner_loads_a_slab_more_ahead_where_the_split_leaves_room() -> None:
     assert (plan.band, plan.prefetch) == (256, planner.PREFETCH_MAX) and plan.peak <= 1 << 30
     one = planner.plan_render(100, 1024, 1024, 1024, memory_limit=1 << 30, prefetch=1,
                               chunk_rows=256, **kw)
-    assert one.peak < plan.peak  # sharded: a band decodes its rows, not whole planes
+    # whole planes: one 12 MiB plane a read, decoded (x 1.25) and its band returned; sharded
+    # in 256 rows: two planes' 3 MiB chunks a read, each band returned and copied once more
+    assert plan.parts["decode"] == int((1.25 * 12 + 3) * MiB)
+    assert one.parts["decode"] == int(2 * (1.25 * 3 + 2 * 3) * MiB)
     # no room for the extra slab: the same split with the prefetch asked for
     tight = planner.plan_render(100, 1024, 1024, 1024, memory_limit=plan.peak - 1,
                                 prefetch=1, **kw)

@@ -358,8 +358,11 @@ def _add_plan(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cores", type=int, help="cores of a machine (default: this one's)")
     p.add_argument("--slab", type=int, default=SLAB_PLANES,
                    help=f"planes per slab (default {SLAB_PLANES})")
-    p.add_argument("--band-rows", type=int, help="rows a whole chunk decodes to, if the "
-                   "arrays are sharded (default: whole planes)")
+    p.add_argument("--chunk-rows", type=int, metavar="R", help="rows of the arrays' chunks, "
+                   "as classify --shard-rows R writes them (default: classify's default "
+                   "layout for planes of this size: whole planes up to 512², else row "
+                   "chunks); the Y of --shape for one chunk a plane")
+    p.add_argument("--band-rows", type=int, dest="chunk_rows", help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_plan)
 
 
@@ -369,7 +372,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         logging.getLogger("holostream").setLevel(logging.WARNING)
     print(api.plan(shape, args.views, args.width, height=args.height,
                    memory_limit=_bytes(args.memory_limit), workers=args.workers,
-                   slab=args.slab, cores=args.cores, band_rows=args.band_rows))
+                   slab=args.slab, cores=args.cores, chunk_rows=args.chunk_rows))
     return 0
 
 

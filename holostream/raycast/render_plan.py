@@ -77,8 +77,10 @@ TASK_BYTES = 4 << 10
 GRAPH_TASKS = 4096
 #: what a zarr read holds at its peak beyond the band it returns, per byte of the whole
 #: chunks it decodes (compressed bytes, decoded chunks): measured 1.2 (a 1024² gradient
-#: plane read alone, and ten 256² planes read at once)
-DECODE_FACTOR = 1.5
+#: plane read alone, and ten 256² planes read at once; a 1024² plane's 256-row chunks
+#: alike); a read of sharded arrays holds a second copy of the band (zarr's sharding
+#: codec assembles the selection, then copies it out): measured by tracemalloc, zarr 3.1
+DECODE_FACTOR = 1.25
 #: glibc malloc settings of a render process (:func:`settle_allocator`): one heap for
 #: all threads (each thread's own arena keeps what it freed: up to ~50 MiB more at 256³),
 #: buffers from 16 MiB up mmapped (returned to the OS when freed), and the heap trimmed
@@ -243,11 +245,13 @@ def decoded_rows(height: int, chunk_rows: int, y0: int, y1: int) -> int:
     return min(height, (-(-y1 // chunk_rows) - y0 // chunk_rows) * chunk_rows)
 
 
-def decode_bytes(nx: int, rows: int, slab: int) -> int:
-    """Bytes one load holds while zarr reads a band: ``DECODE_FACTOR`` times the gradient
-    chunks of one call (``rows`` decoded rows of float32 x 3 a plane)."""
+def decode_bytes(nx: int, rows: int, slab: int, band: int, sharded: bool = False) -> int:
+    """Bytes one load holds while zarr reads a band, a call's planes of gradient (float32
+    x 3): ``DECODE_FACTOR`` times the whole chunks decoded (``rows`` a plane) plus the
+    band of ``band`` rows it returns, and a second copy of the band if ``sharded``."""
     plane = rows * nx * 12
-    return int(DECODE_FACTOR * plane * planes_per_read(plane, slab))
+    held = DECODE_FACTOR * plane + (2 if sharded else 1) * band * nx * 12
+    return int(held * planes_per_read(plane, slab))
 
 
 def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
@@ -277,7 +281,7 @@ def footprint(views: int, height: int, width: int, nx: int, nz: int, group: int,
         chains=min(concurrent or threads, chains),
         decode=decode_bytes(nx, max(decoded_rows(vol_rows, chunk_rows or vol_rows, y, min(
             y + rows, vol_rows)) for y in range(0, vol_rows, max(1, min(rows, vol_rows)))),
-            slab),
+            slab, min(rows, vol_rows), sharded=bool(chunk_rows and chunk_rows < vol_rows)),
         loads=threads,
         kernel=kernel_bytes(group, width, nx, numba_threads),
         graph=TASK_BYTES * max(0, chains * (4 * slabs + 3) - GRAPH_TASKS) if with_graph
