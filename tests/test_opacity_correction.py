@@ -10,27 +10,27 @@ from holostream.raycast.opacity_correction import corrected_opacity, exp_nonposi
 
 
 @njit(error_model="numpy")
+def _each(values: np.ndarray, expo: float, which: int) -> np.ndarray:
+    """A loop LLVM vectorises, as in the sweeps: ``corrected_opacity(v, expo)``
+    (``which`` 0), ``log_unit(v)`` (1) or ``exp_nonpositive(v)`` (2) of every value."""
+    out = np.empty_like(values)
+    for i in range(values.size):
+        v = values[i]
+        out[i] = (corrected_opacity(v, expo) if which == 0 else
+                  log_unit(v) if which == 1 else exp_nonpositive(v))
+    return out
+
+
 def _corrected(alpha: np.ndarray, expo: float) -> np.ndarray:
-    out = np.empty_like(alpha)
-    for i in range(alpha.size):  # a loop LLVM vectorises, as in the sweeps
-        out[i] = corrected_opacity(alpha[i], expo)
-    return out
+    return _each(alpha, expo, 0)
 
 
-@njit(error_model="numpy")
 def _logs(x: np.ndarray) -> np.ndarray:
-    out = np.empty_like(x)
-    for i in range(x.size):
-        out[i] = log_unit(x[i])
-    return out
+    return _each(x, 0.0, 1)
 
 
-@njit(error_model="numpy")
 def _exps(t: np.ndarray) -> np.ndarray:
-    out = np.empty_like(t)
-    for i in range(t.size):
-        out[i] = exp_nonpositive(t[i])
-    return out
+    return _each(t, 0.0, 2)
 
 
 def _alphas() -> np.ndarray:

@@ -43,7 +43,8 @@ pairs, views and sample depths. Per plane pair: the occupied columns
 (``_occupied_columns``), the runs of non-empty voxels (``_nonempty_runs``) and, once per
 row, the live-ray union-find (``_init_live_rays``, ``_next_live``). Each depth then has
 three passes: the live rays near the runs and their corrected opacities
-(``_live_samples``, ``_interpolated_opacity``, ``_corrected_opacity``), the view's
+(``_live_samples``, ``_interpolated_opacity``; :mod:`~holostream.raycast.opacity_correction`
+in a loop LLVM vectorises), the view's
 colours of the voxels they sample, cached per plane (``unit_normal`` and
 ``phong_terms`` once for all views, ``_lit_colour`` with ``phong_colour`` and
 ``depth_cue`` per view), and compositing (``_composite``). Helpers are inlined by numba
@@ -772,7 +773,6 @@ def render_in_memory(
     One plane of opacity 0.5 seen head-on, without opacity correction:
 
     >>> from holostream.raycast.camera import Camera
-from holostream.raycast.opacity_correction import corrected_opacity
     >>> from holostream.raycast.shading import Shading
     >>> op = np.full((1, 2, 3), 0.5, np.float32)
     >>> cam = Camera.turntable(0.0, op.shape, (1.0, 1.0, 1.0), width=3)
