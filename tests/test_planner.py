@@ -95,7 +95,7 @@ def test_decode_allowance_covers_what_a_band_read_holds(tmp_path: Path,
                                                         chunk_rows: int | None) -> None:
     """A load's read of a band of gradient planes (as ``load_slab`` makes it) holds, beyond
     the slab it fills, at most the planner's decode allowance, whole-plane chunks or
-    sharded row chunks (whose reads hold a second copy of the band), and not much less."""
+    sharded row chunks (whose reads hold a second copy of the band), and not far less."""
     import tracemalloc
 
     import zarr
@@ -120,7 +120,9 @@ def test_decode_allowance_covers_what_a_band_read_holds(tmp_path: Path,
     finally:
         tracemalloc.stop()
     assert np.array_equal(out, g[0:n, band:2 * band])
-    assert n >= 2 and 0.8 * planned <= held <= planned, (held / MiB, planned / MiB)
+    # below: zarr decodes a call's chunks one after another or together, as its threads
+    # allow; the allowance is for all of them at once
+    assert n >= 2 and 0.5 * planned <= held <= planned, (held / MiB, planned / MiB)
 
 
 def test_plan_command(capsys) -> None:
@@ -130,7 +132,7 @@ def test_plan_command(capsys) -> None:
     assert "1 view group(s) of 100, 4 row band(s) of 256" in out
     assert "1 chain(s) at once" in out and "planned peak: " in out
     # classify's default layout for 1024² planes: 256-row chunks, so a band decodes its rows
-    assert "decodes 256 rows a plane" in out and "2 x 19.5 MiB decode" in out
+    assert "decodes 256 rows a plane" in out and "2 x 20.8 MiB decode" in out
     assert main(["plan", "--shape", "1024,1024,1024", "--views", "100", "--width", "1024",
                  "--memory-limit", "1GiB", "--chunk-rows", "1024"]) == 0
     out = capsys.readouterr().out  # one chunk a plane: every band decodes whole planes
@@ -153,10 +155,10 @@ def test_planner_loads_a_slab_more_ahead_where_the_split_leaves_room() -> None:
     assert (plan.band, plan.prefetch) == (256, planner.PREFETCH_MAX) and plan.peak <= 1 << 30
     one = planner.plan_render(100, 1024, 1024, 1024, memory_limit=1 << 30, prefetch=1,
                               chunk_rows=256, **kw)
-    # whole planes: one 12 MiB plane a read, decoded (x 1.25) and its band returned; sharded
+    # whole planes: one 12 MiB plane a read, decoded (x 1.3) and its band returned; sharded
     # in 256 rows: two planes' 3 MiB chunks a read, each band returned and copied once more
-    assert plan.parts["decode"] == int((1.25 * 12 + 3) * MiB)
-    assert one.parts["decode"] == int(2 * (1.25 * 3 + 2 * 3) * MiB)
+    assert plan.parts["decode"] == int((1.3 * 12 + 3) * MiB) + planner.DECODE_CALL
+    assert one.parts["decode"] == int(2 * (1.3 * 3 + 2 * 3) * MiB) + planner.DECODE_CALL
     # no room for the extra slab: the same split with the prefetch asked for
     tight = planner.plan_render(100, 1024, 1024, 1024, memory_limit=plan.peak - 1,
                                 prefetch=1, **kw)

@@ -624,9 +624,59 @@ def sweep_slab(
     """
     nz, ny, nx = (int(v) for v in volume_shape)
     sz, sy, sx = (float(v) for v in spacing)
+    inp = checked_slab(opacity, gradient, occupancy, data, first_plane=first_plane,
+                       first_row=first_row, volume_shape=volume_shape,
+                       samples_per_voxel=samples_per_voxel, a_max=a_max,
+                       sample_range=sample_range, shading=shading)
+    n_rows = inp.opacity.shape[1]
+    n_views, width = camera.views, camera.width
+    _state("color", color, (n_views, n_rows, width, 3))
+    _state("coverage", coverage, (n_views, n_rows, width))
+    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
+    dc_k = -1.0 if shading.depth_cue_k is None else float(shading.depth_cue_k)
+    if dc_k >= 0.0:
+        _check_depth_cue(camera, nz, sz, nx, sx, dc_k)
+    if inp.j_stop <= inp.j_start:
+        return 0
+    # per view: colours of 2 planes × 3 float64 plus their int64 stamps = 64 bytes a column
+    vchunk, n_blocks = work_split(n_views, n_rows, COLOUR_CACHE_BYTES // (64 * nx))
+    slab = _Slab(inp.opacity, inp.gradient, inp.occupancy, inp.tissue, inp.tissue_rgb,
+                 bool(shading.tissue_colours), int(first_plane), int(first_row), nz, sz, sy, sx)
+    rays = _Rays(camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane,
+                 camera.path, float(camera.z_c), float(camera.x_c))
+    packed = _packed_shading(shading, centre, camera.viewing_distance, shading.depth_cue_k)
+    march = _March(inp.samples_per_voxel, bool(opacity_correction), float(a_max), inp.j_start,
+                   inp.j_stop)
+    count = _sweep(color, coverage, slab, rays, packed, march, vchunk, n_blocks)
+    return int(count)
+
+
+class SlabInputs(NamedTuple):
+    """A sweep call's slab as the kernels take it (:func:`checked_slab`)."""
+
+    opacity: np.ndarray  # (P, R, X) float32
+    gradient: np.ndarray  # (P, R, X, 3) float32
+    occupancy: np.ndarray  # (P, R, 2) int32
+    tissue: np.ndarray  # (P, R, X) int32 index into tissue_rgb, or (1, 1, 1) unused
+    tissue_rgb: np.ndarray  # (m, 3) float64, or (1, 3) ones
+    samples_per_voxel: int  # S
+    j_start: int  # the global samples [j_start, j_stop) of the call (empty if j_stop ≤ j_start)
+    j_stop: int
+
+
+def checked_slab(opacity: np.ndarray, gradient: np.ndarray, occupancy: np.ndarray,
+                 data: np.ndarray | None, *, first_plane: int, first_row: int,
+                 volume_shape: Sequence[int], samples_per_voxel: int, a_max: float,
+                 sample_range: tuple[int, int] | None, shading: Shading) -> SlabInputs:
+    """The checks and conversions of a slab that both sweeps (this module's and
+    :mod:`~holostream.raycast.sweep_rays`) make before their kernel: shapes and dtypes of
+    the planes ``[first_plane, first_plane + P)`` and rows ``[first_row, first_row + R)``,
+    ``S`` and ``a_max``, the tissue indices, and the global samples of the slab's plane
+    pairs within ``sample_range`` (default all). Raises :class:`ParameterError`."""
+    nz, ny, nx = (int(v) for v in volume_shape)
     opacity = np.ascontiguousarray(opacity, dtype=np.float32)
     if opacity.ndim != 3 or opacity.shape[2] != nx:
-        raise ParameterError(f"opacity slab must be (P, H, {nx}), not {opacity.shape}")
+        raise ParameterError(f"opacity slab must be (P, R, {nx}), not {opacity.shape}")
     n_planes, n_rows, _ = opacity.shape
     if not (first_plane >= 0 and first_plane + n_planes <= nz and n_planes >= 1):
         raise ParameterError(f"slab planes [{first_plane}, {first_plane + n_planes}) ∉ [0, {nz})")
@@ -636,18 +686,12 @@ def sweep_slab(
     occupancy = np.ascontiguousarray(occupancy, dtype=np.int32)
     if occupancy.shape != (n_planes, n_rows, 2):
         raise ParameterError(f"occupancy slab must be {(n_planes, n_rows, 2)}")
-    n_views, width = camera.views, camera.width
-    _state("color", color, (n_views, n_rows, width, 3))
-    _state("coverage", coverage, (n_views, n_rows, width))
     s_per = int(samples_per_voxel)
     if s_per < 1 or s_per != samples_per_voxel:
         raise ParameterError(
-            f"samples_per_voxel must be a whole number ≥ 1, not {samples_per_voxel!r}"
-        )
+            f"samples_per_voxel must be a whole number ≥ 1, not {samples_per_voxel!r}")
     if not (0.0 < a_max <= 1.0):
         raise ParameterError(f"a_max must lie in (0, 1], not {a_max!r}")
-    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
-    centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
     if shading.tissue_colours:
         if data is None:
             raise ParameterError("tissue colours need the data values of the slab")
@@ -658,30 +702,24 @@ def sweep_slab(
     else:
         t_idx = np.zeros((1, 1, 1), dtype=np.int32)
         t_rgb = np.ones((1, 3))
-    dc_k = -1.0 if shading.depth_cue_k is None else float(shading.depth_cue_k)
-    if dc_k >= 0.0:
-        _check_depth_cue(camera, nz, sz, nx, sx, dc_k)
-    threads = numba.get_num_threads()
-    per_row = max(1, (n_views * n_rows) // (8 * threads))
-    vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
-    # per view: colours of 2 planes × 3 float64 plus their int64 stamps = 64 bytes a column
-    vchunk = min(vchunk, max(1, COLOUR_CACHE_BYTES // (64 * nx)))
-    n_items = n_rows * -(-n_views // vchunk)
-    n_blocks = max(1, min(n_items, 8 * threads))
     # the global samples of this call: those of the slab's plane pairs within j_lo … j_hi
+    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
     last_plane = first_plane + n_planes - 1
     j_start = max(int(j_lo), int(first_plane) * s_per)
     j_stop = min(int(j_hi), last_plane * s_per + (1 if last_plane == nz - 1 else 0))
-    if j_stop <= j_start:
-        return 0
-    slab = _Slab(opacity, gradient, occupancy, t_idx, t_rgb, bool(shading.tissue_colours),
-                 int(first_plane), int(first_row), nz, sz, sy, sx)
-    rays = _Rays(camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane,
-                 camera.path, float(camera.z_c), float(camera.x_c))
-    packed = _packed_shading(shading, centre, camera.viewing_distance, shading.depth_cue_k)
-    march = _March(s_per, bool(opacity_correction), float(a_max), j_start, j_stop)
-    count = _sweep(color, coverage, slab, rays, packed, march, vchunk, n_blocks)
-    return int(count)
+    return SlabInputs(opacity, gradient, occupancy, t_idx, t_rgb, s_per, j_start, j_stop)
+
+
+def work_split(n_views: int, n_rows: int, cache_views: int) -> tuple[int, int]:
+    """How a sweep call deals its work to numba's threads: views per item (a row, a group
+    of views: all of them when there are rows enough for 8 items a thread, at most
+    ``cache_views``, the views whose colour cache fits a worker's bound) and blocks."""
+    threads = numba.get_num_threads()
+    per_row = max(1, (n_views * n_rows) // (8 * threads))
+    vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
+    vchunk = min(vchunk, max(1, cache_views))
+    n_items = n_rows * -(-n_views // vchunk)
+    return vchunk, max(1, min(n_items, 8 * threads))
 
 
 def _check_depth_cue(camera: Camera, nz: int, sz: float, nx: int, sx: float, k: float) -> None:

@@ -79,8 +79,12 @@ GRAPH_TASKS = 4096
 #: chunks it decodes (compressed bytes, decoded chunks): measured 1.2 (a 1024² gradient
 #: plane read alone, and ten 256² planes read at once; a 1024² plane's 256-row chunks
 #: alike); a read of sharded arrays holds a second copy of the band (zarr's sharding
-#: codec assembles the selection, then copies it out): measured by tracemalloc, zarr 3.1
-DECODE_FACTOR = 1.25
+#: codec assembles the selection, then copies it out): measured by tracemalloc, zarr 3.1;
+#: 1.3 leaves room for how many of a call's chunks zarr decodes at once
+DECODE_FACTOR = 1.3
+#: and per zarr call its own buffers beyond the chunks (shard indexes, requests): up to
+#: 0.3 MiB measured
+DECODE_CALL = 1 << 20
 #: glibc malloc settings of a render process (:func:`settle_allocator`): one heap for
 #: all threads (each thread's own arena keeps what it freed: up to ~50 MiB more at 256³),
 #: buffers from 16 MiB up mmapped (returned to the OS when freed), and the heap trimmed
@@ -248,10 +252,11 @@ def decoded_rows(height: int, chunk_rows: int, y0: int, y1: int) -> int:
 def decode_bytes(nx: int, rows: int, slab: int, band: int, sharded: bool = False) -> int:
     """Bytes one load holds while zarr reads a band, a call's planes of gradient (float32
     x 3): ``DECODE_FACTOR`` times the whole chunks decoded (``rows`` a plane) plus the
-    band of ``band`` rows it returns, and a second copy of the band if ``sharded``."""
+    band of ``band`` rows it returns, a second copy of the band if ``sharded``, and
+    ``DECODE_CALL``."""
     plane = rows * nx * 12
     held = DECODE_FACTOR * plane + (2 if sharded else 1) * band * nx * 12
-    return int(held * planes_per_read(plane, slab))
+    return int(held * planes_per_read(plane, slab)) + DECODE_CALL
 
 
 def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:

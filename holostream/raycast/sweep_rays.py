@@ -52,7 +52,6 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from numba import njit, prange
 
@@ -63,9 +62,10 @@ from holostream.raycast.kernel import (  # the HPO kernel's helpers, shared as t
     _next_live,
     _packed_shading,
     _state,
+    checked_slab,
     occupancy_of,
-    sample_count,
     slab_walk,
+    work_split,
 )
 from holostream.raycast.opacity_correction import corrected_opacity
 from holostream.raycast.phong import (
@@ -609,20 +609,11 @@ def sweep_rays_slab(
     misses a volume row that a ray of the band samples."""
     nz, ny, nx = (int(v) for v in volume_shape)
     sz, sy, sx = (float(v) for v in spacing)
-    opacity = np.ascontiguousarray(opacity, dtype=np.float32)
-    if opacity.ndim != 3 or opacity.shape[2] != nx:
-        raise ParameterError(f"opacity slab must be (P, R, {nx}), not {opacity.shape}")
-    n_planes, n_srows, _ = opacity.shape
-    if not (first_plane >= 0 and first_plane + n_planes <= nz and n_planes >= 1):
-        raise ParameterError(f"slab planes [{first_plane}, {first_plane + n_planes}) ∉ [0, {nz})")
-    if not (first_row >= 0 and first_row + n_srows <= ny):
-        raise ParameterError(f"slab rows [{first_row}, {first_row + n_srows}) ∉ [0, {ny})")
-    gradient = np.ascontiguousarray(gradient, dtype=np.float32)
-    if gradient.shape != (n_planes, n_srows, nx, 3):
-        raise ParameterError(f"gradient slab must have shape {(n_planes, n_srows, nx, 3)}")
-    occupancy = np.ascontiguousarray(occupancy, dtype=np.int32)
-    if occupancy.shape != (n_planes, n_srows, 2):
-        raise ParameterError(f"occupancy slab must be {(n_planes, n_srows, 2)}")
+    inp = checked_slab(opacity, gradient, occupancy, data, first_plane=first_plane,
+                       first_row=first_row, volume_shape=volume_shape,
+                       samples_per_voxel=samples_per_voxel, a_max=a_max,
+                       sample_range=sample_range, shading=shading)
+    n_srows = inp.opacity.shape[1]
     n_views, width = camera.views, camera.width
     n_rows = coverage.shape[1] if isinstance(coverage, np.ndarray) and coverage.ndim == 3 else 0
     _state("color", color, (n_views, n_rows, width, 3))
@@ -630,16 +621,7 @@ def sweep_rays_slab(
     if not (image_row >= 0 and image_row + n_rows <= camera.height):
         raise ParameterError(f"image rows [{image_row}, {image_row + n_rows}) ∉ "
                              f"[0, {camera.height})")
-    s_per = int(samples_per_voxel)
-    if s_per < 1 or s_per != samples_per_voxel:
-        raise ParameterError(
-            f"samples_per_voxel must be a whole number ≥ 1, not {samples_per_voxel!r}")
-    if not (0.0 < a_max <= 1.0):
-        raise ParameterError(f"a_max must lie in (0, 1], not {a_max!r}")
-    j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
-    last_plane = first_plane + n_planes - 1
-    j_start = max(int(j_lo), int(first_plane) * s_per)
-    j_stop = min(int(j_hi), last_plane * s_per + (1 if last_plane == nz - 1 else 0))
+    s_per, j_start, j_stop = inp.samples_per_voxel, inp.j_start, inp.j_stop
     if j_stop <= j_start or n_views == 0 or n_rows == 0:
         return 0
     depth = (j_start / s_per * sz, (j_stop - 1) / s_per * sz)
@@ -649,16 +631,6 @@ def sweep_rays_slab(
                              f"[{q0}, {q1}) the band's rays reach")
     camera.check_monotone(depth)
     centre = np.array([(nx - 1) * sx, (ny - 1) * sy, (nz - 1) * sz]) / 2.0
-    if shading.tissue_colours:
-        if data is None:
-            raise ParameterError("tissue colours need the data values of the slab")
-        if np.shape(data) != opacity.shape:
-            raise ParameterError(f"data slab must have shape {opacity.shape}")
-        t_idx = shading.tissue_index(data)
-        t_rgb = shading.tissue_table()[1]
-    else:
-        t_idx = np.zeros((1, 1, 1), dtype=np.int32)
-        t_rgb = np.ones((1, 3))
     packed = _packed_shading(shading, centre, camera.viewing_distance, shading.depth_cue_k)
     if shading.depth_cue_k is not None:
         _check_depth_cue(camera, (nz, ny, nx), (sz, sy, sx), float(shading.depth_cue_k))
@@ -673,17 +645,12 @@ def sweep_rays_slab(
            f64(camera.to_eye, np.float64), f64(camera.eye, np.float64),
            f64(camera.eye_plane, np.float64))
     march = (s_per, bool(opacity_correction), float(a_max), j_start, j_stop)
-    threads = numba.get_num_threads()
-    per_row = max(1, (n_views * n_rows) // (8 * threads))
-    vchunk = n_views if n_rows >= 8 * threads else max(1, min(n_views, per_row))
     # per view: colours of 4 slots × 3 float64 plus their int64 stamps = 128 bytes a column
-    vchunk = min(vchunk, max(1, GROUP_CACHE_BYTES // (128 * nx)))
-    n_items = n_rows * -(-n_views // vchunk)
-    n_blocks = max(1, min(n_items, 8 * threads))
-    n_run, runs = pair_runs(opacity, occupancy, sx)
-    return int(_sweep(color, coverage, opacity, gradient, n_run, runs, t_idx, t_rgb,
-                      bool(shading.tissue_colours), geom, cam, packed, march, vchunk,
-                      n_blocks))
+    vchunk, n_blocks = work_split(n_views, n_rows, GROUP_CACHE_BYTES // (128 * nx))
+    n_run, runs = pair_runs(inp.opacity, inp.occupancy, sx)
+    return int(_sweep(color, coverage, inp.opacity, inp.gradient, n_run, runs, inp.tissue,
+                      inp.tissue_rgb, bool(shading.tissue_colours), geom, cam, packed, march,
+                      vchunk, n_blocks))
 
 
 def _check_depth_cue(camera: RayCamera, shape: Sequence[int], spacing: Sequence[float],
