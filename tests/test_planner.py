@@ -157,8 +157,8 @@ def test_planner_loads_a_slab_more_ahead_where_the_split_leaves_room() -> None:
                               chunk_rows=256, **kw)
     # whole planes: one 12 MiB plane a read, decoded (x 1.3) and its band returned; sharded
     # in 256 rows: two planes' 3 MiB chunks a read, each band returned and copied once more
-    assert plan.parts["decode"] == int((1.3 * 12 + 3) * MiB) + planner.DECODE_CALL
-    assert one.parts["decode"] == int(2 * (1.3 * 3 + 2 * 3) * MiB) + planner.DECODE_CALL
+    assert plan.parts["decode"] == int(1.05 * (1.3 * 12 + 3) * MiB)
+    assert one.parts["decode"] == int(1.05 * 2 * (1.3 * 3 + 2 * 3) * MiB)
     # no room for the extra slab: the same split with the prefetch asked for
     tight = planner.plan_render(100, 1024, 1024, 1024, memory_limit=plan.peak - 1,
                                 prefetch=1, **kw)

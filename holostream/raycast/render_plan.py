@@ -82,9 +82,9 @@ GRAPH_TASKS = 4096
 #: codec assembles the selection, then copies it out): measured by tracemalloc, zarr 3.1;
 #: 1.3 leaves room for how many of a call's chunks zarr decodes at once
 DECODE_FACTOR = 1.3
-#: and per zarr call its own buffers beyond the chunks (shard indexes, requests): up to
-#: 0.3 MiB measured
-DECODE_CALL = 1 << 20
+#: and zarr's own buffers of a call beyond the chunks (shard indexes, requests): 0.27 MiB
+#: beyond 14.4 MiB measured (six planes of 128-row chunks), charged as a share of the rest
+DECODE_EXTRA = 0.05
 #: glibc malloc settings of a render process (:func:`settle_allocator`): one heap for
 #: all threads (each thread's own arena keeps what it freed: up to ~50 MiB more at 256³),
 #: buffers from 16 MiB up mmapped (returned to the OS when freed), and the heap trimmed
@@ -252,11 +252,11 @@ def decoded_rows(height: int, chunk_rows: int, y0: int, y1: int) -> int:
 def decode_bytes(nx: int, rows: int, slab: int, band: int, sharded: bool = False) -> int:
     """Bytes one load holds while zarr reads a band, a call's planes of gradient (float32
     x 3): ``DECODE_FACTOR`` times the whole chunks decoded (``rows`` a plane) plus the
-    band of ``band`` rows it returns, a second copy of the band if ``sharded``, and
-    ``DECODE_CALL``."""
+    band of ``band`` rows it returns and a second copy of the band if ``sharded``, and
+    ``DECODE_EXTRA`` of that for zarr's own buffers."""
     plane = rows * nx * 12
     held = DECODE_FACTOR * plane + (2 if sharded else 1) * band * nx * 12
-    return int(held * planes_per_read(plane, slab)) + DECODE_CALL
+    return int((1.0 + DECODE_EXTRA) * held * planes_per_read(plane, slab))
 
 
 def kernel_bytes(group: int, width: int, nx: int, numba_threads: int) -> int:
