@@ -640,7 +640,8 @@ def sweep_slab(
         return 0
     # per view: colours of 2 planes × 3 float64 plus their int64 stamps = 64 bytes a column
     vchunk, n_blocks = work_split(n_views, n_rows, COLOUR_CACHE_BYTES // (64 * nx))
-    slab = _Slab(inp.opacity, inp.gradient, inp.occupancy, inp.tissue, inp.tissue_rgb,
+    t_idx, t_rgb = tissue_lookup(shading, data)
+    slab = _Slab(inp.opacity, inp.gradient, inp.occupancy, t_idx, t_rgb,
                  bool(shading.tissue_colours), int(first_plane), int(first_row), nz, sz, sy, sx)
     rays = _Rays(camera.x0, camera.dx, camera.dxdz, camera.to_eye, camera.eye_plane,
                  camera.path, float(camera.z_c), float(camera.x_c))
@@ -657,8 +658,6 @@ class SlabInputs(NamedTuple):
     opacity: np.ndarray  # (P, R, X) float32
     gradient: np.ndarray  # (P, R, X, 3) float32
     occupancy: np.ndarray  # (P, R, 2) int32
-    tissue: np.ndarray  # (P, R, X) int32 index into tissue_rgb, or (1, 1, 1) unused
-    tissue_rgb: np.ndarray  # (m, 3) float64, or (1, 3) ones
     samples_per_voxel: int  # S
     j_start: int  # the global samples [j_start, j_stop) of the call (empty if j_stop ≤ j_start)
     j_stop: int
@@ -671,8 +670,9 @@ def checked_slab(opacity: np.ndarray, gradient: np.ndarray, occupancy: np.ndarra
     """The checks and conversions of a slab that both sweeps (this module's and
     :mod:`~holostream.raycast.sweep_rays`) make before their kernel: shapes and dtypes of
     the planes ``[first_plane, first_plane + P)`` and rows ``[first_row, first_row + R)``,
-    ``S`` and ``a_max``, the tissue indices, and the global samples of the slab's plane
-    pairs within ``sample_range`` (default all). Raises :class:`ParameterError`."""
+    ``S``, ``a_max`` and the data a tissue colouring needs, and the global samples of the
+    slab's plane pairs within ``sample_range`` (default all). Raises
+    :class:`ParameterError`."""
     nz, ny, nx = (int(v) for v in volume_shape)
     opacity = np.ascontiguousarray(opacity, dtype=np.float32)
     if opacity.ndim != 3 or opacity.shape[2] != nx:
@@ -697,17 +697,22 @@ def checked_slab(opacity: np.ndarray, gradient: np.ndarray, occupancy: np.ndarra
             raise ParameterError("tissue colours need the data values of the slab")
         if np.shape(data) != opacity.shape:
             raise ParameterError(f"data slab must have shape {opacity.shape}")
-        t_idx = shading.tissue_index(data)
-        t_rgb = shading.tissue_table()[1]
-    else:
-        t_idx = np.zeros((1, 1, 1), dtype=np.int32)
-        t_rgb = np.ones((1, 3))
     # the global samples of this call: those of the slab's plane pairs within j_lo … j_hi
     j_lo, j_hi = (0, sample_count(nz, s_per)) if sample_range is None else sample_range
     last_plane = first_plane + n_planes - 1
     j_start = max(int(j_lo), int(first_plane) * s_per)
     j_stop = min(int(j_hi), last_plane * s_per + (1 if last_plane == nz - 1 else 0))
-    return SlabInputs(opacity, gradient, occupancy, t_idx, t_rgb, s_per, j_start, j_stop)
+    return SlabInputs(opacity, gradient, occupancy, s_per, j_start, j_stop)
+
+
+def tissue_lookup(shading: Shading, data: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' tissue colouring of a slab checked by :func:`checked_slab`: each
+    voxel's tissue index ``(P, R, X)`` int32 and the tissues' colours ``(m, 3)``, or
+    placeholders ``(1, 1, 1)`` and ``(1, 3)`` ones without tissue colours. Called after
+    a sweep's early return: it maps every voxel of the slab."""
+    if not shading.tissue_colours:
+        return np.zeros((1, 1, 1), dtype=np.int32), np.ones((1, 3))
+    return shading.tissue_index(data), shading.tissue_table()[1]
 
 
 def work_split(n_views: int, n_rows: int, cache_views: int) -> tuple[int, int]:

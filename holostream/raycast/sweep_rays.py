@@ -65,6 +65,7 @@ from holostream.raycast.kernel import (  # the HPO kernel's helpers, shared as t
     checked_slab,
     occupancy_of,
     slab_walk,
+    tissue_lookup,
     work_split,
 )
 from holostream.raycast.opacity_correction import corrected_opacity
@@ -648,9 +649,10 @@ def sweep_rays_slab(
     # per view: colours of 4 slots × 3 float64 plus their int64 stamps = 128 bytes a column
     vchunk, n_blocks = work_split(n_views, n_rows, GROUP_CACHE_BYTES // (128 * nx))
     n_run, runs = pair_runs(inp.opacity, inp.occupancy, sx)
-    return int(_sweep(color, coverage, inp.opacity, inp.gradient, n_run, runs, inp.tissue,
-                      inp.tissue_rgb, bool(shading.tissue_colours), geom, cam, packed, march,
-                      vchunk, n_blocks))
+    t_idx, t_rgb = tissue_lookup(shading, data)
+    return int(_sweep(color, coverage, inp.opacity, inp.gradient, n_run, runs, t_idx, t_rgb,
+                      bool(shading.tissue_colours), geom, cam, packed, march, vchunk,
+                      n_blocks))
 
 
 def _check_depth_cue(camera: RayCamera, shape: Sequence[int], spacing: Sequence[float],
